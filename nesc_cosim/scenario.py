@@ -1,0 +1,488 @@
+"""Scenario files: read and check a TOML scenario once, into typed objects.
+
+Every mistake raises :class:`ScenarioError` naming the file and the field; the
+CLI turns it into one line and exit code 2. Nothing here runs an FMU: the model
+descriptions are read (and library plants built) so that every variable a
+scenario names is checked against the FMU that will run it.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from . import fmu_build
+
+ALGORITHMS = ("nesc", "frihauf", "frihauf-filtered", "gradient")
+KINDS = ("cost", "payoff", "gradient")
+SCHEMES = ("jacobi", "gauss-seidel")
+INTEGRATORS = ("exact", "rk4")
+
+
+class ScenarioError(Exception):
+    """A scenario that cannot run; ``str()`` is the one-line message for the user."""
+
+    def __init__(self, file: str | Path, field: str | None, message: str):
+        self.file, self.field, self.message = str(file), field, message
+        where = f"{self.file}: {field}: " if field else f"{self.file}: "
+        super().__init__(where + message)
+
+
+@dataclasses.dataclass(frozen=True)
+class VarRef:
+    """A variable of an FMU instance, resolved to its value reference."""
+
+    instance: str
+    name: str
+    vr: int
+    type: str
+    causality: str
+
+    def __str__(self) -> str:
+        return f"{self.instance}.{self.name}"
+
+
+@dataclasses.dataclass(frozen=True)
+class FmuInstance:
+    name: str
+    path: Path                 # the .fmu file that runs
+    source: str                # what the scenario said (a library plant or a path)
+    model_identifier: str
+    guid: str
+    parameters: tuple[tuple[str, int, str, Any], ...]  # (name, vr, type, value)
+
+
+@dataclasses.dataclass(frozen=True)
+class Connection:
+    src: VarRef
+    dst: VarRef
+
+
+@dataclasses.dataclass(frozen=True)
+class Agent:
+    name: str
+    algorithm: str
+    kind: str
+    drives: tuple[VarRef, ...]
+    measures: VarRef
+    a: float
+    gamma: float
+    epsilon: float
+    kappa: float
+    gain: float
+    u0: float
+    z0: float
+    xi0: float
+    noise_sigma: float
+
+
+@dataclasses.dataclass(frozen=True)
+class Record:
+    path: Path | None          # None: the CLI picks runs/<scenario>.rrd
+    every: int                 # record one row every this many steps
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    file: Path
+    text: str                  # the scenario as run (after --set overrides), for the recording
+    title: str
+    start_time: float
+    step: float
+    stop_time: float
+    n_steps: int
+    seed: int
+    scheme: str
+    integrator: str
+    max_discard_retries: int
+    record: Record
+    analysis_window: float
+    fmus: tuple[FmuInstance, ...]
+    connections: tuple[Connection, ...]
+    agents: tuple[Agent, ...]
+    nash: tuple[float, ...] | None   # per agent, in agent order, where known
+
+    @property
+    def agent_names(self) -> list[str]:
+        return [a.name for a in self.agents]
+
+
+# ---------------------------------------------------------------- raw access --
+
+class _Table:
+    """A TOML table being checked: typed getters that name the field on error,
+    and a final check that no unknown key is left."""
+
+    def __init__(self, file: Path, prefix: str, data: Any):
+        self.file, self.prefix = file, prefix
+        if not isinstance(data, dict):
+            raise ScenarioError(file, prefix or None, f"must be a table, got {type(data).__name__}")
+        self.data, self.used = data, set()
+
+    def field(self, key: str) -> str:
+        return f"{self.prefix}.{key}" if self.prefix else key
+
+    def err(self, key: str | None, message: str) -> ScenarioError:
+        return ScenarioError(self.file, self.field(key) if key else (self.prefix or None), message)
+
+    def has(self, key: str) -> bool:
+        return key in self.data
+
+    def raw(self, key: str, default: Any = dataclasses.MISSING) -> Any:
+        self.used.add(key)
+        if key in self.data:
+            return self.data[key]
+        if default is dataclasses.MISSING:
+            raise self.err(key, "is required")
+        return default
+
+    def number(self, key: str, default: Any = dataclasses.MISSING, *, positive: bool = False,
+               nonneg: bool = False) -> float:
+        v = self.raw(key, default)
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise self.err(key, f"must be a number, got {v!r}")
+        v = float(v)
+        if not math.isfinite(v):
+            raise self.err(key, f"must be finite, got {v!r}")
+        if positive and not v > 0:
+            raise self.err(key, f"must be positive, got {v!r}")
+        if nonneg and v < 0:
+            raise self.err(key, f"must not be negative, got {v!r}")
+        return v
+
+    def integer(self, key: str, default: Any = dataclasses.MISSING, *, minimum: int | None = None) -> int:
+        v = self.raw(key, default)
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise self.err(key, f"must be an integer, got {v!r}")
+        if minimum is not None and v < minimum:
+            raise self.err(key, f"must be at least {minimum}, got {v}")
+        return v
+
+    def string(self, key: str, default: Any = dataclasses.MISSING, *, choices: tuple[str, ...] | None = None) -> str:
+        v = self.raw(key, default)
+        if not isinstance(v, str):
+            raise self.err(key, f"must be a string, got {v!r}")
+        if choices and v not in choices:
+            raise self.err(key, f"must be one of {', '.join(choices)}; got '{v}'")
+        return v
+
+    def table(self, key: str, default: Any = dataclasses.MISSING) -> "_Table":
+        return _Table(self.file, self.field(key), self.raw(key, default))
+
+    def done(self) -> None:
+        extra = sorted(set(self.data) - self.used)
+        if extra:
+            known = ", ".join(sorted(self.used))
+            raise self.err(extra[0], f"unknown field (known here: {known})")
+
+
+# ---------------------------------------------------------------- overrides --
+
+def parse_set(item: str) -> tuple[str, Any]:
+    """``field.path=value`` from the command line; the value is read as TOML
+    (numbers, booleans, strings, arrays), and as a bare string otherwise."""
+    if "=" not in item:
+        raise ValueError(f"--set {item!r}: expected field.path=value")
+    key, text = item.split("=", 1)
+    key = key.strip()
+    try:
+        value = tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = text
+    return key, value
+
+
+def apply_sets(raw: dict, sets: list[tuple[str, Any]], file: Path) -> dict:
+    raw = copy.deepcopy(raw)
+    for key, value in sets:
+        parts = key.split(".")
+        node = raw
+        for i, part in enumerate(parts[:-1]):
+            nxt = node.setdefault(part, {})
+            if not isinstance(nxt, dict):
+                raise ScenarioError(file, ".".join(parts[: i + 1]), f"--set {key}: not a table")
+            node = nxt
+        node[parts[-1]] = value
+    return raw
+
+
+def _dump_toml(data: dict) -> str:
+    """The scenario as run, for the recording (tomli-w style, enough for our types)."""
+    def val(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, (int, float)):
+            return repr(v)
+        if isinstance(v, str):
+            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        if isinstance(v, list):
+            return "[" + ", ".join(val(x) for x in v) + "]"
+        if isinstance(v, dict):
+            return "{ " + ", ".join(f"{k} = {val(x)}" for k, x in v.items()) + " }"
+        return repr(v)
+
+    lines: list[str] = []
+
+    def emit(prefix: str, table: dict) -> None:
+        scalars = {k: v for k, v in table.items()
+                   if not isinstance(v, dict) and not (isinstance(v, list) and v and isinstance(v[0], dict))}
+        if prefix and (scalars or not table):
+            lines.append(f"\n[{prefix}]")
+        lines.extend(f"{k} = {val(v)}" for k, v in scalars.items())
+        for k, v in table.items():
+            name = f"{prefix}.{k}" if prefix else k
+            if isinstance(v, dict):
+                emit(name, v)
+            elif isinstance(v, list) and v and isinstance(v[0], dict):
+                for item in v:
+                    lines.append(f"\n[[{name}]]")
+                    lines.extend(f"{ik} = {val(iv)}" for ik, iv in item.items())
+
+    emit("", data)
+    return "\n".join(lines).lstrip() + "\n"
+
+
+# ---------------------------------------------------------------- loading --
+
+def read_raw(file: str | Path) -> tuple[Path, dict]:
+    path = Path(file)
+    if not path.is_file():
+        raise ScenarioError(path, None, "no such scenario file")
+    try:
+        return path, tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(path, None, f"not valid TOML: {exc}") from None
+    except UnicodeDecodeError:
+        raise ScenarioError(path, None, "not a text file") from None
+
+
+def load(file: str | Path, sets: list[tuple[str, Any]] | None = None) -> Scenario:
+    """Read, override and check a scenario file."""
+    path, raw = read_raw(file)
+    if sets:
+        raw = apply_sets(raw, sets, path)
+    return from_dict(raw, path, text=_dump_toml(raw) if sets else path.read_text())
+
+
+_md_cache: dict[Path, Any] = {}
+
+
+def _model_description(path: Path, file: Path, field: str):
+    from fmpy import read_model_description
+
+    key = path.resolve()
+    if key not in _md_cache:
+        try:
+            _md_cache[key] = read_model_description(str(path), validate=False)
+        except Exception as exc:  # noqa: BLE001 - fmpy raises many kinds; name the file
+            raise ScenarioError(file, field, f"cannot read FMU {path}: {exc}") from None
+    return _md_cache[key]
+
+
+def _resolve_fmu(t: _Table, file: Path) -> tuple[Path, str]:
+    source = t.string("fmu")
+    build_t = t.table("build", {})
+    build = {}
+    for k in list(build_t.data):
+        build[k] = build_t.integer(k, minimum=1)
+    build_t.done()
+    if source.endswith(".fmu") or "/" in source:
+        if build:
+            raise t.err("build", "applies only to plants of the library (fmus/), not to a .fmu path")
+        p = Path(source)
+        if not p.is_absolute():
+            p = (file.parent / p)
+        if not p.is_file():
+            raise t.err("fmu", f"no such FMU file: {p}")
+        return p, source
+    if source not in fmu_build.list_models():
+        raise t.err("fmu", f"'{source}' is neither a .fmu path nor a plant of the library "
+                           f"(known: {', '.join(fmu_build.list_models())})")
+    try:
+        return fmu_build.build_fmu(source, build), source
+    except fmu_build.BuildError as exc:
+        raise t.err("fmu" if not build else "build", str(exc)) from None
+
+
+_TYPES = {"Real": (float, int), "Integer": (int,), "Boolean": (bool,), "String": (str,), "Enumeration": (int,)}
+
+
+def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
+    top = _Table(file, "", raw)
+    title = top.string("title", file.stem)
+    top.raw("description", "")
+
+    run = top.table("run", {})
+    start_time = run.number("start_time", 0.0)
+    step = run.number("step", positive=True)
+    stop_time = run.number("stop_time", positive=True)
+    if stop_time <= start_time:
+        raise run.err("stop_time", f"must be after start_time ({start_time})")
+    n_steps = int(round((stop_time - start_time) / step))
+    if n_steps < 1 or abs(n_steps * step - (stop_time - start_time)) > 1e-9 * max(1.0, stop_time):
+        raise run.err("stop_time", f"must be start_time plus a whole number of steps of {step}")
+    seed = run.integer("seed", 0, minimum=0)
+    scheme = run.string("scheme", "jacobi", choices=SCHEMES)
+    integrator = run.string("integrator", "exact", choices=INTEGRATORS)
+    retries = run.integer("max_discard_retries", 3, minimum=0)
+    run.done()
+
+    rec = top.table("record", {})
+    rpath = rec.string("path", "") or None
+    if rec.has("every") and rec.has("max_rows"):
+        raise rec.err("every", "give either every or max_rows, not both")
+    if rec.has("every"):
+        every = rec.integer("every", minimum=1)
+    else:
+        max_rows = rec.integer("max_rows", 10_000, minimum=2)
+        every = max(1, math.ceil(n_steps / (max_rows - 1)))
+    rec.done()
+
+    analysis = top.table("analysis", {})
+    window = analysis.number("window", min(250.0, stop_time - start_time), positive=True)
+    analysis.done()
+
+    # FMU instances
+    fmus_t = top.table("fmus")
+    if not fmus_t.data:
+        raise fmus_t.err(None, "needs at least one FMU instance")
+    instances: list[FmuInstance] = []
+    variables: dict[str, dict[str, Any]] = {}
+    for name in list(fmus_t.data):
+        t = fmus_t.table(name)
+        path, source = _resolve_fmu(t, file)
+        md = _model_description(path, file, t.field("fmu"))
+        if md.coSimulation is None:
+            raise t.err("fmu", f"{path} does not support FMI co-simulation")
+        if md.fmiVersion != "2.0":
+            raise t.err("fmu", f"{path} is FMI {md.fmiVersion}; nesc-cosim runs FMI 2.0 co-simulation FMUs")
+        vars_by_name = {v.name: v for v in md.modelVariables}
+        variables[name] = vars_by_name
+        params_t = t.table("parameters", {})
+        params = []
+        for pname in list(params_t.data):
+            value = params_t.raw(pname)
+            v = vars_by_name.get(pname)
+            if v is None:
+                raise params_t.err(pname, f"FMU {path.name} has no variable '{pname}'")
+            if v.causality != "parameter" or v.variability not in ("fixed", "tunable"):
+                raise params_t.err(pname, f"'{pname}' of {path.name} is a {v.variability} {v.causality}, "
+                                          "not a parameter that can be set")
+            ok = _TYPES.get(v.type, ())
+            if isinstance(value, bool) and v.type != "Boolean" or not isinstance(value, ok):
+                raise params_t.err(pname, f"'{pname}' of {path.name} is of type {v.type}, got {value!r}")
+            if v.type == "Real":
+                value = float(value)
+            params.append((pname, v.valueReference, v.type, value))
+        params_t.done()
+        t.done()
+        instances.append(FmuInstance(name, path, source, md.coSimulation.modelIdentifier, md.guid, tuple(params)))
+    fmus_t.done()
+
+    def ref(t: _Table, key: str, text_ref: Any, want: str) -> VarRef:
+        if not isinstance(text_ref, str) or "." not in text_ref:
+            raise t.err(key, f"must name an FMU variable as 'instance.variable', got {text_ref!r}")
+        inst, var = text_ref.split(".", 1)
+        if inst not in variables:
+            raise t.err(key, f"no FMU instance '{inst}' (instances: {', '.join(variables)})")
+        v = variables[inst].get(var)
+        if v is None:
+            raise t.err(key, f"FMU instance '{inst}' has no variable '{var}'")
+        if v.causality != want:
+            raise t.err(key, f"'{text_ref}' is {'an' if v.causality[0] in 'aeiou' else 'a'} {v.causality}; "
+                             f"it must be an {want}")
+        if v.type != "Real":
+            raise t.err(key, f"'{text_ref}' is of type {v.type}; only Real variables can be {want}s here")
+        return VarRef(inst, var, v.valueReference, v.type, v.causality)
+
+    driven: dict[str, str] = {}
+
+    def claim(t: _Table, key: str, r: VarRef, by: str) -> None:
+        if str(r) in driven:
+            raise t.err(key, f"input '{r}' is already driven by {driven[str(r)]}")
+        driven[str(r)] = by
+
+    connections: list[Connection] = []
+    conn_list = top.raw("connections", [])
+    if not isinstance(conn_list, list):
+        raise ScenarioError(file, "connections", "must be an array of tables ([[connections]])")
+    for i, c in enumerate(conn_list):
+        t = _Table(file, f"connections[{i}]", c)
+        src = ref(t, "from", t.raw("from"), "output")
+        dst = ref(t, "to", t.raw("to"), "input")
+        claim(t, "to", dst, f"connections[{i}]")
+        t.done()
+        connections.append(Connection(src, dst))
+
+    noise_t = top.table("noise", {})
+    noise_sigma = noise_t.number("sigma", 0.0, nonneg=True)
+    noise_agents = noise_t.raw("agents", None)
+    noise_t.done()
+
+    agents_t = top.table("agents")
+    if not agents_t.data:
+        raise agents_t.err(None, "needs at least one agent")
+    if noise_agents is not None and (not isinstance(noise_agents, list)
+                                     or any(a not in agents_t.data for a in noise_agents)):
+        raise noise_t.err("agents", f"must be a list of agent names (agents: {', '.join(agents_t.data)})")
+    agents: list[Agent] = []
+    for name in list(agents_t.data):
+        t = agents_t.table(name)
+        algorithm = t.string("algorithm", choices=ALGORITHMS)
+        kind = t.string("kind", "gradient" if algorithm == "gradient" else "cost", choices=KINDS)
+        if (algorithm == "gradient") != (kind == "gradient"):
+            raise t.err("kind", f"algorithm '{algorithm}' cannot use a measurement of kind '{kind}' "
+                                "(the gradient algorithm takes a gradient; the ESC algorithms a cost or a payoff)")
+        d = t.raw("drives")
+        d_list = [d] if isinstance(d, str) else d
+        if not isinstance(d_list, list) or not d_list:
+            raise t.err("drives", "must be an FMU input 'instance.variable' or a list of them")
+        drives = []
+        for j, item in enumerate(d_list):
+            r = ref(t, "drives", item, "input")
+            claim(t, "drives", r, f"agent '{name}'")
+            drives.append(r)
+        measures = ref(t, "measures", t.raw("measures"), "output")
+        esc = algorithm != "gradient"
+        a = t.number("a", positive=True) if esc else t.number("a", 0.0, nonneg=True)
+        if not esc and a != 0.0:
+            raise t.err("a", "the gradient algorithm applies no dither; leave a out")
+        kappa = t.number("kappa", positive=True) if esc else t.number("kappa", 0.0, nonneg=True)
+        if not esc and kappa != 0.0:
+            raise t.err("kappa", "the gradient algorithm has no oscillator; leave kappa out")
+        gamma = t.number("gamma", positive=True)
+        epsilon = t.number("epsilon", 1.0, positive=True)
+        gain = t.number("gain", 1.0, positive=True)
+        u0 = t.number("u0", 0.0)
+        z0 = t.number("z0", u0)
+        xi0 = t.number("xi0", 0.0)
+        default_sigma = noise_sigma if (noise_agents is None and esc) or (noise_agents and name in noise_agents) else 0.0
+        sigma = t.number("noise_sigma", default_sigma, nonneg=True)
+        t.done()
+        agents.append(Agent(name, algorithm, kind, tuple(drives), measures, a, gamma, epsilon, kappa, gain,
+                            u0, z0, xi0, sigma))
+    agents_t.done()
+    kappas = [a.kappa for a in agents if a.algorithm != "gradient"]
+    if len(set(kappas)) != len(kappas):
+        raise agents_t.err(None, "the ESC agents need distinct kappa (dither frequencies)")
+
+    nash = None
+    if top.has("nash"):
+        nt = top.table("nash")
+        values = []
+        for a in agents:
+            values.append(nt.number(a.name) if nt.has(a.name) else math.nan)
+        nt.done()
+        if all(math.isnan(v) for v in values):
+            raise nt.err(None, "names no agent")
+        nash = tuple(values)
+    top.done()
+
+    return Scenario(file=file, text=text, title=title, start_time=start_time, step=step, stop_time=stop_time,
+                    n_steps=n_steps, seed=seed, scheme=scheme, integrator=integrator, max_discard_retries=retries,
+                    record=Record(Path(rpath) if rpath else None, every), analysis_window=window,
+                    fmus=tuple(instances), connections=tuple(connections), agents=tuple(agents), nash=nash)
