@@ -1,0 +1,132 @@
+"""``nesc-cosim``: headless runs of scenarios, checks, and the plant library.
+
+Exit codes: 0 done; 1 the run failed (an FMU fault, a crash); 2 bad input (a
+scenario, an FMU, a build); 130 interrupted. Bad input is one line on stderr,
+never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from . import fmu_build
+from .scenario import ScenarioError, load, parse_set
+
+EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 1, 2, 130
+
+
+def _fail(message: str, code: int) -> int:
+    print(f"nesc-cosim: error: {message}", file=sys.stderr)
+    return code
+
+
+def _sets(args) -> list:
+    sets = []
+    for item in args.set or []:
+        try:
+            sets.append(parse_set(item))
+        except ValueError as exc:
+            raise ScenarioError(args.scenario, None, str(exc)) from None
+    if getattr(args, "stop_time", None) is not None:
+        sets.append(("run.stop_time", float(args.stop_time)))
+    return sets
+
+
+def default_output(sc) -> Path:
+    return sc.record.path if sc.record.path is not None else Path("runs") / f"{Path(sc.file).stem}.rrd"
+
+
+def cmd_run(args) -> int:
+    from . import recording, summary, supervise
+
+    sc = load(args.scenario, _sets(args))
+    out = Path(args.out) if args.out else default_output(sc)
+    if args.in_process:
+        from .master import Ensemble, Trace, n_rows
+
+        ens = Ensemble([sc])
+        try:
+            trace = Trace(n_rows(sc), 1, len(sc.agents))
+            result = ens.run(trace)
+        finally:
+            ens.close()
+    else:
+        result, trace = supervise.run(sc, progress=not args.no_progress)
+    summ = summary.summarize(sc, trace, result)
+    recording.write(out, sc, trace, summ)
+    print(summ.table())
+    print(f"recording: {out}")
+    if result.status == "failed":
+        return _fail(f"{args.scenario}: {result.message} (recorded up to t = {result.time:g} s in {out})",
+                     EXIT_FAILED)
+    if result.status == "interrupted":
+        print(f"nesc-cosim: {result.message}; recorded up to there in {out}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return 0
+
+
+def cmd_check(args) -> int:
+    sc = load(args.scenario, _sets(args))
+    print(f"{args.scenario}: ok: {len(sc.fmus)} FMU instances, {len(sc.agents)} agents, "
+          f"{len(sc.connections)} connections, {sc.n_steps} steps of {sc.step:g} s, "
+          f"recording every {sc.record.every} steps")
+    return 0
+
+
+def cmd_fmus(args) -> int:
+    build = {}
+    for item in args.build or []:
+        key, value = parse_set(item)
+        build[key] = value
+    names = args.names or fmu_build.list_models()
+    for name in names:
+        if args.action == "build":
+            path = fmu_build.build_fmu(name, build if args.names else None, force=args.force)
+            print(f"{name}: {path}")
+        else:
+            print(fmu_build.describe(name, build if args.names else None))
+    return 0
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="nesc-cosim", description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="run a scenario headless and write its rerun recording")
+    r.add_argument("scenario")
+    r.add_argument("--out", help="recording path (default: the scenario's record.path, or runs/<name>.rrd)")
+    r.add_argument("--set", action="append", metavar="FIELD.PATH=VALUE", help="override a scenario field")
+    r.add_argument("--stop-time", type=float, help="override run.stop_time")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.add_argument("--in-process", action="store_true",
+                   help="run in this process (faster start; an FMU that crashes takes the CLI down with it)")
+    r.set_defaults(func=cmd_run)
+    c = sub.add_parser("check", help="check a scenario without running it")
+    c.add_argument("scenario")
+    c.add_argument("--set", action="append", metavar="FIELD.PATH=VALUE")
+    c.add_argument("--stop-time", type=float)
+    c.set_defaults(func=cmd_check)
+    f = sub.add_parser("fmus", help="build or list the plants of the FMU library")
+    f.add_argument("action", choices=("build", "list"))
+    f.add_argument("names", nargs="*", help="plants (default: all)")
+    f.add_argument("--build", action="append", metavar="PARAM=N", help="build parameter, e.g. N=10")
+    f.add_argument("--force", action="store_true", help="rebuild even when the cache is current")
+    f.set_defaults(func=cmd_fmus)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ScenarioError as exc:
+        return _fail(str(exc), EXIT_BAD_INPUT)
+    except fmu_build.BuildError as exc:
+        return _fail(str(exc), EXIT_BAD_INPUT)
+    except KeyboardInterrupt:
+        return _fail("interrupted", EXIT_INTERRUPTED)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

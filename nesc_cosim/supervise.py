@@ -1,0 +1,118 @@
+"""Run a scenario in a supervised child process.
+
+An FMU that calls abort() or crashes takes its host process down; so the
+simulation runs in a forked child, and the trace lives in shared memory that
+the parent owns. Whatever happens to the child, the parent still holds every
+row recorded up to that moment, plus a breadcrumb (the step and the FMI call in
+progress) that names the instance, the function and the time of a crash.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import signal
+import time as _time
+from multiprocessing import shared_memory
+
+from .master import FN, Ensemble, Result, Trace, n_rows
+from .scenario import Scenario
+
+PHASE_INIT = -2  # breadcrumb while the FMUs are instantiated and initialised
+
+
+def _child(sc: Scenario, shm_name: str, conn) -> None:
+    shm = shared_memory.SharedMemory(name=shm_name)
+    trace = Trace(n_rows(sc), 1, len(sc.agents), shm.buf)
+    trace.header[2] = PHASE_INIT
+    ens = None
+    try:
+        try:
+            ens = Ensemble([sc])
+            result = ens.run(trace)
+        except KeyboardInterrupt:
+            result = Result("interrupted", "interrupted by the user while loading the FMUs")
+        except Exception as exc:  # noqa: BLE001 - report every failure to the parent as a message
+            result = Result("failed", str(exc) if str(exc) else repr(exc))
+        conn.send(result)
+    finally:
+        if ens is not None:
+            ens.close()
+        del trace
+        shm.close()
+
+
+def crash_message(sc: Scenario, trace: Trace, exitcode: int | None) -> str:
+    how = (f"was killed by signal {signal.Signals(-exitcode).name}" if exitcode is not None and exitcode < 0
+           else f"exited with code {exitcode}")
+    step, crumb = int(trace.header[1]), int(trace.header[2])
+    t = sc.start_time + step * sc.step
+    if crumb == PHASE_INIT:
+        return f"the simulation process {how} while instantiating and initialising the FMUs"
+    if crumb < 0:
+        return f"the simulation process {how} at t = {t:g} s, outside any FMI call"
+    inst = sc.fmus[crumb // 3].name
+    return f"FMU instance '{inst}': the simulation process {how} in {FN[crumb % 3]} at t = {t:g} s"
+
+
+def run(sc: Scenario, *, progress: bool = True) -> tuple[Result, Trace]:
+    """Run one scenario (K = 1) in a child process; returns its result and trace."""
+    rows, n = n_rows(sc), len(sc.agents)
+    size = Trace.nbytes(rows, 1, n)
+    shm = shared_memory.SharedMemory(create=True, size=size)
+    try:
+        shared = Trace(rows, 1, n, shm.buf)
+        shared.header[:] = 0
+        ctx = mp.get_context("fork")
+        recv, send = ctx.Pipe(duplex=False)
+        proc = ctx.Process(target=_child, args=(sc, shm.name, send), daemon=True)
+        proc.start()
+        send.close()
+        result = _wait(sc, proc, recv, shared, progress)
+        local = Trace(rows, 1, n)
+        local.buf[:] = shared.buf
+        del shared
+        return result, local
+    finally:
+        shm.close()
+        shm.unlink()
+
+
+def _wait(sc: Scenario, proc, recv, trace: Trace, progress: bool) -> Result:
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=round(sc.stop_time - sc.start_time, 9), unit="sim s", desc=sc.title, leave=False, mininterval=0.5,
+                   bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} sim s [{elapsed}<{remaining}]")
+    result = None
+    interrupted_at = None
+    try:
+        while result is None:
+            try:
+                if recv.poll(0.1):
+                    result = recv.recv()
+                    break
+                if not proc.is_alive():
+                    if recv.poll(0.05):
+                        result = recv.recv()
+                    break
+                if bar is not None:
+                    bar.n = round(int(trace.header[1]) * sc.step, 9)
+                    bar.refresh()
+            except KeyboardInterrupt:
+                # the child got the same SIGINT and stops cleanly; give it time, then force it
+                interrupted_at = interrupted_at or _time.monotonic()
+                if _time.monotonic() - interrupted_at > 10:
+                    proc.kill()
+            except EOFError:
+                break
+            if interrupted_at and _time.monotonic() - interrupted_at > 10 and proc.is_alive():
+                proc.kill()
+        proc.join(timeout=10)
+    finally:
+        if bar is not None:
+            bar.close()
+    if result is None:
+        result = Result("failed", crash_message(sc, trace, proc.exitcode), steps=int(trace.header[1]),
+                        time=sc.start_time + int(trace.header[1]) * sc.step)
+    return result
