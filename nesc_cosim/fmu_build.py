@@ -263,7 +263,9 @@ def _build_into(table: ModelTable, target: Path, sources: dict[str, bytes], key:
         cmd = [cc, *CFLAGS, "-I", str(src), "-o", str(lib), *(str(src / f) for f in c_files), "-lm"]
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0:
-            raise BuildError(f"cannot build FMU '{table.name}': the compiler failed:\n{proc.stderr.strip()}")
+            err = proc.stderr.strip().replace(f"{src}/model.c", str(table.folder / "model.c"))
+            err = err.replace(f"{src}/", str(fmus_dir() / "common") + "/")
+            raise BuildError(f"cannot build FMU '{table.name}': the compiler failed:\n{err}")
         tmp_fmu = Path(tmp) / "out.fmu"
         with zipfile.ZipFile(tmp_fmu, "w", zipfile.ZIP_DEFLATED) as zf:
             zf.writestr("modelDescription.xml", md)
