@@ -323,3 +323,14 @@ class Ensemble:
             except Exception:  # noqa: BLE001 - freeing after a fault must not hide the fault
                 pass
         self.instances = []
+
+
+def simulate(members: list[Scenario] | Scenario, *, strict: bool = True) -> tuple[Result, Trace]:
+    """Run one scenario, or an ensemble of members, in this process."""
+    members = [members] if isinstance(members, Scenario) else list(members)
+    ens = Ensemble(members, strict=strict)
+    try:
+        trace = Trace(n_rows(members[0]), len(members), len(members[0].agents))
+        return ens.run(trace), trace
+    finally:
+        ens.close()

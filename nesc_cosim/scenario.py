@@ -9,6 +9,7 @@ scenario names is checked against the FMU that will run it.
 from __future__ import annotations
 
 import copy
+import difflib
 import dataclasses
 import math
 import tomllib
@@ -176,8 +177,10 @@ class _Table:
     def done(self) -> None:
         extra = sorted(set(self.data) - self.used)
         if extra:
+            close = difflib.get_close_matches(extra[0], sorted(self.used), n=1)
+            hint = f"did you mean '{close[0]}'? " if close else ""
             known = ", ".join(sorted(self.used))
-            raise self.err(extra[0], f"unknown field (known here: {known})")
+            raise self.err(extra[0], f"unknown field ({hint}known here: {known})")
 
 
 # ---------------------------------------------------------------- overrides --
@@ -291,13 +294,13 @@ def _resolve_fmu(t: _Table, file: Path) -> tuple[Path, str]:
         build[k] = build_t.integer(k, minimum=1)
     build_t.done()
     if source.endswith(".fmu") or "/" in source:
-        if build:
-            raise t.err("build", "applies only to plants of the library (fmus/), not to a .fmu path")
         p = Path(source)
         if not p.is_absolute():
             p = (file.parent / p)
         if not p.is_file():
             raise t.err("fmu", f"no such FMU file: {p}")
+        if build:
+            raise t.err("build", "applies only to plants of the library (fmus/), not to a .fmu path")
         return p, source
     if source not in fmu_build.list_models():
         raise t.err("fmu", f"'{source}' is neither a .fmu path nor a plant of the library "
@@ -361,6 +364,7 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
         if md.fmiVersion != "2.0":
             raise t.err("fmu", f"{path} is FMI {md.fmiVersion}; nesc-cosim runs FMI 2.0 co-simulation FMUs")
         vars_by_name = {v.name: v for v in md.modelVariables}
+        shown = f"plant '{source}'" if path.parent == fmu_build.cache_dir() else f"FMU {path}"
         variables[name] = vars_by_name
         params_t = t.table("parameters", {})
         params = []
@@ -368,13 +372,13 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
             value = params_t.raw(pname)
             v = vars_by_name.get(pname)
             if v is None:
-                raise params_t.err(pname, f"FMU {path.name} has no variable '{pname}'")
+                raise params_t.err(pname, f"{shown} has no variable '{pname}'")
             if v.causality != "parameter" or v.variability not in ("fixed", "tunable"):
-                raise params_t.err(pname, f"'{pname}' of {path.name} is a {v.variability} {v.causality}, "
+                raise params_t.err(pname, f"'{pname}' of {shown} is a {v.variability} {v.causality}, "
                                           "not a parameter that can be set")
             ok = _TYPES.get(v.type, ())
             if isinstance(value, bool) and v.type != "Boolean" or not isinstance(value, ok):
-                raise params_t.err(pname, f"'{pname}' of {path.name} is of type {v.type}, got {value!r}")
+                raise params_t.err(pname, f"'{pname}' of {shown} is of type {v.type}, got {value!r}")
             if v.type == "Real":
                 value = float(value)
             params.append((pname, v.valueReference, v.type, value))
