@@ -312,7 +312,7 @@ class Ensemble:
             inst = colname.split(".", 1)[0]
             name = inst if self.K == 1 else f"{inst}[{m}]"
             applied_ok = np.isfinite(self.SIG[m, : self.n]).all()
-            detail = (f"output {colname} is {self.SIG[m, self.n + j]!r} after the step"
+            detail = (f"gave a non-finite output {colname} = {float(self.SIG[m, self.n + j])!r}"
                       + ("" if applied_ok else " (the applied actions were not finite: a controller diverged)"))
             self._fault(m, name, "fmi2DoStep", t, detail)
 

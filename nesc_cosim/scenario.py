@@ -336,12 +336,10 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
 
     rec = top.table("record", {})
     rpath = rec.string("path", "") or None
-    if rec.has("every") and rec.has("max_rows"):
-        raise rec.err("every", "give either every or max_rows, not both")
-    if rec.has("every"):
+    max_rows = rec.integer("max_rows", 10_000, minimum=2)
+    if rec.has("every"):  # an explicit decimation wins over max_rows
         every = rec.integer("every", minimum=1)
     else:
-        max_rows = rec.integer("max_rows", 10_000, minimum=2)
         every = max(1, math.ceil(n_steps / (max_rows - 1)))
     rec.done()
 

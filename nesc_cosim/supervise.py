@@ -20,9 +20,8 @@ from .scenario import Scenario
 PHASE_INIT = -2  # breadcrumb while the FMUs are instantiated and initialised
 
 
-def _child(sc: Scenario, shm_name: str, conn) -> None:
-    shm = shared_memory.SharedMemory(name=shm_name)
-    trace = Trace(n_rows(sc), 1, len(sc.agents), shm.buf)
+def _child(sc: Scenario, trace: Trace, conn) -> None:
+    """The forked child: ``trace`` views the parent's shared mapping (inherited, not copied)."""
     trace.header[2] = PHASE_INIT
     ens = None
     try:
@@ -37,8 +36,6 @@ def _child(sc: Scenario, shm_name: str, conn) -> None:
     finally:
         if ens is not None:
             ens.close()
-        del trace
-        shm.close()
 
 
 def crash_message(sc: Scenario, trace: Trace, exitcode: int | None) -> str:
@@ -64,7 +61,7 @@ def run(sc: Scenario, *, progress: bool = True) -> tuple[Result, Trace]:
         shared.header[:] = 0
         ctx = mp.get_context("fork")
         recv, send = ctx.Pipe(duplex=False)
-        proc = ctx.Process(target=_child, args=(sc, shm.name, send), daemon=True)
+        proc = ctx.Process(target=_child, args=(sc, shared, send), daemon=True)
         proc.start()
         send.close()
         result = _wait(sc, proc, recv, shared, progress)

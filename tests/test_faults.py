@@ -1,0 +1,97 @@
+"""Faults of real FMUs made for the purpose (FaultInjector): one clear message
+naming the instance, the FMI function and the time; a non-zero exit; and the
+recording up to the failure readable."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from nesc_cosim import recording
+from conftest import ROOT
+
+SCN = ROOT / "tests" / "data" / "fault_injector.toml"
+
+
+def run_fault(cli, tmp_path, mode: int, *extra: str):
+    out = tmp_path / f"mode{mode}.rrd"
+    r = cli("run", str(SCN), "--out", str(out), "--no-progress", "--set", f"fmus.plant.parameters.mode={mode}.0",
+            *extra)
+    return r, out
+
+
+def assert_recorded_until(out, t_end: float):
+    rec = recording.read(out)
+    t, u = rec["/u/agent"]
+    assert len(t) > 100
+    assert t.max() == pytest.approx(t_end, abs=0.011)
+    assert np.all(np.isfinite(u))
+    assert "/fault" in rec
+    return rec
+
+
+@pytest.mark.parametrize("mode,function,detail", [
+    (1, "fmi2DoStep", "returned Error"),
+    (2, "fmi2DoStep", "returned Discard 4 times in a row"),
+    (3, "fmi2DoStep", "gave a non-finite output plant.J = nan"),
+    (6, "fmi2DoStep", "gave a non-finite output plant.J = inf"),
+])
+def test_fault_is_reported_and_recording_kept(cli, tmp_path, mode, function, detail):
+    r, out = run_fault(cli, tmp_path, mode)
+    assert r.returncode == 1, r.stderr
+    assert "Traceback" not in r.stderr
+    err = r.stderr.strip().splitlines()
+    assert len(err) == 1, r.stderr
+    assert f"FMU instance 'plant': {function} {detail}" in err[0]
+    assert "t = 5 s" in err[0]
+    assert str(SCN) in err[0]
+    assert_recorded_until(out, 4.99)
+
+
+def test_error_message_carries_the_fmu_log(cli, tmp_path):
+    r, out = run_fault(cli, tmp_path, 1)
+    assert "injected error at t = 5" in r.stderr
+
+
+def test_transient_discard_is_retried_and_the_run_completes(cli, tmp_path):
+    r, out = run_fault(cli, tmp_path, 5)
+    assert r.returncode == 0, r.stderr
+    rec = recording.read(out)
+    assert rec["/u/agent"][0].max() == pytest.approx(20.0)
+
+
+def test_discard_retries_are_bounded_by_the_scenario(cli, tmp_path):
+    r, out = run_fault(cli, tmp_path, 2, "--set", "run.max_discard_retries=0")
+    assert r.returncode == 1
+    assert "returned Discard 1 times in a row (max_discard_retries = 0)" in r.stderr
+
+
+def test_fmu_that_aborts_the_process(cli, tmp_path):
+    r, out = run_fault(cli, tmp_path, 4)
+    assert r.returncode == 1, r.stderr
+    assert "Traceback" not in r.stderr
+    assert "FMU instance 'plant': the simulation process was killed by signal SIGABRT in fmi2DoStep at t = 5 s" \
+        in r.stderr
+    assert_recorded_until(out, 4.99)
+
+
+def test_ctrl_c_stops_cleanly_and_keeps_the_recording(tmp_path):
+    out = tmp_path / "interrupted.rrd"
+    proc = subprocess.Popen([sys.executable, "-m", "nesc_cosim", "run", str(ROOT / "scenarios" / "fixed_demand.toml"),
+                             "--out", str(out), "--no-progress"], cwd=tmp_path, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    time.sleep(3.0)
+    os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C does: the whole process group
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr
+    assert "Traceback" not in stderr
+    assert "interrupted by the user at t =" in stderr
+    rec = recording.read(out)
+    t, u = rec["/u/producer1"]
+    assert 0 < t.max() < 3000.0

@@ -1,0 +1,103 @@
+"""The master and the controllers: ensembles, discretisation, ordering, and
+the alignment of each measurement with the dither that produced it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from nesc_cosim import controllers, master, scenario
+from nesc_cosim.scenario import Agent
+from conftest import SCENARIOS
+
+
+def test_ensemble_members_equal_separate_runs():
+    """K = 8 members with their own seeds and parameters, against 8 runs of K = 1."""
+    base = [("run.stop_time", 60.0), ("noise.sigma", 100.0)]
+    members = [scenario.load(SCENARIOS / "fixed_demand.toml",
+                             base + [("run.seed", 100 + k), ("agents.producer1.gamma", 0.02 + 0.001 * k),
+                                     ("fmus.producer2.parameters.U", 47.0 + k)])
+               for k in range(8)]
+    res_k, tr_k = master.simulate(members)
+    assert res_k.status == "ok"
+    for k, m in enumerate(members):
+        res_1, tr_1 = master.simulate(m)
+        assert tr_1.rows == tr_k.rows
+        np.testing.assert_allclose(tr_k.data[: tr_k.rows, k], tr_1.data[: tr_1.rows, 0], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(res_k.final["u"][k], res_1.final["u"][0], rtol=1e-12, atol=1e-12)
+    # the members really differ (seeds, parameters)
+    assert not np.allclose(tr_k.data[: tr_k.rows, 0], tr_k.data[: tr_k.rows, 1])
+
+
+def test_measurement_is_the_cost_of_the_applied_action_at_the_same_step():
+    sc = scenario.load(SCENARIOS / "bilinear_nesc.toml", [("run.stop_time", 20.0), ("record.every", 1)])
+    result, trace = master.simulate(sc)
+    applied = trace.column("applied")[:-1, 0, :]
+    measured = trace.column("measured")[:-1, 0, :]
+    t = trace.t[: trace.rows - 1]
+    u = trace.column("u")[:-1, 0, :]
+    np.testing.assert_allclose(applied[:, 0], u[:, 0] + 0.1 * np.cos(2 * np.pi * 0.61 * t), rtol=0, atol=1e-12)
+    j1 = (applied[:, 0] - 2.0) * (applied[:, 1] + 3.0)
+    np.testing.assert_allclose(measured[:, 0], j1, rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(measured[:, 1], -j1, rtol=1e-13, atol=1e-13)
+
+
+def _agent(algorithm: str, gamma=0.3, epsilon=0.4) -> Agent:
+    return Agent(name="a", algorithm=algorithm, kind="gradient" if algorithm == "gradient" else "cost", drives=(),
+                 measures=None, a=0.1, gamma=gamma, epsilon=epsilon, kappa=1.0, gain=1.0, u0=0.0, z0=0.0, xi0=0.0,
+                 noise_sigma=0.0)
+
+
+@pytest.mark.parametrize("algorithm", ["nesc", "frihauf", "frihauf-filtered", "gradient"])
+def test_exact_discretisation_matches_the_ode_under_a_held_input(algorithm):
+    agent = _agent(algorithm)
+    A, b = controllers.continuous(agent)
+    h, F = 0.7, 2.5
+    x0 = np.array([0.3, -1.2, 0.8])
+    sol = solve_ivp(lambda t, x: A @ x + b * F, (0, h), x0, rtol=1e-12, atol=1e-14, method="DOP853")
+    T = controllers.transition(agent, h, "exact")
+    np.testing.assert_allclose(T[:, :3] @ x0 + T[:, 3] * F, sol.y[:, -1], rtol=1e-10, atol=1e-12)
+    T4 = controllers.transition(agent, h, "rk4")
+    np.testing.assert_allclose(T4[:, :3] @ x0 + T4[:, 3] * F, sol.y[:, -1], rtol=1e-4, atol=1e-4)
+
+
+def test_nesc_matrices_follow_the_paper():
+    g, e = 0.3, 0.4
+    A, b = controllers.continuous(_agent("nesc", g, e))
+    z, u, xi, F = 0.5, -0.2, 1.1, 0.7
+    dz, du, dxi = A @ [z, u, xi] + b * F
+    assert dz == pytest.approx(g * e * (-z + u))
+    assert du == pytest.approx(g * e * (-u + z - xi))
+    assert dxi == pytest.approx(g * (-xi + F))
+
+
+def test_rk4_option_cross_checks_the_exact_run():
+    exact = scenario.load(SCENARIOS / "fixed_demand.toml", [("run.stop_time", 200.0)])
+    rk4 = scenario.load(SCENARIOS / "fixed_demand.toml", [("run.stop_time", 200.0), ("run.integrator", "rk4")])
+    (r1, t1), (r2, t2) = master.simulate(exact), master.simulate(rk4)
+    np.testing.assert_allclose(r1.final["u"], r2.final["u"], rtol=1e-7)
+    assert not np.array_equal(r1.final["u"], r2.final["u"])
+
+
+def _relay(tmp_path, scheme: str):
+    """The bilinear game with player 1's action passed through a Gain FMU (k = 1)."""
+    text = (SCENARIOS / "bilinear_nesc.toml").read_text()
+    text = text.replace('drives = "game.u1"', 'drives = "relay.x"')
+    text = text.replace("[fmus.game]", '[fmus.relay]\nfmu = "Gain"\nparameters = { k = 1.0 }\n\n[fmus.game]')
+    text += '\n[[connections]]\nfrom = "relay.y"\nto = "game.u1"\n'
+    text = text.replace('stop_time = 3000.0', f'stop_time = 100.0\nscheme = "{scheme}"')
+    path = tmp_path / f"relay_{scheme}.toml"
+    path.write_text(text)
+    return scenario.load(path)
+
+
+def test_gauss_seidel_passes_outputs_on_within_the_step(tmp_path):
+    direct = scenario.load(SCENARIOS / "bilinear_nesc.toml", [("run.stop_time", 100.0)])
+    r0, t0 = master.simulate(direct)
+    rgs, tgs = master.simulate(_relay(tmp_path, "gauss-seidel"))
+    rj, tj = master.simulate(_relay(tmp_path, "jacobi"))
+    np.testing.assert_allclose(rgs.final["u"], r0.final["u"], rtol=1e-12, atol=1e-12)
+    # Jacobi: the relay's output reaches the game one step late, so the run differs, a little
+    assert not np.allclose(rj.final["u"], r0.final["u"], rtol=1e-9, atol=0)
+    np.testing.assert_allclose(rj.final["u"], r0.final["u"], atol=0.05)
