@@ -1,0 +1,79 @@
+"""rerun recordings, read back with rerun's own reader and compared with the
+run's own results."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from rerun.chunk import RrdReader
+
+from nesc_cosim import master, recording, scenario
+from nesc_cosim.master import FIELDS
+from conftest import SCENARIOS
+
+
+@pytest.fixture(scope="module")
+def bilinear_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("rec") / "bilinear.rrd"
+    from conftest import run_cli
+
+    r = run_cli("run", str(SCENARIOS / "bilinear_nesc.toml"), "--stop-time", "200", "--out", str(out), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    sc = scenario.load(SCENARIOS / "bilinear_nesc.toml", [("run.stop_time", 200.0)])
+    result, trace = master.simulate(sc)
+    return out, sc, result, trace, r
+
+
+def test_recording_holds_the_runs_trace(bilinear_run):
+    out, sc, result, trace, _ = bilinear_run
+    rec = recording.read(out)
+    t_run = trace.t[: trace.rows]
+    for fi, field in enumerate(FIELDS):
+        for j, agent in enumerate(sc.agents):
+            t, v = rec[f"/{field}/{agent.name}"]
+            expected = trace.data[: trace.rows, 0, j, fi]
+            keep = ~np.isnan(expected)
+            np.testing.assert_allclose(t, t_run[keep], atol=1e-9)
+            np.testing.assert_array_equal(v, expected[keep])
+    t, err = rec["/ne_error"]
+    u = trace.column("u")[:, 0, :]
+    np.testing.assert_allclose(err, np.linalg.norm(u - np.array([2.0, -3.0]), axis=1), rtol=1e-15)
+    assert rec["/u/player1"][1][-1] == result.final["u"][0, 0]
+
+
+def test_recording_has_scenario_summary_blueprint_and_phase_plane(bilinear_run):
+    out, sc, result, trace, cli_result = bilinear_run
+    rec = recording.read(out)
+    assert "stop_time = 200.0" in rec["/scenario"]
+    assert "player1" in rec["/summary"] and "NE error" in rec["/summary"]
+    t, now = rec["/phase/now"]
+    assert len(t) == trace.rows
+    reader = RrdReader(str(out))
+    assert len(reader.blueprints()) == 1
+    assert reader.recordings()[0].application_id == "nesc-cosim"
+    # the CLI's summary table names the final actions and the NE error
+    assert "NE error" in cli_result.stdout and "player2" in cli_result.stdout
+
+
+def test_every_recording_gets_its_own_id(tmp_path):
+    sc = scenario.load(SCENARIOS / "quadratic_nesc.toml", [("run.stop_time", 5.0)])
+    result, trace = master.simulate(sc)
+    from nesc_cosim.summary import summarize
+
+    s = summarize(sc, trace, result)
+    a = recording.write(tmp_path / "a.rrd", sc, trace, s)
+    b = recording.write(tmp_path / "b.rrd", sc, trace, s)
+    ida = RrdReader(str(a)).recordings()[0].recording_id
+    idb = RrdReader(str(b)).recordings()[0].recording_id
+    assert ida != idb
+
+
+def test_default_output_goes_under_runs(tmp_path):
+    from conftest import run_cli
+
+    src = (SCENARIOS / "quadratic_nesc.toml").read_text().replace('path = "runs/quadratic_nesc.rrd"\n', "")
+    (tmp_path / "q.toml").write_text(src)
+    r = run_cli("run", str(tmp_path / "q.toml"), "--stop-time", "5", "--no-progress", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "runs" / "q.rrd").is_file()
+    assert recording.read(tmp_path / "runs" / "q.rrd")["/u/player1"][0].max() == pytest.approx(5.0)

@@ -1,0 +1,102 @@
+"""Bad input: one clear message naming the file and the field, exit code 2, no
+traceback, nothing run."""
+
+from __future__ import annotations
+
+import shutil
+
+import pytest
+
+from conftest import SCENARIOS
+
+FIXED = SCENARIOS / "fixed_demand.toml"
+
+
+def check(cli, *args):
+    r = cli("check", *args)
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    assert "Traceback" not in r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    return lines[0]
+
+
+@pytest.mark.parametrize("override,field,words", [
+    ("agents.producer1.measures=producer1.Jx", "agents.producer1.measures", "has no variable 'Jx'"),
+    ("agents.producer1.measures=producer1.u", "agents.producer1.measures", "is an input; it must be an output"),
+    ("agents.producer1.drives=producer1.J", "agents.producer1.drives", "is an output; it must be an input"),
+    ("agents.producer1.drives=nobody.u", "agents.producer1.drives", "no FMU instance 'nobody'"),
+    ("run.step=0", "run.step", "must be positive"),
+    ("run.step=-0.5", "run.step", "must be positive"),
+    ("run.stop_time=0.015", "run.stop_time", "whole number of steps"),
+    ("agents.producer1.algorithm=newton", "agents.producer1.algorithm", "must be one of nesc, frihauf"),
+    ("agents.producer1.gama=0.1", "agents.producer1.gama", "unknown field (did you mean 'gamma'?"),
+    ("agents.producer1.a=\"big\"", "agents.producer1.a", "must be a number, got 'big'"),
+    ("agents.producer1.kind=reward", "agents.producer1.kind", "must be one of cost, payoff, gradient"),
+    ("agents.regulator.kind=cost", "agents.regulator.kind", "cannot use a measurement of kind 'cost'"),
+    ("agents.producer2.kappa=0.1778", "agents", "distinct kappa"),
+    ("fmus.producer1.parameters.V=3.0", "fmus.producer1.parameters.V", "plant 'Producer' has no variable 'V'"),
+    ("fmus.producer1.parameters.u=3.0", "fmus.producer1.parameters.u", "not a parameter that can be set"),
+    ("fmus.producer1.parameters.U=\"x\"", "fmus.producer1.parameters.U", "is of type Real, got 'x'"),
+    ("fmus.market.fmu=missing.fmu", "fmus.market.fmu", "no such FMU file"),
+    ("fmus.market.fmu=NoSuchPlant", "fmus.market.fmu", "neither a .fmu path nor a plant of the library"),
+    ("fmus.market.build.M=3", "fmus.market.build", "has no build parameter 'M'"),
+    ("agents.regulator.drives=producer1.u", "agents.regulator.drives", "already driven by agent 'producer1'"),
+    ("record.every=0", "record.every", "must be at least 1"),
+    ("run.scheme=random", "run.scheme", "must be one of jacobi, gauss-seidel"),
+    ("nash.someone=1.0", "nash.someone", "unknown field"),
+])
+def test_bad_field_is_named(cli, override, field, words):
+    line = check(cli, str(FIXED), "--set", override)
+    assert f"{FIXED}: {field}" in line, line
+    assert words in line, line
+
+
+def test_missing_scenario_file(cli, tmp_path):
+    line = check(cli, str(tmp_path / "nope.toml"))
+    assert f"{tmp_path / 'nope.toml'}: no such scenario file" in line
+
+
+def test_toml_syntax_error(cli, tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[run\nstep = 0.01\n")
+    line = check(cli, str(bad))
+    assert f"{bad}: not valid TOML" in line
+
+
+def test_missing_required_field(cli, tmp_path):
+    text = FIXED.read_text().replace('measures = "producer1.J"\n', "")
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    line = check(cli, str(path))
+    assert f"{path}: agents.producer1.measures: is required" in line
+
+
+def test_fmu_path_relative_to_the_scenario_file(cli, tmp_path):
+    """A .fmu named by path resolves against the scenario's folder; a broken one is named."""
+    (tmp_path / "plants").mkdir()
+    (tmp_path / "plants" / "broken.fmu").write_bytes(b"not a zip file")
+    text = FIXED.read_text().replace('fmu = "Market"\nbuild = { N = 3 }', 'fmu = "plants/broken.fmu"')
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    line = check(cli, str(path))
+    assert f"{path}: fmus.market.fmu: cannot read FMU {tmp_path / 'plants' / 'broken.fmu'}" in line
+
+
+def test_run_with_bad_input_records_nothing(cli, tmp_path):
+    out = tmp_path / "x.rrd"
+    r = cli("run", str(FIXED), "--out", str(out), "--set", "run.step=0")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert not out.exists()
+
+
+def test_bad_set_syntax(cli):
+    line = check(cli, str(FIXED), "--set", "run.step")
+    assert "expected field.path=value" in line
+
+
+def test_good_scenarios_check(cli):
+    for path in sorted(SCENARIOS.glob("*.toml")):
+        r = cli("check", str(path))
+        assert r.returncode == 0, (path, r.stderr)
+        assert ": ok:" in r.stdout
