@@ -62,6 +62,23 @@ class Trace:
         return self.data[: self.rows, :, :, FIELDS.index(name)]
 
 
+class Samples:
+    """u of every agent at the analysis times: every ``every`` seconds over the
+    last ``window`` seconds, the last sample at the stop time (the paper's noise
+    study samples the last 250 s every 1 s)."""
+
+    def __init__(self, sc: Scenario, K: int, every: float, window: float | None = None):
+        window = sc.analysis_window if window is None else window
+        steps = round(every / sc.step)
+        if steps < 1 or abs(steps * sc.step - every) > 1e-9 * every:
+            raise ValueError(f"sampling interval {every} s is not a whole number of steps of {sc.step} s")
+        count = min(int(round(window / every)), sc.n_steps // steps)
+        self.steps, self.count = steps, count
+        self.first = sc.n_steps - (count - 1) * steps
+        self.t = sc.start_time + sc.step * (self.first + steps * np.arange(count))
+        self.u = np.full((count, K, len(sc.agents)), np.nan)
+
+
 @dataclass
 class Result:
     status: str                       # "ok", "failed", "interrupted"
@@ -166,7 +183,7 @@ class Ensemble:
         self.failed: list[str | None] = [None] * K
 
     # ------------------------------------------------------------------ run --
-    def run(self, trace: Trace | None = None) -> Result:
+    def run(self, trace: Trace | None = None, samples: Samples | None = None) -> Result:
         sc, K, n = self.sc, self.K, self.n
         t0, h, N = sc.start_time, sc.step, sc.n_steps
         every = sc.record.every
@@ -191,6 +208,11 @@ class Ensemble:
         k = 0
         t = t0
         status, message = "ok", ""
+        if samples is not None:
+            next_sample, sample_steps, sample_u = samples.first, samples.steps, samples.u
+        else:
+            next_sample, sample_steps, sample_u = -1, 0, None
+        js = 0
         try:
             for k in range(N):
                 t = t0 + k * h
@@ -247,11 +269,17 @@ class Ensemble:
                     Dr[:, :, 4] = Y
                     r += 1
                     hdr[0] = r
+                if k == next_sample:
+                    sample_u[js] = Ua
+                    js += 1
+                    next_sample += sample_steps
                 matmul(T, Sa, out=views[id(Sb)][4])
                 Sa, Sb = Sb, Sa
             else:
                 k = N
                 t = t0 + N * h
+                if next_sample == N:
+                    sample_u[js] = views[id(Sa)][1]
         except FMUError as exc:
             status, message = "failed", str(exc)
         except KeyboardInterrupt:
@@ -325,12 +353,13 @@ class Ensemble:
         self.instances = []
 
 
-def simulate(members: list[Scenario] | Scenario, *, strict: bool = True) -> tuple[Result, Trace]:
+def simulate(members: list[Scenario] | Scenario, *, strict: bool = True,
+             samples: Samples | None = None) -> tuple[Result, Trace]:
     """Run one scenario, or an ensemble of members, in this process."""
     members = [members] if isinstance(members, Scenario) else list(members)
     ens = Ensemble(members, strict=strict)
     try:
         trace = Trace(n_rows(members[0]), len(members), len(members[0].agents))
-        return ens.run(trace), trace
+        return ens.run(trace, samples), trace
     finally:
         ens.close()

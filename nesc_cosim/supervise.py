@@ -77,9 +77,11 @@ def run(sc: Scenario, *, progress: bool = True) -> tuple[Result, Trace]:
 def _wait(sc: Scenario, proc, recv, trace: Trace, progress: bool) -> Result:
     bar = None
     if progress:
+        import sys
+
         from tqdm import tqdm
 
-        bar = tqdm(total=round(sc.stop_time - sc.start_time, 9), unit="sim s", desc=sc.title, leave=False, mininterval=0.5,
+        bar = tqdm(total=round(sc.stop_time - sc.start_time, 9), unit="sim s", desc=sc.title, leave=False, mininterval=0.5 if sys.stderr.isatty() else 30.0,
                    bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} sim s [{elapsed}<{remaining}]")
     result = None
     interrupted_at = None
