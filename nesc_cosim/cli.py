@@ -90,6 +90,36 @@ def cmd_fmus(args) -> int:
     return 0
 
 
+def cmd_sweep(args) -> int:
+    from . import sweep
+
+    grid = None
+    if args.grid:
+        grid = []
+        for item in args.grid:
+            if "=" not in item:
+                raise ScenarioError(args.scenario, None, f"--grid {item!r}: expected field.path=v1,v2,...")
+            key, values = item.split("=", 1)
+            grid.append((key.strip(), tuple(parse_set(f"v={v}")[1] for v in values.split(","))))
+    out = Path(args.out) if args.out else Path("sweeps") / Path(args.scenario).stem
+    spec = sweep.spec_from(args.scenario, sets=_sets(args), runs=args.runs, seed=args.seed, grid=grid,
+                           chunk=args.chunk, quantity=args.quantity, record_members=args.record_members,
+                           out=str(out))
+    if args.scheduler:
+        executor = sweep.DaskExecutor(args.scheduler)
+    else:
+        executor = sweep.LocalExecutor(args.workers)
+    try:
+        result = sweep.run(spec, out, executor, progress=not args.no_progress, fresh=args.fresh)
+    finally:
+        if hasattr(executor, "close"):
+            executor.close()
+    print(result.table())
+    print(f"{spec.n_members} members ({result.resumed} resumed) on {executor.name} in {result.wall:.1f} s; "
+          f"results in {out}/ (members.csv, histograms.csv, histograms.png, summary.rrd)")
+    return EXIT_FAILED if any(p.failed for p in result.points) else 0
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="nesc-cosim", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -107,6 +137,22 @@ def parser() -> argparse.ArgumentParser:
     c.add_argument("--set", action="append", metavar="FIELD.PATH=VALUE")
     c.add_argument("--stop-time", type=float)
     c.set_defaults(func=cmd_check)
+    s = sub.add_parser("sweep", help="Monte Carlo sweep of a scenario over seeds and a grid of values")
+    s.add_argument("scenario")
+    s.add_argument("--runs", type=int, help="members per grid point (default: [sweep] runs, or 10)")
+    s.add_argument("--grid", action="append", metavar="FIELD.PATH=V1,V2,...", help="a grid axis")
+    s.add_argument("--seed", type=int, help="the sweep's seed (members' seeds derive from it)")
+    s.add_argument("--chunk", type=int, help="members per lockstep ensemble (default 25)")
+    s.add_argument("--quantity", help="the agent whose samples are histogrammed (default: the last agent)")
+    s.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
+    s.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run the chunks on this Dask scheduler")
+    s.add_argument("--out", help="result folder (default sweeps/<scenario>)")
+    s.add_argument("--set", action="append", metavar="FIELD.PATH=VALUE", help="override a field for every member")
+    s.add_argument("--stop-time", type=float)
+    s.add_argument("--record-members", action="store_true", help="also write a recording per member (large)")
+    s.add_argument("--fresh", action="store_true", help="discard results of an earlier run of this sweep")
+    s.add_argument("--no-progress", action="store_true")
+    s.set_defaults(func=cmd_sweep)
     f = sub.add_parser("fmus", help="build or list the plants of the FMU library")
     f.add_argument("action", choices=("build", "list"))
     f.add_argument("names", nargs="*", help="plants (default: all)")

@@ -318,6 +318,7 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
     top = _Table(file, "", raw)
     title = top.string("title", file.stem)
     top.raw("description", "")
+    top.raw("sweep", {})  # read and checked by sweep.spec_from
 
     run = top.table("run", {})
     start_time = run.number("start_time", 0.0)

@@ -1,0 +1,536 @@
+"""Monte Carlo sweeps: many members of one scenario, over seeds and a grid of
+scenario values, run as lockstep ensembles in chunks on local processes or on a
+Dask cluster.
+
+Determinism: member i of a sweep gets the seed derived from (sweep seed, i),
+and chunks are cut from the member list the same way whatever runs them, so a
+sweep's results are identical, to the bit, on any executor and any number of
+workers. Chunks are written to ``<out>/chunks`` as they finish: an interrupted
+sweep keeps what it had and resumes. A chunk whose worker dies is run again
+once; if it dies again its members run one by one, and a member that still
+kills its worker is reported as failed, never lost.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import hashlib
+import io
+import itertools
+import json
+import math
+import os
+import time as _time
+import tomllib
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+
+from . import scenario as scn
+
+FORMAT = 1
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepSpec:
+    scenario: str                 # the scenario file (workers read its text from ``text``)
+    text: str
+    sets: tuple                   # overrides for every member: ((field, value), ...)
+    runs: int                     # members per grid point
+    seed: int
+    grid: tuple                   # ((field, (v1, v2, ...)), ...)
+    chunk: int                    # members per lockstep ensemble
+    quantity: str                 # the agent whose samples are histogrammed
+    sample_every: float
+    window: float
+    bin_width: float
+    record_members: bool = False
+    out: str = ""                 # where member recordings go (record_members)
+
+    def key(self) -> str:
+        d = dataclasses.asdict(self)
+        d.pop("out")
+        d.pop("record_members")
+        return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+    @property
+    def points(self) -> list[dict[str, Any]]:
+        keys = [k for k, _ in self.grid]
+        return [dict(zip(keys, combo)) for combo in itertools.product(*[v for _, v in self.grid])] or [{}]
+
+    @property
+    def n_members(self) -> int:
+        return len(self.points) * self.runs
+
+
+def member_seed(sweep_seed: int, index: int) -> int:
+    """The seed of member ``index``: from the sweep's seed and the index only."""
+    return int(np.random.SeedSequence([sweep_seed, index]).generate_state(1, np.uint64)[0] >> 1)
+
+
+def point_label(point: dict[str, Any]) -> str:
+    return ", ".join(f"{k} = {v:g}" if isinstance(v, float) else f"{k} = {v}" for k, v in point.items()) or "all"
+
+
+def chunks(spec: SweepSpec) -> list[tuple[int, tuple[int, ...]]]:
+    """(chunk id, member indices): a chunk never mixes grid points."""
+    out, cid = [], 0
+    for g in range(len(spec.points)):
+        idx = list(range(g * spec.runs, (g + 1) * spec.runs))
+        for i in range(0, len(idx), spec.chunk):
+            out.append((cid, tuple(idx[i: i + spec.chunk])))
+            cid += 1
+    return out
+
+
+# ------------------------------------------------------------------ spec --
+
+def spec_from(file: str | Path, *, sets: list | None = None, runs: int | None = None, seed: int | None = None,
+              grid: list | None = None, chunk: int | None = None, quantity: str | None = None,
+              record_members: bool = False, out: str = "") -> SweepSpec:
+    """The sweep of a scenario: its ``[sweep]`` table, overridden by the arguments."""
+    path, raw = scn.read_raw(file)
+    sets = list(sets or [])
+    table = dict(raw.get("sweep", {}))
+    base = scn.load(path, sets)        # checks the scenario as every member will see it
+    t = scn._Table(path, "sweep", table)
+    runs = runs if runs is not None else t.integer("runs", 10, minimum=1)
+    seed = seed if seed is not None else t.integer("seed", 0, minimum=0)
+    chunk = chunk if chunk is not None else t.integer("chunk", 25, minimum=1)
+    quantity = quantity if quantity is not None else t.string("quantity", base.agents[-1].name)
+    sample_every = t.number("sample_every", 1.0, positive=True)
+    window = t.number("window", base.analysis_window, positive=True)
+    bin_width = t.number("bin_width", 0.05, positive=True)
+    grid_t = t.table("grid", {})
+    grid_items: list[tuple[str, tuple]] = []
+    for k in list(grid_t.data):
+        v = grid_t.raw(k)
+        if not isinstance(v, list) or not v:
+            raise grid_t.err(k, "must be a non-empty list of values")
+        grid_items.append((k, tuple(v)))
+    t.done()
+    if grid is not None:
+        grid_items = list(grid)
+    if quantity not in base.agent_names:
+        raise scn.ScenarioError(path, "sweep.quantity", f"no agent '{quantity}' (agents: {', '.join(base.agent_names)})")
+    raw_no_sweep = {k: v for k, v in raw.items() if k != "sweep"}
+    for k, values in grid_items:       # every grid value must make a valid scenario
+        for v in values:
+            scn.from_dict(scn.apply_sets(raw_no_sweep, sets + [(k, v)], path), path)
+    try:
+        scn_samples_ok = round(sample_every / base.step)
+        if scn_samples_ok < 1 or abs(scn_samples_ok * base.step - sample_every) > 1e-9 * sample_every:
+            raise ValueError
+    except ValueError:
+        raise scn.ScenarioError(path, "sweep.sample_every", f"must be a whole number of steps of {base.step}") from None
+    return SweepSpec(scenario=str(path), text=path.read_text(), sets=tuple(sets), runs=runs, seed=seed,
+                     grid=tuple(grid_items), chunk=chunk, quantity=quantity, sample_every=sample_every,
+                     window=window, bin_width=bin_width, record_members=record_members, out=out)
+
+
+def member_scenarios(spec: SweepSpec, indices: tuple[int, ...]) -> list[scn.Scenario]:
+    raw = {k: v for k, v in tomllib.loads(spec.text).items() if k != "sweep"}
+    path = Path(spec.scenario)
+    points = spec.points
+    out = []
+    for i in indices:
+        point = points[i // spec.runs]
+        sets = list(spec.sets) + list(point.items()) + [("run.seed", member_seed(spec.seed, i))]
+        if not spec.record_members:
+            sets.append(("record.every", 10 ** 12))   # no trace beyond the first and last rows
+        member_raw = scn.apply_sets(raw, sets, path)
+        out.append(scn.from_dict(member_raw, path, text=scn._dump_toml(member_raw)))
+    return out
+
+
+# ------------------------------------------------------------------ work --
+
+def run_task(spec: SweepSpec, cid: int, indices: tuple[int, ...]) -> dict[str, Any]:
+    """Run members ``indices`` as one lockstep ensemble; the unit of work of an executor."""
+    from .master import Ensemble, Samples, Trace, n_rows
+
+    members = member_scenarios(spec, indices)
+    K, n = len(members), len(members[0].agents)
+    samples = Samples(members[0], K, spec.sample_every, spec.window)
+    status = ["ok"] * K
+    message = [""] * K
+    final = np.full((K, n), np.nan)
+    try:
+        ens = Ensemble(members, strict=False)
+    except Exception as exc:  # noqa: BLE001 - the whole chunk fails with the reason
+        status, message = ["failed"] * K, [str(exc)] * K
+        trace = None
+    else:
+        try:
+            trace = Trace(n_rows(members[0]), K, n)
+            res = ens.run(trace, samples)
+        finally:
+            ens.close()
+        final = res.final["u"]
+        for k in range(K):
+            if res.failed[k] is not None:
+                status[k], message[k] = "failed", res.failed[k]
+            elif res.status != "ok":
+                status[k], message[k] = res.status, res.message
+    u = samples.u.transpose(1, 0, 2)                # (K, samples, agents)
+    bad = np.array([s != "ok" for s in status])
+    u[bad] = np.nan
+    final[bad] = np.nan
+    if spec.record_members and trace is not None:
+        _record_members(spec, members, indices, trace, res)
+    return {"cid": cid, "index": np.array(indices), "seed": np.array([m.seed for m in members], dtype=np.int64),
+            "status": np.array(status), "message": np.array(message), "final": final, "samples": u,
+            "t": samples.t}
+
+
+def _record_members(spec, members, indices, trace, res) -> None:
+    from . import recording
+    from .master import Result, Trace
+    from .summary import summarize
+
+    folder = Path(spec.out) / "members"
+    for k, (m, i) in enumerate(zip(members, indices)):
+        one = Trace(trace.shape[0], 1, trace.shape[2])
+        one.header[:] = trace.header
+        one.t[:] = trace.t
+        one.data[:, 0] = trace.data[:, k]
+        r = Result(res.status if res.failed[k] is None else "failed", res.failed[k] or res.message, res.steps,
+                   res.time, {key: v[k: k + 1] for key, v in res.final.items()})
+        recording.write(folder / f"member_{i:05d}.rrd", m, one, summarize(m, one, r))
+
+
+class WorkerDied(Exception):
+    """The process running a task ended without a result."""
+
+
+# ------------------------------------------------------------ executors --
+
+def _entry(conn, fn, args) -> None:
+    try:
+        conn.send(("ok", fn(*args)))
+    except BaseException as exc:  # noqa: BLE001 - the parent reports it
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+
+
+class LocalExecutor:
+    """Each task in its own forked process, ``workers`` at a time: a task that
+    takes its process down is known exactly."""
+
+    name = "local processes"
+
+    def __init__(self, workers: int | None = None):
+        self.workers = max(1, workers or os.cpu_count() or 1)
+
+    def run(self, fn, tasks: list[tuple]) -> Iterator[tuple[tuple, Any]]:
+        import multiprocessing as mp
+        from multiprocessing.connection import wait
+
+        ctx = mp.get_context("fork")
+        todo = list(tasks)
+        running: dict[Any, tuple] = {}
+        try:
+            while todo or running:
+                while todo and len(running) < self.workers:
+                    task = todo.pop(0)
+                    recv, send = ctx.Pipe(duplex=False)
+                    p = ctx.Process(target=_entry, args=(send, fn, task), daemon=True)
+                    p.start()
+                    send.close()
+                    running[recv] = (p, task)
+                for conn in wait(list(running)):
+                    p, task = running.pop(conn)
+                    try:
+                        kind, value = conn.recv()
+                    except EOFError:
+                        p.join()
+                        code = p.exitcode
+                        how = f"signal {-code}" if code is not None and code < 0 else f"exit code {code}"
+                        try:
+                            import signal
+
+                            how = f"signal {signal.Signals(-code).name}" if code < 0 else how
+                        except (ValueError, TypeError):
+                            pass
+                        yield task, WorkerDied(f"the worker process died ({how})")
+                        continue
+                    finally:
+                        conn.close()
+                    p.join()
+                    yield task, (value if kind == "ok" else RuntimeError(value))
+        finally:
+            for p, _ in running.values():
+                p.kill()
+
+
+class DaskExecutor:
+    """Tasks on a Dask distributed cluster. Dask reschedules the tasks of a
+    worker that dies; after its allowed failures a task raises KilledWorker."""
+
+    def __init__(self, address: str):
+        from distributed import Client
+
+        self.address = address
+        self.client = Client(address, timeout="30s")
+        self.name = f"Dask scheduler {address}"
+
+    def run(self, fn, tasks: list[tuple]) -> Iterator[tuple[tuple, Any]]:
+        from distributed import as_completed
+        from distributed.scheduler import KilledWorker
+
+        futures = {}
+        for task in tasks:
+            fut = self.client.submit(fn, *task, pure=False, key=f"nesc-{task[0].key()}-{task[1]}-{task[2][0]}-"
+                                                                  f"{len(task[2])}-{_time.time_ns()}")
+            futures[fut] = task
+        for fut in as_completed(futures):
+            task = futures[fut]
+            try:
+                yield task, fut.result()
+            except KilledWorker as exc:
+                yield task, WorkerDied(f"the Dask workers running it died ({exc})")
+            except Exception as exc:  # noqa: BLE001
+                yield task, RuntimeError(f"{type(exc).__name__}: {exc}")
+
+    def close(self) -> None:
+        self.client.close()
+
+
+# ------------------------------------------------------------------ run --
+
+def _save(path: Path, data: dict) -> None:
+    tmp = path.with_suffix(".part")
+    with open(tmp, "wb") as fh:
+        np.savez(fh, **data)
+    os.replace(tmp, path)
+
+
+def _load_done(folder: Path) -> dict[int, dict]:
+    done: dict[int, dict] = {}
+    for f in sorted(folder.glob("*.npz")):
+        with np.load(f, allow_pickle=False) as z:
+            d = {k: z[k] for k in z.files}
+        for j, i in enumerate(d["index"]):
+            done[int(i)] = {k: (v[j] if k not in ("t", "cid") else v) for k, v in d.items()}
+    return done
+
+
+def run(spec: SweepSpec, out: Path, executor, *, progress: bool = True, fresh: bool = False) -> "SweepResult":
+    out = Path(out)
+    chunk_dir = out / "chunks"
+    meta = out / "sweep.json"
+    if meta.is_file() and not fresh:
+        old = json.loads(meta.read_text())
+        if old.get("key") != spec.key():
+            raise scn.ScenarioError(spec.scenario, None, f"{out} holds a different sweep (another scenario, grid, "
+                                                         "runs or seed); use another --out or --fresh")
+    if fresh and chunk_dir.is_dir():
+        for f in chunk_dir.glob("*.npz"):
+            f.unlink()
+    chunk_dir.mkdir(parents=True, exist_ok=True)
+    meta.write_text(json.dumps({"key": spec.key(), "format": FORMAT, "scenario": spec.scenario,
+                                "grid": [[k, list(v)] for k, v in spec.grid], "runs": spec.runs, "seed": spec.seed,
+                                "chunk": spec.chunk}, indent=1))
+    done = _load_done(chunk_dir)
+    tasks = [(spec, cid, idx) for cid, idx in chunks(spec) if not all(i in done for i in idx)]
+    resumed = len(done)
+    bar = None
+    if progress:
+        import sys
+
+        from tqdm import tqdm
+
+        bar = tqdm(total=spec.n_members, initial=resumed, unit="member", desc=f"sweep {Path(spec.scenario).stem}",
+                   mininterval=0.5 if sys.stderr.isatty() else 30.0)
+    t_start = _time.monotonic()
+    attempts: dict[tuple, int] = {}
+    try:
+        while tasks:
+            retry: list[tuple] = []
+            for task, value in executor.run(run_task, tasks):
+                _, cid, idx = task
+                if isinstance(value, Exception):
+                    n = attempts.get((cid, idx), 0) + 1
+                    attempts[(cid, idx)] = n
+                    if isinstance(value, WorkerDied) and n == 1:
+                        retry.append(task)                       # run the chunk again, once
+                    elif isinstance(value, WorkerDied) and len(idx) > 1:
+                        retry.extend((spec, cid, (i,)) for i in idx)   # then member by member
+                    else:
+                        value = _failed_result(spec, cid, idx, str(value))
+                if not isinstance(value, Exception):
+                    name = f"c{cid:05d}" + ("" if len(idx) > 1 or _chunk_len(spec, cid) == 1 else f"_m{idx[0]:05d}")
+                    _save(chunk_dir / f"{name}.npz", value)
+                    if bar is not None:
+                        bar.update(len(idx))
+            tasks = retry
+    finally:
+        if bar is not None:
+            bar.close()
+    result = aggregate(spec, out)
+    result.wall = _time.monotonic() - t_start
+    result.resumed = resumed
+    return result
+
+
+def _chunk_len(spec: SweepSpec, cid: int) -> int:
+    return len(dict(chunks(spec))[cid])
+
+
+def _failed_result(spec: SweepSpec, cid: int, idx: tuple[int, ...], message: str) -> dict:
+    base = scn.load(spec.scenario, list(spec.sets))
+    n = len(base.agents)
+    from .master import Samples
+
+    s = Samples(base, 1, spec.sample_every, spec.window)
+    K = len(idx)
+    return {"cid": cid, "index": np.array(idx), "seed": np.array([member_seed(spec.seed, i) for i in idx]),
+            "status": np.array(["failed"] * K), "message": np.array([message] * K),
+            "final": np.full((K, n), np.nan), "samples": np.full((K, s.count, n), np.nan), "t": s.t}
+
+
+# ------------------------------------------------------------ aggregate --
+
+@dataclasses.dataclass
+class PointSummary:
+    label: str
+    point: dict
+    members: int
+    failed: int
+    mean: float
+    std: float
+    counts: np.ndarray
+    edges: np.ndarray
+    samples: np.ndarray          # (members ok, samples) of the quantity
+
+
+@dataclasses.dataclass
+class SweepResult:
+    spec: SweepSpec
+    out: Path
+    points: list[PointSummary]
+    wall: float = 0.0
+    resumed: int = 0
+
+    def table(self) -> str:
+        q = self.spec.quantity
+        rows = [("grid point", "members", "failed", f"mean {q}", f"std {q}", "bins")]
+        for p in self.points:
+            rows.append((p.label, str(p.members), str(p.failed), f"{p.mean:.6g}", f"{p.std:.4g}", str(len(p.counts))))
+        widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+        lines = ["  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths))) for r in rows]
+        lines.insert(1, "  ".join("-" * w for w in widths))
+        return "\n".join(lines)
+
+
+def histogram(x: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray]:
+    """Counts in bins of ``width`` aligned on multiples of it."""
+    x = x[np.isfinite(x)]
+    if not x.size:
+        return np.zeros(0, np.int64), np.zeros(1)
+    lo, hi = math.floor(x.min() / width), math.floor(x.max() / width) + 1
+    edges = np.arange(lo, hi + 1) * width
+    counts, edges = np.histogram(x, edges)
+    return counts, edges
+
+
+def aggregate(spec: SweepSpec, out: Path) -> SweepResult:
+    done = _load_done(out / "chunks")
+    missing = [i for i in range(spec.n_members) if i not in done]
+    if missing:
+        raise RuntimeError(f"sweep incomplete: {len(missing)} members have no result (first: {missing[0]})")
+    base = scn.load(spec.scenario, list(spec.sets))
+    names = base.agent_names
+    qj = names.index(spec.quantity)
+    keys = [k for k, _ in spec.grid]
+    points = spec.points
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["index", *keys, "seed", "status", *[f"{c}_{a}" for a in names for c in ("final", "mean", "std")],
+                "message"])
+    summaries = []
+    for g, point in enumerate(points):
+        idx = range(g * spec.runs, (g + 1) * spec.runs)
+        qs, failed = [], 0
+        for i in idx:
+            d = done[i]
+            ok = str(d["status"]) == "ok"
+            failed += not ok
+            s = d["samples"]                       # (samples, agents)
+            mean, std = s.mean(axis=0), s.std(axis=0)
+            cells = []
+            for j in range(len(names)):
+                cells += [repr(float(d["final"][j])), repr(float(mean[j])), repr(float(std[j]))]
+            w.writerow([i, *[point[k] for k in keys], int(d["seed"]), str(d["status"]), *cells, str(d["message"])])
+            if ok:
+                qs.append(s[:, qj])
+        q = np.array(qs) if qs else np.zeros((0, 0))
+        counts, edges = histogram(q.ravel(), spec.bin_width)
+        summaries.append(PointSummary(point_label(point), point, spec.runs, failed,
+                                      float(q.mean()) if q.size else math.nan,
+                                      float(q.std()) if q.size else math.nan, counts, edges, q))
+    (out / "members.csv").write_text(buf.getvalue())
+    hist = {}
+    with open(out / "histograms.csv", "w", newline="") as fh:
+        hw = csv.writer(fh, lineterminator="\n")
+        hw.writerow(["grid_point", *keys, "bin_lo", "bin_hi", "count"])
+        for g, p in enumerate(summaries):
+            hist[f"counts_{g}"], hist[f"edges_{g}"] = p.counts, p.edges
+            for c, lo, hi in zip(p.counts, p.edges[:-1], p.edges[1:]):
+                hw.writerow([g, *[p.point[k] for k in keys], repr(float(lo)), repr(float(hi)), int(c)])
+    np.savez(out / "histograms.npz", **hist)
+    result = SweepResult(spec, out, summaries)
+    _figure(result, out / "histograms.png")
+    _record(result, out / "summary.rrd")
+    return result
+
+
+def _figure(result: SweepResult, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pts = result.points
+    fig, axes = plt.subplots(1, len(pts), figsize=(4.2 * len(pts), 3.4), squeeze=False)
+    for ax, p in zip(axes[0], pts):
+        total = max(1, int(p.counts.sum()))
+        if p.counts.size:
+            ax.bar(p.edges[:-1], p.counts / total, width=result.spec.bin_width, align="edge",
+                   color="#4c72b0", edgecolor="white", linewidth=0.4)
+        ax.set_title(p.label, fontsize=10)
+        ax.set_xlabel(result.spec.quantity)
+        ax.set_ylabel("frequency")
+        ax.text(0.02, 0.97, f"mean {p.mean:.4g}\nstd {p.std:.3g}\n{p.members - p.failed} runs",
+                transform=ax.transAxes, va="top", fontsize=8)
+    fig.suptitle(f"{Path(result.spec.scenario).stem}: {result.spec.quantity} over the last "
+                 f"{result.spec.window:g} s, sampled every {result.spec.sample_every:g} s, bins of "
+                 f"{result.spec.bin_width:g}", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _record(result: SweepResult, path: Path) -> None:
+    import uuid
+
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    views = [rrb.BarChartView(origin=f"/histogram/{g}", name=p.label) for g, p in enumerate(result.points)]
+    bp = rrb.Blueprint(rrb.Vertical(rrb.Grid(*views), rrb.TextDocumentView(origin="/summary", name="summary"),
+                                    row_shares=[4, 1]), collapse_panels=True)
+    rec = rr.RecordingStream("nesc-cosim", recording_id=uuid.uuid4())
+    rec.save(str(path), default_blueprint=bp)
+    try:
+        for g, p in enumerate(result.points):
+            centers = (p.edges[:-1] + p.edges[1:]) / 2 if p.counts.size else np.zeros(0)
+            rec.log(f"/histogram/{g}", rr.BarChart(p.counts.astype(np.float64).copy(), abscissa=centers.copy(),
+                                                   widths=np.full(len(centers), result.spec.bin_width, np.float32)),
+                    static=True)
+        rec.log("/summary", rr.TextDocument(f"```\n{result.table()}\n```", media_type=rr.MediaType.MARKDOWN),
+                static=True)
+    finally:
+        rec.flush()
+        rec.disconnect()
