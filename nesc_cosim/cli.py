@@ -46,14 +46,14 @@ def cmd_run(args) -> int:
     if args.in_process:
         from .master import Ensemble, Trace, n_rows
 
-        ens = Ensemble([sc])
+        ens = Ensemble([sc], engine=args.engine)
         try:
             trace = Trace(n_rows(sc), 1, len(sc.agents))
             result = ens.run(trace)
         finally:
             ens.close()
     else:
-        result, trace = supervise.run(sc, progress=not args.no_progress)
+        result, trace = supervise.run(sc, progress=not args.no_progress, engine=args.engine)
     summ = summary.summarize(sc, trace, result)
     recording.write(out, sc, trace, summ)
     print(summ.table())
@@ -129,6 +129,8 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--set", action="append", metavar="FIELD.PATH=VALUE", help="override a scenario field")
     r.add_argument("--stop-time", type=float, help="override run.stop_time")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.add_argument("--engine", choices=("auto", "compiled", "plain"), default="auto",
+                   help="compiled C stepper (auto: when gcc is there) or the plain numpy path")
     r.add_argument("--in-process", action="store_true",
                    help="run in this process (faster start; an FMU that crashes takes the CLI down with it)")
     r.set_defaults(func=cmd_run)

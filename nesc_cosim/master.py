@@ -77,6 +77,14 @@ class Samples:
         self.first = sc.n_steps - (count - 1) * steps
         self.t = sc.start_time + sc.step * (self.first + steps * np.arange(count))
         self.u = np.full((count, K, len(sc.agents)), np.nan)
+        self.next, self.js = self.first, 0    # the next step to sample, samples taken
+
+    @classmethod
+    def none(cls, K: int, n: int) -> "Samples":
+        s = cls.__new__(cls)
+        s.steps, s.count, s.first, s.next, s.js = 0, 0, -1, -1, 0
+        s.t, s.u = np.zeros(0), np.zeros((1, K, n))
+        return s
 
 
 @dataclass
@@ -104,7 +112,7 @@ def _same_structure(members: list[Scenario]) -> None:
 class Ensemble:
     """K instances of every FMU of a scenario and K controller banks, stepped together."""
 
-    def __init__(self, members: list[Scenario], *, strict: bool = True):
+    def __init__(self, members: list[Scenario], *, strict: bool = True, engine: str = "auto"):
         _same_structure(members)
         self.members, self.strict = members, strict
         sc = self.sc = members[0]
@@ -168,59 +176,82 @@ class Ensemble:
             raise
         self.codes = {c[0]: c[1] for g in self.groups for c in g[2]}
 
-        # ---- controllers, as arrays over (member, agent)
+        # ---- controllers, as arrays over (member, agent); state X = (z, u, xi, F) x K x n
         h, integ = sc.step, sc.integrator
-        self.T = np.array([[controllers.transition(a, h, integ) for a in m.agents] for m in members])
-        self.T = self.T.reshape(K, n, 3, 4)
-        init = np.array([[[a.z0, a.u0, a.xi0, 0.0] for a in m.agents] for m in members]).reshape(K, n, 4, 1)
-        self.S = [init.copy(), init.copy()]
-        self.omega = np.array([[controllers.omega(a) for a in m.agents] for m in members])
+        T = np.array([[controllers.transition(a, h, integ) for a in m.agents] for m in members])  # K n 3 4
+        self.T = np.ascontiguousarray(T.transpose(2, 3, 0, 1))                                  # 3 4 K n
+        init = np.array([[[a.z0, a.u0, a.xi0, 0.0] for a in m.agents] for m in members])         # K n 4
+        self.X = [np.ascontiguousarray(init.transpose(2, 0, 1)), np.zeros((4, K, n))]
+        w = np.array([[controllers.omega(a) * h for a in m.agents] for m in members])
+        self.rot = (np.cos(w), np.sin(w))              # one step of the oscillator's rotation
+        self.mu = (np.ones((K, n)), np.zeros((K, n)))  # mu(0) = (1, 0)
         self.amp = np.array([[a.a for a in m.agents] for m in members])
         self.coef = np.array([[controllers.demodulation_gain(a) for a in m.agents] for m in members])
         self.sigma = np.array([[a.noise_sigma for a in m.agents] for m in members])
         self.noisy = bool(self.sigma.any())
         self.rngs = [np.random.default_rng(m.seed) for m in members]
         self.failed: list[str | None] = [None] * K
+        self.in_vars = in_vars
+        self.engine = _choose_engine(engine)
+
+    def _noise_block(self, block: np.ndarray) -> None:
+        for m, rng in enumerate(self.rngs):
+            block[:, m, :] = rng.standard_normal((block.shape[0], self.n))
 
     # ------------------------------------------------------------------ run --
     def run(self, trace: Trace | None = None, samples: Samples | None = None) -> Result:
+        sc = self.sc
+        if trace is None:
+            trace = Trace(n_rows(sc), self.K, self.n)
+        if samples is None:
+            samples = Samples.none(self.K, self.n)
+        k, t, status, message = (self._run_compiled if self.engine == "compiled" else self._run_plain)(trace, samples)
+        cur = self.X[0]
+        Za, Ua, XIa = cur[0], cur[1], cur[2]
+        if status == "ok":
+            r = trace.rows
+            trace.t[r] = t
+            D = trace.data
+            D[r, :, :, 0], D[r, :, :, 1], D[r, :, :, 2] = Ua, Za, XIa
+            D[r, :, :, 3:] = np.nan
+            trace.header[0] = r + 1
+            if samples.next == sc.n_steps:
+                samples.u[samples.js] = Ua
+        return Result(status=status, message=message, steps=k, time=t,
+                      final={"z": Za.copy(), "u": Ua.copy(), "xi": XIa.copy()}, failed=list(self.failed))
+
+    def _run_plain(self, trace: Trace, samples: Samples):
+        """The reference path: numpy over (member, agent), one ctypes call per FMI call."""
         sc, K, n = self.sc, self.K, self.n
         t0, h, N = sc.start_time, sc.step, sc.n_steps
         every = sc.record.every
-        if trace is None:
-            trace = Trace(n_rows(sc), K, n)
         hdr, tcol, D = trace.header, trace.t, trace.data
         SIG, groups, meas_idx = self.SIG, self.groups, self.meas_idx
         gauss_seidel = sc.scheme == "gauss-seidel"
         outs = SIG[:, self.out_cols[0]: self.out_cols[1]]
         applied = SIG[:, :n]
-        Y = np.zeros((K, n))
-        mu, ph, tmp = np.zeros((K, n)), np.zeros((K, n)), np.zeros((K, n))
-        omega, amp, coef, sigma, T = self.omega, self.amp, self.coef, self.sigma, self.T
-        Sa, Sb = self.S
-        views = {id(S): (S[:, :, 0, 0], S[:, :, 1, 0], S[:, :, 2, 0], S[:, :, 3, 0], S[:, :, :3, :])
-                 for S in (Sa, Sb)}
+        Y, tmp = np.zeros((K, n)), np.zeros((K, n))
+        t1, t2, t3, t4 = (np.zeros((K, n)) for _ in range(4))
+        tmp3 = np.zeros((3, K, n))
+        amp, coef, sigma = self.amp, self.coef, self.sigma
+        T0, T1, T2, T3 = (self.T[:, j] for j in range(4))   # each 3 x K x n
+        Xa, Xb = self.X
+        mc, ms = self.mu
+        rc, rs = self.rot
         noisy, block = self.noisy, np.zeros((NOISE_BLOCK, K, n))
-        take, mul, add, cos, matmul = np.take, np.multiply, np.add, np.cos, np.matmul
+        take, mul, add, sub = np.take, np.multiply, np.add, np.subtract
         isfinite = math.isfinite
         retries = sc.max_discard_retries
-        r = 0
-        k = 0
-        t = t0
+        r = int(hdr[0])
+        next_sample, sample_steps, sample_u, js = samples.next, samples.steps, samples.u, samples.js
+        k, t = 0, t0
         status, message = "ok", ""
-        if samples is not None:
-            next_sample, sample_steps, sample_u = samples.first, samples.steps, samples.u
-        else:
-            next_sample, sample_steps, sample_u = -1, 0, None
-        js = 0
         try:
             for k in range(N):
                 t = t0 + k * h
                 hdr[1] = k
-                Za, Ua, XIa, Fa, _ = views[id(Sa)]
-                mul(omega, t, out=ph)
-                cos(ph, out=mu)
-                mul(amp, mu, out=tmp)
+                Za, Ua, XIa, Fa = Xa[0], Xa[1], Xa[2], Xa[3]
+                mul(amp, mc, out=tmp)
                 add(Ua, tmp, out=applied)
                 if not gauss_seidel:
                     for idx, IN, _ in groups:
@@ -230,8 +261,9 @@ class Ensemble:
                         take(SIG, idx, axis=1, out=IN)
                     for code, name, m, set_real, do_step, get_real, c, vin, nin, pin, vout, nout, pout in comps:
                         hdr[2] = code
-                        if set_real(c, vin, nin, pin) > 1:
-                            self._fault(m, name, "fmi2SetReal", t, "returned an error status")
+                        st = set_real(c, vin, nin, pin)
+                        if st > 1:
+                            self._fault(m, name, "fmi2SetReal", t, self._status_text(st, retries))
                             continue
                         hdr[2] = code + 1
                         st = do_step(c, t, h, 1)
@@ -241,8 +273,9 @@ class Ensemble:
                                 self._fault(m, name, "fmi2DoStep", t, self._status_text(st, retries))
                                 continue
                         hdr[2] = code + 2
-                        if get_real(c, vout, nout, pout) > 1:
-                            self._fault(m, name, "fmi2GetReal", t, "returned an error status")
+                        st = get_real(c, vout, nout, pout)
+                        if st > 1:
+                            self._fault(m, name, "fmi2GetReal", t, self._status_text(st, retries))
                             continue
                 hdr[2] = -1
                 if not isfinite(outs.sum()):
@@ -253,12 +286,11 @@ class Ensemble:
                 if noisy:
                     j = k % NOISE_BLOCK
                     if j == 0:
-                        for mm, rng in enumerate(self.rngs):
-                            block[:, mm, :] = rng.standard_normal((NOISE_BLOCK, n))
+                        self._noise_block(block)
                     mul(sigma, block[j], out=tmp)
                     add(Y, tmp, out=Y)
                 mul(coef, Y, out=tmp)
-                mul(tmp, mu, out=Fa)
+                mul(tmp, mc, out=Fa)
                 if k % every == 0:
                     tcol[r] = t
                     Dr = D[r]
@@ -273,28 +305,32 @@ class Ensemble:
                     sample_u[js] = Ua
                     js += 1
                     next_sample += sample_steps
-                matmul(T, Sa, out=views[id(Sb)][4])
-                Sa, Sb = Sb, Sa
+                # Xn = ((T0 z + T1 u) + T2 xi) + T3 F, the order of the compiled path
+                Xn = Xb[:3]
+                mul(T0, Za, out=Xn)
+                mul(T1, Ua, out=tmp3)
+                add(Xn, tmp3, out=Xn)
+                mul(T2, XIa, out=tmp3)
+                add(Xn, tmp3, out=Xn)
+                mul(T3, Fa, out=tmp3)
+                add(Xn, tmp3, out=Xn)
+                mul(mc, rc, out=t1)
+                mul(ms, rs, out=t2)
+                mul(ms, rc, out=t3)
+                mul(mc, rs, out=t4)
+                sub(t1, t2, out=mc)
+                add(t3, t4, out=ms)
+                Xa, Xb = Xb, Xa
             else:
                 k = N
                 t = t0 + N * h
-                if next_sample == N:
-                    sample_u[js] = views[id(Sa)][1]
         except FMUError as exc:
             status, message = "failed", str(exc)
         except KeyboardInterrupt:
             status, message = "interrupted", f"interrupted by the user at t = {t:g} s"
-        # the state reached (after the last completed update) as a final row
-        Za, Ua, XIa, _, _ = views[id(Sa)]
-        if status == "ok":
-            tcol[r] = t
-            D[r, :, :, 0], D[r, :, :, 1], D[r, :, :, 2] = Ua, Za, XIa
-            D[r, :, :, 3:] = np.nan
-            r += 1
-            hdr[0] = r
-        self.S = [Sa, Sb]
-        return Result(status=status, message=message, steps=k, time=t,
-                      final={"z": Za.copy(), "u": Ua.copy(), "xi": XIa.copy()}, failed=list(self.failed))
+        self.X = [Xa, Xb]
+        samples.next, samples.js = next_sample, js
+        return k, t, status, message
 
     # ------------------------------------------------------------- faults --
     _dirty = False
@@ -326,7 +362,8 @@ class Ensemble:
         """Ensemble mode: a failed member's instances are stepped no more and its agents go quiet."""
         dead = {m for m, msg in enumerate(self.failed) if msg is not None}
         self.groups = [(idx, IN, [c for c in comps if c[2] not in dead]) for idx, IN, comps in self.groups]
-        for m in dead:
+        new, self._dropped = dead - getattr(self, "_dropped", set()), dead
+        for m in new:
             self.SIG[m, :] = 0.0
             self.coef[m, :] = 0.0
             self.amp[m, :] = 0.0
@@ -344,6 +381,62 @@ class Ensemble:
                       + ("" if applied_ok else " (the applied actions were not finite: a controller diverged)"))
             self._fault(m, name, "fmi2DoStep", t, detail)
 
+    def _run_compiled(self, trace: Trace, samples: Samples):
+        """The same step, compiled (nesc_cosim/_stepper.c), in slices of NOISE_BLOCK steps."""
+        from . import fastpath
+
+        sc, K, n = self.sc, self.K, self.n
+        N = sc.n_steps
+        ctx, keep = fastpath.context(self, trace, samples)
+        block = np.zeros((NOISE_BLOCK, K, n))
+        if self.noisy:
+            ctx.noise = block.ctypes.data
+        k, status, message = 0, "ok", ""
+        try:
+            while k < N:
+                k1 = min(N, k + NOISE_BLOCK)
+                if self.noisy:
+                    self._noise_block(block)
+                done = fastpath.run(ctx, k, k1)
+                stopped = k + done < k1      # a strict fault stopped the slice
+                k = k + done
+                self._compiled_faults(ctx)   # raises FMUError for a strict fault
+                if stopped:
+                    break
+        except FMUError as exc:
+            status, message = "failed", str(exc)
+        except KeyboardInterrupt:
+            k = int(trace.header[1])
+            status, message = "interrupted", f"interrupted by the user at t = {sc.start_time + k * sc.step:g} s"
+        if ctx.cur:                    # keep the current state first, as the plain path does
+            self.X.reverse()
+        samples.next, samples.js = ctx.next_sample, ctx.js
+        del keep
+        t = sc.start_time + k * sc.step
+        return k, t, status, message
+
+    def _compiled_faults(self, ctx) -> None:
+        """Word the faults the compiled loop reported, as the plain path does."""
+        done = getattr(self, "_faults_seen", 0)
+        for i in range(done, ctx.nfaults):
+            k, j, fn, st, col = (int(v) for v in self._fault_buf[i])
+            t = self.sc.start_time + k * self.sc.step
+            if fn == 3:
+                m, c = divmod(col, self.W)
+                colname = self.col_names[c]
+                inst = colname.split(".", 1)[0]
+                name = inst if self.K == 1 else f"{inst}[{m}]"
+                applied_ok = np.isfinite(self.SIG[m, : self.n]).all() if self.strict else True
+                value = float(np.array([st], np.int64).view(np.float64)[0])
+                detail = (f"gave a non-finite output {colname} = {value!r}"
+                          + ("" if applied_ok else " (the applied actions were not finite: a controller diverged)"))
+                self._fault(m, name, "fmi2DoStep", t, detail)
+            else:
+                code, name, m = self._comp_list[j][:3]
+                self._fault(m, name, FN[fn], t, self._status_text(st, self.sc.max_discard_retries))
+        self._faults_seen = ctx.nfaults
+        self._dirty = False
+
     def close(self) -> None:
         for inst in self.instances:
             try:
@@ -353,11 +446,27 @@ class Ensemble:
         self.instances = []
 
 
-def simulate(members: list[Scenario] | Scenario, *, strict: bool = True,
-             samples: Samples | None = None) -> tuple[Result, Trace]:
+def _choose_engine(engine: str) -> str:
+    """"compiled" when the C stepper builds (or is cached), else "plain" (with one warning)."""
+    import os
+
+    engine = os.environ.get("NESC_COSIM_ENGINE", engine) if engine == "auto" else engine
+    if engine == "plain":
+        return "plain"
+    from . import fastpath
+
+    if fastpath.available():
+        return "compiled"
+    if engine == "compiled":
+        raise RuntimeError(f"the compiled engine is not available: {fastpath.why_not()}")
+    return "plain"
+
+
+def simulate(members: list[Scenario] | Scenario, *, strict: bool = True, samples: Samples | None = None,
+             engine: str = "auto") -> tuple[Result, Trace]:
     """Run one scenario, or an ensemble of members, in this process."""
     members = [members] if isinstance(members, Scenario) else list(members)
-    ens = Ensemble(members, strict=strict)
+    ens = Ensemble(members, strict=strict, engine=engine)
     try:
         trace = Trace(n_rows(members[0]), len(members), len(members[0].agents))
         return ens.run(trace, samples), trace

@@ -126,6 +126,7 @@ class Instance:
 
     def __init__(self, lib: Fmi2Library, name: str):
         self.lib, self.name = lib, name
+        _LOG.pop(name, None)  # messages of an earlier instance of the same name are not this one's
         c = lib.instantiate(name.encode(), 1, lib.md.guid.encode(), lib.resource_uri,
                             ctypes.addressof(_CALLBACKS), 0, 0)
         if not c:

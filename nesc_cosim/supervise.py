@@ -20,13 +20,13 @@ from .scenario import Scenario
 PHASE_INIT = -2  # breadcrumb while the FMUs are instantiated and initialised
 
 
-def _child(sc: Scenario, trace: Trace, conn) -> None:
+def _child(sc: Scenario, trace: Trace, conn, engine: str) -> None:
     """The forked child: ``trace`` views the parent's shared mapping (inherited, not copied)."""
     trace.header[2] = PHASE_INIT
     ens = None
     try:
         try:
-            ens = Ensemble([sc])
+            ens = Ensemble([sc], engine=engine)
             result = ens.run(trace)
         except KeyboardInterrupt:
             result = Result("interrupted", "interrupted by the user while loading the FMUs")
@@ -51,7 +51,7 @@ def crash_message(sc: Scenario, trace: Trace, exitcode: int | None) -> str:
     return f"FMU instance '{inst}': the simulation process {how} in {FN[crumb % 3]} at t = {t:g} s"
 
 
-def run(sc: Scenario, *, progress: bool = True) -> tuple[Result, Trace]:
+def run(sc: Scenario, *, progress: bool = True, engine: str = "auto") -> tuple[Result, Trace]:
     """Run one scenario (K = 1) in a child process; returns its result and trace."""
     rows, n = n_rows(sc), len(sc.agents)
     size = Trace.nbytes(rows, 1, n)
@@ -61,7 +61,7 @@ def run(sc: Scenario, *, progress: bool = True) -> tuple[Result, Trace]:
         shared.header[:] = 0
         ctx = mp.get_context("fork")
         recv, send = ctx.Pipe(duplex=False)
-        proc = ctx.Process(target=_child, args=(sc, shared, send), daemon=True)
+        proc = ctx.Process(target=_child, args=(sc, shared, send, engine), daemon=True)
         proc.start()
         send.close()
         result = _wait(sc, proc, recv, shared, progress)

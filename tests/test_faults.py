@@ -84,9 +84,9 @@ def test_fmu_that_aborts_the_process(cli, tmp_path):
 def test_ctrl_c_stops_cleanly_and_keeps_the_recording(tmp_path):
     out = tmp_path / "interrupted.rrd"
     proc = subprocess.Popen([sys.executable, "-m", "nesc_cosim", "run", str(ROOT / "scenarios" / "fixed_demand.toml"),
-                             "--out", str(out), "--no-progress"], cwd=tmp_path, stdout=subprocess.PIPE,
+                             "--out", str(out), "--no-progress", "--stop-time", "1000000"], cwd=tmp_path, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
-    time.sleep(3.0)
+    time.sleep(2.5)
     os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C does: the whole process group
     stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130, stderr
@@ -94,4 +94,4 @@ def test_ctrl_c_stops_cleanly_and_keeps_the_recording(tmp_path):
     assert "interrupted by the user at t =" in stderr
     rec = recording.read(out)
     t, u = rec["/u/producer1"]
-    assert 0 < t.max() < 3000.0
+    assert 0 < t.max() < 1e6

@@ -1,0 +1,191 @@
+/* The compiled hot loop of nesc_cosim.master: a run of communication steps of
+ * an ensemble, calling the FMUs through their fmi2 function pointers.
+ *
+ * It performs exactly the floating-point operations of the plain (numpy) path,
+ * in the same order, one rounding each (built with -ffp-contract=off and no
+ * fast-math), so the two paths give bit-identical trajectories. Every FMI
+ * status is inspected; faults are returned to Python, which words them. */
+#include <math.h>
+#include <stddef.h>
+#include <stdint.h>
+#include <string.h>
+
+typedef int (*set_real_t)(void *, const unsigned *, size_t, const double *);
+typedef int (*do_step_t)(void *, double, double, int);
+typedef int (*get_real_t)(void *, const unsigned *, size_t, double *);
+
+typedef struct {
+    void *c;
+    set_real_t set_real;
+    do_step_t do_step;
+    get_real_t get_real;
+    const unsigned *vin;
+    int64_t nin;
+    double *pin;
+    const int64_t *in_src; /* for each input: its column in the member's SIG row */
+    const unsigned *vout;
+    int64_t nout;
+    double *pout;          /* into the member's SIG row */
+    int64_t member;
+    int64_t group;
+} Comp;
+
+typedef struct {
+    int64_t K, n, W, ncomp, gauss_seidel, strict, retries;
+    double t0, h;
+    Comp *comps;           /* group-major (scenario FMU order), member-minor */
+    double *SIG;           /* K x W: [applied actions | outputs] */
+    const int64_t *meas_idx;
+    double *X[2];          /* 4 x K x n each: z, u, xi, F; X[cur] is the current state */
+    const double *T;       /* 3 x 4 x K x n */
+    double *mc, *ms;       /* oscillator state (cos, sin), K x n */
+    const double *rc, *rs; /* one step of rotation, K x n */
+    double *amp, *coef;    /* K x n */
+    const double *sigma;
+    double *Y;             /* K x n */
+    const double *noise;   /* (steps of this call) x K x n, or NULL */
+    int64_t every;
+    double *trace_t, *trace_data; /* rows, rows x K x n x 5 */
+    int64_t *header;       /* [0] rows written, [1] current step, [2] breadcrumb */
+    int64_t next_sample, sample_steps, js;
+    double *sample_u;      /* samples x K x n */
+    int64_t *failed;       /* K: member has failed */
+    int64_t nfaults;
+    int64_t *faults;       /* K x 5: step, comp, function (0 set, 1 step, 2 get, 3 non-finite), status, column */
+    int64_t cur;
+    double *tmp;           /* K x n scratch */
+    double *tmp3;          /* 3 x K x n scratch */
+} Ctx;
+
+static void fault(Ctx *x, int64_t k, int64_t j, int64_t fn, int64_t status, int64_t col) {
+    int64_t m = j >= 0 ? x->comps[j].member : col / x->W;
+    int64_t *f;
+    if (x->failed[m]) return;
+    f = x->faults + 5 * x->nfaults++;
+    f[0] = k; f[1] = j; f[2] = fn; f[3] = status; f[4] = col;
+    x->failed[m] = 1;
+}
+
+static void quiet(Ctx *x, int64_t m) {
+    /* a failed member is stepped no more and its agents go quiet (as in master._drop_failed) */
+    int64_t a;
+    for (a = 0; a < x->W; a++) x->SIG[m * x->W + a] = 0.0;
+    for (a = 0; a < x->n; a++) { x->coef[m * x->n + a] = 0.0; x->amp[m * x->n + a] = 0.0; }
+}
+
+static void gather(Ctx *x, const Comp *cp) {
+    const double *row = x->SIG + cp->member * x->W;
+    int64_t q;
+    for (q = 0; q < cp->nin; q++) cp->pin[q] = row[cp->in_src[q]];
+}
+
+/* Steps k0 .. k1-1. Returns the number of steps completed (k1 - k0 unless a
+ * strict fault stopped the run; then the faulting step is not completed). */
+int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
+    const int64_t K = x->K, n = x->n, W = x->W, KN = x->K * x->n;
+    int64_t k, j, m, a, i;
+    for (k = k0; k < k1; k++) {
+        const double t = x->t0 + (double)k * x->h;
+        double *X = x->X[x->cur], *Xn = x->X[1 - x->cur];
+        double *Z = X, *U = X + KN, *XI = X + 2 * KN, *F = X + 3 * KN;
+        int64_t nf0 = x->nfaults;
+        x->header[1] = k;
+        /* 1. applied actions u + a mu_1 into each member's SIG row */
+        for (m = 0; m < K; m++)
+            for (a = 0; a < n; a++) {
+                double d = x->amp[m * n + a] * x->mc[m * n + a];
+                x->SIG[m * W + a] = U[m * n + a] + d;
+            }
+        /* 2. inputs, doStep, outputs */
+        if (!x->gauss_seidel)
+            for (j = 0; j < x->ncomp; j++) gather(x, &x->comps[j]);
+        for (j = 0; j < x->ncomp; j++) {
+            const Comp *cp = &x->comps[j];
+            int st;
+            if (x->failed[cp->member]) continue;
+            if (x->gauss_seidel) gather(x, cp);
+            x->header[2] = 3 * j;
+            st = cp->set_real(cp->c, cp->vin, (size_t)cp->nin, cp->pin);
+            if (st > 1) { fault(x, k, j, 0, st, -1); if (x->strict) return k - k0; continue; }
+            x->header[2] = 3 * j + 1;
+            st = cp->do_step(cp->c, t, x->h, 1);
+            if (st == 2) {
+                int64_t r;
+                for (r = 0; r < x->retries && st == 2; r++) st = cp->do_step(cp->c, t, x->h, 1);
+            }
+            if (st > 1) { fault(x, k, j, 1, st, -1); if (x->strict) return k - k0; continue; }
+            x->header[2] = 3 * j + 2;
+            st = cp->get_real(cp->c, cp->vout, (size_t)cp->nout, cp->pout);
+            if (st > 1) { fault(x, k, j, 2, st, -1); if (x->strict) return k - k0; continue; }
+        }
+        x->header[2] = -1;
+        /* non-finite outputs */
+        for (m = 0; m < K; m++) {
+            const double *row = x->SIG + m * W;
+            for (a = n; a < W; a++)
+                if (!isfinite(row[a])) {
+                    int64_t bits;
+                    memcpy(&bits, &row[a], sizeof bits); /* the value itself, for the message */
+                    fault(x, k, -1, 3, bits, m * W + a);
+                    break;
+                }
+        }
+        if (x->nfaults > nf0) {
+            if (x->strict) return k - k0;
+            for (i = nf0; i < x->nfaults; i++) {
+                const int64_t *f = x->faults + 5 * i;
+                quiet(x, f[1] >= 0 ? x->comps[f[1]].member : f[4] / W);
+            }
+        }
+        /* 3. measurements (+ noise), demodulation */
+        for (m = 0; m < K; m++)
+            for (a = 0; a < n; a++) x->Y[m * n + a] = x->SIG[m * W + x->meas_idx[a]];
+        if (x->noise) {
+            const double *nz = x->noise + (k - k0) * KN;
+            for (i = 0; i < KN; i++) { double d = x->sigma[i] * nz[i]; x->Y[i] = x->Y[i] + d; }
+        }
+        for (i = 0; i < KN; i++) { double d = x->coef[i] * x->Y[i]; F[i] = d * x->mc[i]; }
+        /* 4. trace and samples */
+        if (k % x->every == 0) {
+            int64_t r = x->header[0];
+            double *row = x->trace_data + r * KN * 5;
+            x->trace_t[r] = t;
+            for (i = 0; i < KN; i++) {
+                m = i / n; a = i % n;
+                row[i * 5 + 0] = U[i];
+                row[i * 5 + 1] = Z[i];
+                row[i * 5 + 2] = XI[i];
+                row[i * 5 + 3] = x->SIG[m * W + a];
+                row[i * 5 + 4] = x->Y[i];
+            }
+            x->header[0] = r + 1;
+        }
+        if (k == x->next_sample) {
+            double *s = x->sample_u + x->js * KN;
+            for (i = 0; i < KN; i++) s[i] = U[i];
+            x->js++;
+            x->next_sample += x->sample_steps;
+        }
+        /* 5. controller update: Xn_r = ((T_r0 z + T_r1 u) + T_r2 xi) + T_r3 F */
+        for (i = 0; i < 3 * KN; i++) {
+            const int64_t r = i / KN, e = i % KN;
+            const double *Tr = x->T + r * 4 * KN;
+            double acc = Tr[e] * Z[e];
+            double p = Tr[KN + e] * U[e];
+            acc = acc + p;
+            p = Tr[2 * KN + e] * XI[e];
+            acc = acc + p;
+            p = Tr[3 * KN + e] * F[e];
+            Xn[i] = acc + p;
+        }
+        /* oscillator: one exact rotation */
+        for (i = 0; i < KN; i++) {
+            double c1 = x->mc[i] * x->rc[i], c2 = x->ms[i] * x->rs[i];
+            double s1 = x->ms[i] * x->rc[i], s2 = x->mc[i] * x->rs[i];
+            x->mc[i] = c1 - c2;
+            x->ms[i] = s1 + s2;
+        }
+        x->cur = 1 - x->cur;
+    }
+    return k1 - k0;
+}

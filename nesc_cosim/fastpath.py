@@ -1,0 +1,139 @@
+"""The compiled engine: ``_stepper.c`` built with gcc on first use into the
+cache (keyed by its content and flags), loaded with ctypes, and handed every
+pointer the plain path uses. Without a compiler the master falls back to the
+plain path with a one-line warning."""
+
+from __future__ import annotations
+
+import ctypes
+import fcntl
+import hashlib
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from ctypes import POINTER, c_double, c_int64, c_void_p
+from pathlib import Path
+
+import numpy as np
+
+from .fmu_build import cache_dir
+
+SOURCE = Path(__file__).with_name("_stepper.c")
+CFLAGS = ("-std=gnu11", "-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math", "-Wall")
+
+_lib = None
+_why: str | None = None
+
+
+class Comp(ctypes.Structure):
+    _fields_ = [("c", c_void_p), ("set_real", c_void_p), ("do_step", c_void_p), ("get_real", c_void_p),
+                ("vin", c_void_p), ("nin", c_int64), ("pin", c_void_p), ("in_src", c_void_p),
+                ("vout", c_void_p), ("nout", c_int64), ("pout", c_void_p), ("member", c_int64), ("group", c_int64)]
+
+
+class Ctx(ctypes.Structure):
+    _fields_ = [("K", c_int64), ("n", c_int64), ("W", c_int64), ("ncomp", c_int64), ("gauss_seidel", c_int64),
+                ("strict", c_int64), ("retries", c_int64), ("t0", c_double), ("h", c_double),
+                ("comps", c_void_p), ("SIG", c_void_p), ("meas_idx", c_void_p), ("X", c_void_p * 2),
+                ("T", c_void_p), ("mc", c_void_p), ("ms", c_void_p), ("rc", c_void_p), ("rs", c_void_p),
+                ("amp", c_void_p), ("coef", c_void_p), ("sigma", c_void_p), ("Y", c_void_p), ("noise", c_void_p),
+                ("every", c_int64), ("trace_t", c_void_p), ("trace_data", c_void_p), ("header", c_void_p),
+                ("next_sample", c_int64), ("sample_steps", c_int64), ("js", c_int64), ("sample_u", c_void_p),
+                ("failed", c_void_p), ("nfaults", c_int64), ("faults", c_void_p), ("cur", c_int64),
+                ("tmp", c_void_p), ("tmp3", c_void_p)]
+
+
+def _build() -> Path:
+    src = SOURCE.read_bytes()
+    key = hashlib.sha256(src + repr(CFLAGS).encode()).hexdigest()[:16]
+    target = cache_dir() / f"stepper-{key}.so"
+    if target.is_file():
+        return target
+    cc = shutil.which(os.environ.get("CC", "gcc"))
+    if not cc:
+        raise RuntimeError(f"no C compiler ('{os.environ.get('CC', 'gcc')}' is not on PATH)")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with open(target.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if target.is_file():
+            return target
+        with tempfile.TemporaryDirectory() as tmp:
+            out = Path(tmp) / "stepper.so"
+            proc = subprocess.run([cc, *CFLAGS, "-o", str(out), str(SOURCE), "-lm"], capture_output=True, text=True)
+            if proc.returncode != 0:
+                raise RuntimeError(f"compiling {SOURCE.name} failed: {proc.stderr.strip()}")
+            part = target.with_suffix(".part")
+            shutil.copyfile(out, part)
+            os.replace(part, target)
+    return target
+
+
+def available() -> bool:
+    global _lib, _why
+    if _lib is None and _why is None:
+        try:
+            lib = ctypes.CDLL(str(_build()))
+            lib.nesc_run.argtypes = [POINTER(Ctx), c_int64, c_int64]
+            lib.nesc_run.restype = c_int64
+            _lib = lib
+        except Exception as exc:  # noqa: BLE001 - any failure means: use the plain path
+            _why = str(exc)
+            print(f"nesc-cosim: warning: compiled engine unavailable ({_why}); using the plain Python path",
+                  file=sys.stderr)
+    return _lib is not None
+
+
+def why_not() -> str:
+    return _why or ""
+
+
+def run(ctx: Ctx, k0: int, k1: int) -> int:
+    return _lib.nesc_run(ctypes.byref(ctx), k0, k1)
+
+
+def _p(a: np.ndarray) -> int:
+    assert a.flags.c_contiguous or a.ndim == 0, "compiled engine needs contiguous arrays"
+    return a.ctypes.data
+
+
+def context(ens, trace, samples) -> tuple[Ctx, list]:
+    """A Ctx over the ensemble's arrays; the list keeps every buffer alive."""
+    sc, K, n = ens.sc, ens.K, ens.n
+    keep: list = []
+    flat = [c for _, _, comps in ens.groups for c in comps]
+    group_of = [g for g, (_, _, comps) in enumerate(ens.groups) for _ in comps]
+    comps = (Comp * max(1, len(flat)))()
+    for j, (c, g) in enumerate(zip(flat, group_of)):
+        code, name, m, set_real, do_step, get_real, comp, vin, nin, pin, vout, nout, pout = c
+        src = np.ascontiguousarray(ens.in_idx[g], dtype=np.int64)
+        keep.append(src)
+        comps[j] = Comp(comp, ctypes.cast(set_real, c_void_p).value, ctypes.cast(do_step, c_void_p).value,
+                        ctypes.cast(get_real, c_void_p).value, ctypes.addressof(vin), nin, pin, _p(src),
+                        ctypes.addressof(vout), nout, pout, m, g)
+    ens._comp_list = flat
+    meas = np.ascontiguousarray(ens.meas_idx, dtype=np.int64)
+    Y, tmp, tmp3 = np.zeros((K, n)), np.zeros((K, n)), np.zeros((3, K, n))
+    failed = np.zeros(K, np.int64)
+    ens._fault_buf = np.zeros((K, 5), np.int64)
+    keep += [comps, meas, Y, tmp, tmp3, failed]
+    ctx = Ctx()
+    ctx.K, ctx.n, ctx.W, ctx.ncomp = K, n, ens.W, len(flat)
+    ctx.gauss_seidel = int(sc.scheme == "gauss-seidel")
+    ctx.strict, ctx.retries = int(ens.strict), sc.max_discard_retries
+    ctx.t0, ctx.h = sc.start_time, sc.step
+    ctx.comps, ctx.SIG, ctx.meas_idx = ctypes.addressof(comps), _p(ens.SIG), _p(meas)
+    ctx.X[0], ctx.X[1] = _p(ens.X[0]), _p(ens.X[1])
+    ctx.T = _p(ens.T)
+    ctx.mc, ctx.ms = _p(ens.mu[0]), _p(ens.mu[1])
+    ctx.rc, ctx.rs = _p(ens.rot[0]), _p(ens.rot[1])
+    ctx.amp, ctx.coef, ctx.sigma = _p(ens.amp), _p(ens.coef), _p(ens.sigma)
+    ctx.Y, ctx.noise = _p(Y), None
+    ctx.every = sc.record.every
+    ctx.trace_t, ctx.trace_data, ctx.header = trace.t.ctypes.data, trace.data.ctypes.data, trace.header.ctypes.data
+    ctx.next_sample, ctx.sample_steps, ctx.js = samples.next, samples.steps, samples.js
+    ctx.sample_u = _p(samples.u)
+    ctx.failed, ctx.nfaults, ctx.faults = _p(failed), 0, _p(ens._fault_buf)
+    ctx.cur, ctx.tmp, ctx.tmp3 = 0, _p(tmp), _p(tmp3)
+    return ctx, keep

@@ -1,0 +1,73 @@
+"""The compiled engine (nesc_cosim/_stepper.c) against the plain numpy path:
+the same trajectories on the paper's scenarios, and the same faults."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from nesc_cosim import fastpath, master, scenario
+from conftest import ROOT, SCENARIOS
+
+pytestmark = pytest.mark.skipif(not fastpath.available(), reason=f"no compiled engine: {fastpath.why_not()}")
+
+
+def both(sc, **kw):
+    return master.simulate(sc, engine="plain", **kw), master.simulate(sc, engine="compiled", **kw)
+
+
+@pytest.mark.parametrize("name,sets", [
+    ("fixed_demand.toml", []),
+    ("bilinear_nesc.toml", []),
+    ("bilinear_frihauf.toml", []),
+    ("bilinear_frihauf_filtered.toml", []),
+    ("quadratic_nesc.toml", [("run.integrator", "rk4")]),
+    ("fixed_demand.toml", [("run.stop_time", 300.0), ("noise.sigma", 500.0), ("run.scheme", "gauss-seidel")]),
+])
+def test_compiled_trajectories_equal_the_plain_path(name, sets):
+    sc = scenario.load(SCENARIOS / name, sets)
+    (rp, tp), (rc, tc) = both(sc)
+    assert rp.status == rc.status == "ok"
+    assert tp.rows == tc.rows
+    np.testing.assert_allclose(tc.data[: tc.rows], tp.data[: tp.rows], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(rc.final["u"], rp.final["u"], rtol=1e-12, atol=1e-12)
+    # in fact bit for bit: both paths do the same roundings in the same order
+    assert np.array_equal(tc.data[: tc.rows], tp.data[: tp.rows], equal_nan=True)
+
+
+def test_compiled_ensemble_with_samples_equals_plain():
+    members = [scenario.load(SCENARIOS / "fixed_demand.toml", [("run.stop_time", 200.0), ("noise.sigma", 100.0),
+                                                                ("run.seed", 7 + k)]) for k in range(5)]
+    sp, sc_ = master.Samples(members[0], 5, 1.0, 50.0), master.Samples(members[0], 5, 1.0, 50.0)
+    (rp, tp) = master.simulate(members, engine="plain", samples=sp)
+    (rc, tc) = master.simulate(members, engine="compiled", samples=sc_)
+    assert np.array_equal(sp.u, sc_.u) and not np.isnan(sp.u).any()
+    assert np.array_equal(tp.data[: tp.rows], tc.data[: tc.rows], equal_nan=True)
+
+
+FAULT = ROOT / "tests" / "data" / "fault_injector.toml"
+
+
+@pytest.mark.parametrize("mode", [1, 2, 3, 5, 6])
+def test_faults_are_the_same_on_both_engines(mode):
+    sc = scenario.load(FAULT, [("fmus.plant.parameters.mode", float(mode))])
+    (rp, tp), (rc, tc) = both(sc)
+    assert (rp.status, rp.message, rp.steps) == (rc.status, rc.message, rc.steps)
+    assert tp.rows == tc.rows
+    assert np.array_equal(tp.data[: tp.rows], tc.data[: tc.rows], equal_nan=True)
+    assert rp.status == ("ok" if mode == 5 else "failed")
+
+
+def test_ensemble_member_failures_are_the_same_on_both_engines():
+    """Members 1 and 3 fail (Error, NaN); the others run on, on both engines alike."""
+    modes = [0.0, 1.0, 0.0, 3.0, 0.0]
+    members = [scenario.load(FAULT, [("fmus.plant.parameters.mode", m), ("fmus.plant.parameters.t_fault", 3.0 + k)])
+               for k, m in enumerate(modes)]
+    (rp, tp) = master.simulate(members, engine="plain", strict=False)
+    (rc, tc) = master.simulate(members, engine="compiled", strict=False)
+    assert rp.failed == rc.failed
+    assert [f is not None for f in rp.failed] == [False, True, False, True, False]
+    assert "plant[1]" in rp.failed[1] and "t = 4 s" in rp.failed[1]
+    assert "plant[3]" in rp.failed[3] and "= nan" in rp.failed[3] and "t = 6 s" in rp.failed[3]
+    assert np.array_equal(tp.data[: tp.rows], tc.data[: tc.rows], equal_nan=True)
+    assert rp.status == rc.status == "ok"
