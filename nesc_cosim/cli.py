@@ -103,7 +103,8 @@ def cmd_sweep(args) -> int:
             grid.append((key.strip(), tuple(parse_set(f"v={v}")[1] for v in values.split(","))))
     out = Path(args.out) if args.out else Path("sweeps") / Path(args.scenario).stem
     spec = sweep.spec_from(args.scenario, sets=_sets(args), runs=args.runs, seed=args.seed, grid=grid,
-                           chunk=args.chunk, quantity=args.quantity, record_members=args.record_members,
+                           chunk=args.chunk, quantity=args.quantity, window=args.window,
+                           record_members=args.record_members,
                            out=str(out))
     if args.scheduler:
         executor = sweep.DaskExecutor(args.scheduler)
@@ -146,6 +147,7 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, help="the sweep's seed (members' seeds derive from it)")
     s.add_argument("--chunk", type=int, help="members per lockstep ensemble (default 25)")
     s.add_argument("--quantity", help="the agent whose samples are histogrammed (default: the last agent)")
+    s.add_argument("--window", type=float, help="analysis window, s (default: [sweep] window)")
     s.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
     s.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run the chunks on this Dask scheduler")
     s.add_argument("--out", help="result folder (default sweeps/<scenario>)")

@@ -22,6 +22,9 @@ PHASE_INIT = -2  # breadcrumb while the FMUs are instantiated and initialised
 
 def _child(sc: Scenario, trace: Trace, conn, engine: str) -> None:
     """The forked child: ``trace`` views the parent's shared mapping (inherited, not copied)."""
+    import faulthandler
+
+    faulthandler.disable()  # a crashing FMU is reported by the parent, not dumped here
     trace.header[2] = PHASE_INIT
     ens = None
     try:

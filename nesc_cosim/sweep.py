@@ -43,6 +43,7 @@ class SweepSpec:
     grid: tuple                   # ((field, (v1, v2, ...)), ...)
     chunk: int                    # members per lockstep ensemble
     quantity: str                 # the agent whose samples are histogrammed
+    label: str                    # how figures name it
     sample_every: float
     window: float
     bin_width: float
@@ -89,19 +90,24 @@ def chunks(spec: SweepSpec) -> list[tuple[int, tuple[int, ...]]]:
 
 def spec_from(file: str | Path, *, sets: list | None = None, runs: int | None = None, seed: int | None = None,
               grid: list | None = None, chunk: int | None = None, quantity: str | None = None,
-              record_members: bool = False, out: str = "") -> SweepSpec:
+              window: float | None = None, record_members: bool = False, out: str = "") -> SweepSpec:
     """The sweep of a scenario: its ``[sweep]`` table, overridden by the arguments."""
     path, raw = scn.read_raw(file)
     sets = list(sets or [])
     table = dict(raw.get("sweep", {}))
     base = scn.load(path, sets)        # checks the scenario as every member will see it
     t = scn._Table(path, "sweep", table)
-    runs = runs if runs is not None else t.integer("runs", 10, minimum=1)
-    seed = seed if seed is not None else t.integer("seed", 0, minimum=0)
-    chunk = chunk if chunk is not None else t.integer("chunk", 25, minimum=1)
-    quantity = quantity if quantity is not None else t.string("quantity", base.agents[-1].name)
+    # the [sweep] table's values, each overridden by the command line's
+    runs = _pick(runs, t.integer("runs", 10, minimum=1))
+    seed = _pick(seed, t.integer("seed", 0, minimum=0))
+    chunk = _pick(chunk, t.integer("chunk", 25, minimum=1))
+    quantity = _pick(quantity, t.string("quantity", base.agents[-1].name))
+    label = t.string("label", quantity)
+    for name, value in (("runs", runs), ("chunk", chunk), ("seed", seed)):
+        if value < (0 if name == "seed" else 1):
+            raise scn.ScenarioError(path, f"sweep.{name}", f"must be {'>= 0' if name == 'seed' else '>= 1'}, got {value}")
     sample_every = t.number("sample_every", 1.0, positive=True)
-    window = t.number("window", base.analysis_window, positive=True)
+    window = _pick(window, t.number("window", base.analysis_window, positive=True))
     bin_width = t.number("bin_width", 0.05, positive=True)
     grid_t = t.table("grid", {})
     grid_items: list[tuple[str, tuple]] = []
@@ -126,8 +132,12 @@ def spec_from(file: str | Path, *, sets: list | None = None, runs: int | None = 
     except ValueError:
         raise scn.ScenarioError(path, "sweep.sample_every", f"must be a whole number of steps of {base.step}") from None
     return SweepSpec(scenario=str(path), text=path.read_text(), sets=tuple(sets), runs=runs, seed=seed,
-                     grid=tuple(grid_items), chunk=chunk, quantity=quantity, sample_every=sample_every,
+                     grid=tuple(grid_items), chunk=chunk, quantity=quantity, label=label, sample_every=sample_every,
                      window=window, bin_width=bin_width, record_members=record_members, out=out)
+
+
+def _pick(given, from_table):
+    return from_table if given is None else given
 
 
 def member_scenarios(spec: SweepSpec, indices: tuple[int, ...]) -> list[scn.Scenario]:
@@ -208,6 +218,9 @@ class WorkerDied(Exception):
 # ------------------------------------------------------------ executors --
 
 def _entry(conn, fn, args) -> None:
+    import faulthandler
+
+    faulthandler.disable()  # a crashing FMU is reported by the parent, not dumped here
     try:
         conn.send(("ok", fn(*args)))
     except BaseException as exc:  # noqa: BLE001 - the parent reports it
@@ -500,11 +513,11 @@ def _figure(result: SweepResult, path: Path) -> None:
             ax.bar(p.edges[:-1], p.counts / total, width=result.spec.bin_width, align="edge",
                    color="#4c72b0", edgecolor="white", linewidth=0.4)
         ax.set_title(p.label, fontsize=10)
-        ax.set_xlabel(result.spec.quantity)
+        ax.set_xlabel(result.spec.label)
         ax.set_ylabel("frequency")
         ax.text(0.02, 0.97, f"mean {p.mean:.4g}\nstd {p.std:.3g}\n{p.members - p.failed} runs",
                 transform=ax.transAxes, va="top", fontsize=8)
-    fig.suptitle(f"{Path(result.spec.scenario).stem}: {result.spec.quantity} over the last "
+    fig.suptitle(f"{Path(result.spec.scenario).stem}: {result.spec.label} over the last "
                  f"{result.spec.window:g} s, sampled every {result.spec.sample_every:g} s, bins of "
                  f"{result.spec.bin_width:g}", fontsize=10)
     fig.tight_layout()

@@ -1,0 +1,179 @@
+"""Sweeps: identical results on local processes and on a real Dask cluster,
+histograms that numpy agrees with, failures kept per member, worker deaths
+survived, and resumption."""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from nesc_cosim import sweep
+from conftest import ROOT, SCENARIOS
+
+NOISE = SCENARIOS / "fixed_demand_noise.toml"
+
+
+# short runs that start at the NE, so that the window (the last 100 s of 300 s) sees the noise only
+NEAR_NE = [("run.stop_time", 300.0), ("agents.producer1.u0", 193.667), ("agents.producer2.u0", 68.667),
+           ("agents.producer3.u0", 87.667), ("agents.regulator.u0", 43.333)]
+
+
+def small_spec(out, **kw):
+    args = dict(sets=NEAR_NE, runs=8, grid=[("noise.sigma", (250.0, 1000.0))], chunk=3, window=100.0)
+    args.update(kw)
+    return sweep.spec_from(NOISE, out=str(out), **args)
+
+
+@pytest.fixture(scope="module")
+def local_result(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep") / "local"
+    spec = small_spec(out)
+    return spec, sweep.run(spec, out, sweep.LocalExecutor(2), progress=False)
+
+
+@pytest.fixture(scope="module")
+def dask_cluster():
+    distributed = pytest.importorskip("distributed")
+    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                       dashboard_address=None)
+    yield cluster
+    cluster.close()
+
+
+def test_small_noise_sweep_locally(local_result):
+    spec, res = local_result
+    assert [p.members for p in res.points] == [8, 8]
+    assert [p.failed for p in res.points] == [0, 0]
+    lines = (res.out / "members.csv").read_text().splitlines()
+    assert len(lines) == 1 + 16
+    assert lines[0].startswith("index,noise.sigma,seed,status,final_producer1")
+    assert (res.out / "histograms.png").stat().st_size > 10_000
+    # std(lambda) grows with sigma, about in proportion
+    low, high = res.points
+    assert high.std > 2.5 * low.std
+    for p in res.points:
+        assert abs(p.mean - 130 / 3) < 0.3           # 8 runs: the spread of a mean is ~0.07 at sigma 1000
+
+
+def test_histogram_matches_numpy_on_the_stored_samples(local_result):
+    spec, res = local_result
+    samples = {}
+    for f in sorted((res.out / "chunks").glob("*.npz")):
+        with np.load(f) as z:
+            for i, s in zip(z["index"], z["samples"]):
+                samples[int(i)] = s[:, 3]               # the regulator's lambda
+    assert sorted(samples) == list(range(16))
+    saved = np.load(res.out / "histograms.npz")
+    for g, p in enumerate(res.points):
+        x = np.concatenate([samples[i] for i in range(g * 8, (g + 1) * 8)])
+        assert x.size == 8 * 100                       # the last 100 s, every 1 s
+        edges = saved[f"edges_{g}"]
+        assert np.allclose(np.diff(edges), 0.05)
+        counts, _ = np.histogram(x, edges)
+        assert np.array_equal(counts, saved[f"counts_{g}"])
+        assert counts.sum() == x.size
+        assert p.mean == pytest.approx(x.mean(), rel=1e-12) and p.std == pytest.approx(x.std(), rel=1e-12)
+
+
+def test_dask_cluster_gives_identical_summary(local_result, dask_cluster, tmp_path):
+    spec, res = local_result
+    out = tmp_path / "dask"
+    ex = sweep.DaskExecutor(dask_cluster.scheduler_address)
+    try:
+        res_d = sweep.run(small_spec(out), out, ex, progress=False)
+    finally:
+        ex.close()
+    assert (out / "members.csv").read_bytes() == (res.out / "members.csv").read_bytes()
+    assert (out / "histograms.csv").read_bytes() == (res.out / "histograms.csv").read_bytes()
+
+
+def test_cli_sweep_with_grid_and_workers(cli, tmp_path, local_result):
+    spec, res = local_result
+    r = cli("sweep", str(NOISE), "--runs", "8", "--grid", "noise.sigma=250.0,1000.0", "--chunk", "3",
+            *[a for k, v in NEAR_NE for a in ("--set", f"{k}={v}")], "--window", "100",
+            "--workers", "1", "--out", str(tmp_path / "cli"), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert "noise.sigma = 250" in r.stdout and "mean regulator" in r.stdout
+    # one worker or two, the same numbers
+    assert (tmp_path / "cli" / "members.csv").read_bytes() == (res.out / "members.csv").read_bytes()
+
+
+def test_interrupted_sweep_resumes(local_result, tmp_path):
+    spec, res = local_result
+    out = tmp_path / "resume"
+    sweep.run(small_spec(out), out, sweep.LocalExecutor(2), progress=False)
+    chunk_files = sorted((out / "chunks").glob("*.npz"))
+    for f in chunk_files[2:]:
+        f.unlink()                                     # as if stopped after two chunks
+    again = sweep.run(small_spec(out), out, sweep.LocalExecutor(2), progress=False)
+    assert again.resumed == 6                          # two chunks of 3 members were kept
+    assert (out / "members.csv").read_bytes() == (res.out / "members.csv").read_bytes()
+
+
+def test_other_sweep_in_the_same_folder_is_refused(local_result, tmp_path):
+    out = tmp_path / "x"
+    sweep.run(small_spec(out, runs=2), out, sweep.LocalExecutor(2), progress=False)
+    with pytest.raises(sweep.scn.ScenarioError, match="holds a different sweep"):
+        sweep.run(small_spec(out, runs=3), out, sweep.LocalExecutor(2), progress=False)
+
+
+FAULT = ROOT / "tests" / "data" / "fault_injector.toml"
+
+
+def test_failing_members_are_recorded_while_others_go_on(tmp_path):
+    """Grid over the fault mode: 0 runs, 1 (Error) fails, 4 (abort) kills its worker."""
+    spec = sweep.spec_from(FAULT, runs=3, chunk=3, grid=[("fmus.plant.parameters.mode", (0.0, 1.0, 4.0))],
+                           quantity="agent", out=str(tmp_path))
+    res = sweep.run(spec, tmp_path, sweep.LocalExecutor(2), progress=False)
+    assert [p.failed for p in res.points] == [0, 3, 3]
+    rows = (tmp_path / "members.csv").read_text().splitlines()[1:]
+    status = [r.split(",")[3] for r in rows]
+    assert status == ["ok"] * 3 + ["failed"] * 6
+    assert all("fmi2DoStep returned Error at t = 5 s" in r for r in rows[3:6])
+    assert all("worker process died (signal SIGABRT)" in r for r in rows[6:9])
+
+
+def test_killed_dask_worker_still_gives_a_complete_summary(dask_cluster, tmp_path):
+    from distributed import Client
+
+    out = tmp_path / "killed"
+    # 60 one-member chunks of 3000 s: a few seconds of work, so a worker dies mid-sweep
+    spec = small_spec(out, chunk=1, runs=30, sets=NEAR_NE + [("run.stop_time", 3000.0)])
+    client = Client(dask_cluster.scheduler_address)
+    pids = client.run(os.getpid)
+    box = {}
+
+    def target():
+        ex = sweep.DaskExecutor(dask_cluster.scheduler_address)
+        try:
+            box["res"] = sweep.run(spec, out, ex, progress=False)
+        except BaseException as exc:  # noqa: BLE001
+            box["err"] = exc
+        finally:
+            ex.close()
+
+    th = threading.Thread(target=target)
+    th.start()
+    deadline = time.monotonic() + 120
+    while len(list((out / "chunks").glob("*.npz"))) < 3 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    os.kill(sorted(pids.values())[0], signal.SIGKILL)
+    killed_mid_sweep = th.is_alive()
+    done_at_kill = len(list((out / "chunks").glob("*.npz")))
+    th.join(timeout=300)
+    client.close()
+    assert killed_mid_sweep and done_at_kill < 60
+    assert "err" not in box, box.get("err")
+    res = box["res"]
+    assert [p.failed for p in res.points] == [0, 0]
+    assert sum(p.members for p in res.points) == 60
+    # the chunk the dead worker held ran again elsewhere: the same numbers as a local run
+    ref = tmp_path / "ref"
+    sweep.run(small_spec(ref, chunk=1, runs=30, sets=NEAR_NE + [("run.stop_time", 3000.0)]), ref,
+              sweep.LocalExecutor(2), progress=False)
+    assert (out / "members.csv").read_bytes() == (ref / "members.csv").read_bytes()
