@@ -194,9 +194,10 @@ class Ensemble:
         self.in_vars = in_vars
         self.engine = _choose_engine(engine)
 
-    def _noise_block(self, block: np.ndarray) -> None:
+    def _noise_block(self, block: np.ndarray, steps: int) -> None:
+        """Noise for the next ``steps`` steps (both engines draw the same streams)."""
         for m, rng in enumerate(self.rngs):
-            block[:, m, :] = rng.standard_normal((block.shape[0], self.n))
+            block[:steps, m, :] = rng.standard_normal((steps, self.n))
 
     # ------------------------------------------------------------------ run --
     def run(self, trace: Trace | None = None, samples: Samples | None = None) -> Result:
@@ -286,7 +287,7 @@ class Ensemble:
                 if noisy:
                     j = k % NOISE_BLOCK
                     if j == 0:
-                        self._noise_block(block)
+                        self._noise_block(block, min(NOISE_BLOCK, N - k))
                     mul(sigma, block[j], out=tmp)
                     add(Y, tmp, out=Y)
                 mul(coef, Y, out=tmp)
@@ -396,7 +397,7 @@ class Ensemble:
             while k < N:
                 k1 = min(N, k + NOISE_BLOCK)
                 if self.noisy:
-                    self._noise_block(block)
+                    self._noise_block(block, k1 - k)
                 done = fastpath.run(ctx, k, k1)
                 stopped = k + done < k1      # a strict fault stopped the slice
                 k = k + done

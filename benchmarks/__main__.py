@@ -1,0 +1,140 @@
+"""``python -m benchmarks [--quick] [--only single,study,growth]``
+
+Speed as ratios against baselines measured in the same run (never a timed test):
+1. single: one run of scenarios/fixed_demand.toml (trace decimated to <= 10^4 rows), steps/s
+   of the compiled engine, of the plain numpy engine, and of a plain fmpy high-level loop
+   (benchmarks/baseline_fmpy.py);
+2. study: the paper's full noise study (3 sigma x 200 runs x 300 000 steps through the
+   FMUs) on local processes, against a vectorised numpy implementation of the same
+   equations without FMUs (benchmarks/numpy_reference.py);
+3. growth: steps/s for N = 3, 10, 30, 100 producers and K = 1, 10, 100, 1000 members, and
+   the cost per agent-step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENARIOS = ROOT / "scenarios"
+
+
+def table(rows: list[tuple]) -> str:
+    rows = [tuple(str(c) for c in r) for r in rows]
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    out = ["  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths))) for r in rows]
+    out.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(out)
+
+
+def single(quick: bool) -> str:
+    from nesc_cosim import master, scenario
+
+    from . import baseline_fmpy
+
+    sc = scenario.load(SCENARIOS / "fixed_demand.toml")
+    rates = {}
+    for engine in ("compiled", "plain"):
+        s = sc if engine == "compiled" or not quick else scenario.load(SCENARIOS / "fixed_demand.toml",
+                                                                        [("run.stop_time", 300.0)])
+        ens = master.Ensemble([s], engine=engine)
+        trace = master.Trace(master.n_rows(s), 1, len(s.agents))
+        t0 = time.perf_counter()
+        res = ens.run(trace)
+        dt = time.perf_counter() - t0
+        ens.close()
+        assert res.status == "ok" and trace.rows <= 10_001
+        rates[engine] = (s.n_steps / dt, s.n_steps, dt)
+    base_T = 30.0 if quick else 300.0
+    dt, steps, _ = baseline_fmpy.run(sc, stop_time=base_T)
+    rates["fmpy high-level loop (baseline)"] = (steps / dt, steps, dt)
+    b = rates["fmpy high-level loop (baseline)"][0]
+    rows = [("engine", "steps", "wall s", "steps/s", "x baseline")]
+    for name, (rate, steps, dt) in rates.items():
+        rows.append((name, steps, f"{dt:.3f}", f"{rate:,.0f}", f"{rate / b:.1f}"))
+    return ("1. one run of fixed_demand.toml (4 FMUs, 4 agents; target >= 500 000 steps/s and >= 10x the baseline)\n"
+            + table(rows))
+
+
+def study(quick: bool) -> str:
+    from nesc_cosim import sweep
+
+    from . import numpy_reference
+
+    runs = 20 if quick else 200
+    with tempfile.TemporaryDirectory() as tmp:
+        spec = sweep.spec_from(SCENARIOS / "fixed_demand_noise.toml", runs=runs)
+        t0 = time.perf_counter()
+        res = sweep.run(spec, Path(tmp), sweep.LocalExecutor(os.cpu_count()), progress=False)
+        ours = time.perf_counter() - t0
+    cores = os.cpu_count() or 1
+    ref, samples = numpy_reference.study(runs=runs)
+    members = 3 * runs
+    rows = [("implementation", "runs", "wall s", "cores", "CPU s per run"),
+            ("nesc-cosim sweep, FMUs, compiled engine", members, f"{ours:.1f}", cores, f"{ours * cores / members:.4f}"),
+            ("vectorised numpy, no FMUs (reference)", members, f"{ref:.1f}", 1, f"{ref / members:.4f}")]
+    means = ", ".join(f"{p.mean:.4f}" for p in res.points)
+    return (f"2. the noise study, 3 sigma x {runs} runs x 300 000 steps (target: <= 60 s wall on 2 cores)\n"
+            + table(rows)
+            + f"\nwall ratio ours / numpy = {ours / ref:.2f}; per-run CPU ratio = {ours * cores / ref:.2f}"
+            + f"\nmean lambda per sigma: {means} (numpy reference: "
+            + ", ".join(f"{samples[:, g * runs:(g + 1) * runs].mean():.4f}" for g in range(3)) + ")")
+
+
+def market_raw(N: int, K: int, steps: int) -> dict:
+    raw = {"title": f"market N={N}", "run": {"step": 0.01, "stop_time": steps * 0.01, "seed": 1},
+           "record": {"max_rows": 1000},
+           "fmus": {"market": {"fmu": "Market", "build": {"N": N}, "parameters": {"U_d": 100.0 * N}}},
+           "agents": {}}
+    for i in range(1, N + 1):
+        raw["fmus"][f"p{i}"] = {"fmu": "Producer", "parameters": {"U": 50.0 + 5.0 * i}}
+        raw["agents"][f"p{i}"] = {"algorithm": "nesc", "drives": [f"p{i}.u", f"market.u_{i}"], "measures": f"p{i}.J",
+                                  "a": 20.0, "gamma": 0.02, "epsilon": 1 / 3, "kappa": 0.1 + 0.0013 * i}
+    raw["agents"]["regulator"] = {"algorithm": "gradient", "kind": "gradient", "gamma": 0.02, "epsilon": 1 / 3,
+                                  "drives": [f"p{i}.lambda" for i in range(1, N + 1)] + ["market.lambda"],
+                                  "measures": "market.grad"}
+    return raw
+
+
+def growth(quick: bool) -> str:
+    from nesc_cosim import master, scenario
+
+    Ns = (3, 10, 30) if quick else (3, 10, 30, 100)
+    Ks = (1, 10, 100) if quick else (1, 10, 100, 1000)
+    budget = 2e5 if quick else 2e6          # agent-steps per measurement
+    rows = [("N producers", "K members", "steps", "steps/s", "member-steps/s", "ns per agent-step")]
+    for N in Ns:
+        for K in Ks:
+            steps = max(2000, int(budget / (K * (N + 1))))
+            raw = market_raw(N, K, steps)
+            members = [scenario.from_dict(scenario.apply_sets(raw, [("run.seed", 1 + k)], Path("growth.toml")),
+                                          Path("growth.toml")) for k in range(K)]
+            ens = master.Ensemble(members, engine="compiled")
+            t0 = time.perf_counter()
+            res = ens.run()
+            dt = time.perf_counter() - t0
+            ens.close()
+            assert res.status == "ok", res.message
+            rows.append((N, K, steps, f"{steps / dt:,.0f}", f"{steps * K / dt:,.0f}",
+                         f"{dt / (steps * K * (N + 1)) * 1e9:.1f}"))
+    return "3. growth (compiled engine, no noise, N + 1 agents and N + 1 FMUs per member)\n" + table(rows)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.split("\n\n")[0])
+    p.add_argument("--quick", action="store_true", help="smaller sizes (about a minute)")
+    p.add_argument("--only", default="single,study,growth")
+    args = p.parse_args()
+    for name in args.only.split(","):
+        print({"single": single, "study": study, "growth": growth}[name](args.quick), flush=True)
+        print(flush=True)
+
+
+if __name__ == "__main__":
+    main()
