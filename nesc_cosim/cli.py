@@ -43,6 +43,7 @@ def cmd_run(args) -> int:
 
     sc = load(args.scenario, _sets(args))
     out = Path(args.out) if args.out else default_output(sc)
+    sc, ne_note = with_nash(sc)
     if args.in_process:
         from .master import Ensemble, Trace, n_rows
 
@@ -57,6 +58,8 @@ def cmd_run(args) -> int:
     summ = summary.summarize(sc, trace, result)
     recording.write(out, sc, trace, summ)
     print(summ.table())
+    if ne_note:
+        print(ne_note)
     print(f"recording: {out}")
     if result.status == "failed":
         return _fail(f"{args.scenario}: {result.message} (recorded up to t = {result.time:g} s in {out})",
@@ -64,6 +67,37 @@ def cmd_run(args) -> int:
     if result.status == "interrupted":
         print(f"nesc-cosim: {result.message}; recorded up to there in {out}", file=sys.stderr)
         return EXIT_INTERRUPTED
+    return 0
+
+
+def with_nash(sc):
+    """A scenario without a known NE gets the one the solver finds in its FMUs."""
+    if sc.nash is not None:
+        return sc, ""
+    import dataclasses
+
+    from . import nash
+
+    try:
+        sol = nash.solve(sc)
+    except nash.NashError as exc:
+        return sc, f"NE: not known, and the solver found none: {exc}"
+    return dataclasses.replace(sc, nash=tuple(float(v) for v in sol.u)), sol.describe(sc.agent_names)
+
+
+def cmd_nash(args) -> int:
+    from . import nash
+
+    sc = load(args.scenario, _sets(args))
+    try:
+        sol = nash.solve(sc)
+    except nash.NashError as exc:
+        return _fail(f"{args.scenario}: {exc}", EXIT_FAILED)
+    print(sol.describe(sc.agent_names))
+    if sc.nash is not None:
+        known = [v for v in sc.nash]
+        err = max(abs(a - b) for a, b in zip(sol.u, known) if a == a and b == b)
+        print(f"the scenario's [nash] differs from the solution by at most {err:.3g}")
     return 0
 
 
@@ -121,6 +155,15 @@ def cmd_sweep(args) -> int:
     return EXIT_FAILED if any(p.failed for p in result.points) else 0
 
 
+def cmd_figures(args) -> int:
+    from . import figures
+
+    paths = figures.make_all(Path(args.out), quick=args.quick, progress=not args.no_progress)
+    for p in paths:
+        print(p)
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="nesc-cosim", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -157,6 +200,15 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--fresh", action="store_true", help="discard results of an earlier run of this sweep")
     s.add_argument("--no-progress", action="store_true")
     s.set_defaults(func=cmd_sweep)
+    nsh = sub.add_parser("nash", help="solve the Nash equilibrium of a scenario's plants (full information)")
+    nsh.add_argument("scenario")
+    nsh.add_argument("--set", action="append", metavar="FIELD.PATH=VALUE")
+    nsh.set_defaults(func=cmd_nash, stop_time=None)
+    fig = sub.add_parser("figures", help="the paper's Figures 1-4 as PNG files")
+    fig.add_argument("--out", default="figures", help="folder for the PNG files (default figures/)")
+    fig.add_argument("--quick", action="store_true", help="short runs and a small noise study (for a look)")
+    fig.add_argument("--no-progress", action="store_true")
+    fig.set_defaults(func=cmd_figures)
     f = sub.add_parser("fmus", help="build or list the plants of the FMU library")
     f.add_argument("action", choices=("build", "list"))
     f.add_argument("names", nargs="*", help="plants (default: all)")

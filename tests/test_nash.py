@@ -1,0 +1,67 @@
+"""The full-information NE solver against the analytic equilibria."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from nesc_cosim import nash, scenario
+from conftest import SCENARIOS
+
+
+def market_ne(U, Ud):
+    lam = 2 * (Ud - sum(U)) / len(U)      # u_i = U_i + lambda / 2, sum u_i = U_d
+    return np.r_[np.array(U) + lam / 2, lam]
+
+
+@pytest.mark.parametrize("name,expected", [
+    ("bilinear_nesc.toml", [2.0, -3.0]),
+    ("quadratic_nesc.toml", list(np.linalg.solve([[1.0, 1.0], [-1.0, 1.0]], [1.0, -1.0]))),
+    ("fixed_demand.toml", list(market_ne([172.0, 47.0, 66.0], 350.0))),
+])
+def test_solver_finds_the_analytic_nash_equilibrium(name, expected):
+    sc = scenario.load(SCENARIOS / name)
+    sol = nash.solve(sc)
+    np.testing.assert_allclose(sol.u, expected, atol=1e-6, rtol=0)
+    assert sol.monotone
+
+
+def test_solver_on_a_market_of_ten(tmp_path):
+    from benchmarks.__main__ import market_raw
+
+    raw = market_raw(10, 1, 100)
+    sc = scenario.from_dict(raw, tmp_path / "m10.toml")
+    sol = nash.solve(sc)
+    U = [50.0 + 5.0 * i for i in range(1, 11)]
+    np.testing.assert_allclose(sol.u, market_ne(U, 1000.0), atol=1e-6, rtol=0)
+    assert sol.monotone
+
+
+def test_solver_says_when_the_pseudogradient_is_not_monotone():
+    # producer 1 maximises its cost as if it were a payoff: F_1 = -(2 u_1 - 2 U_1 - lambda)
+    sc = scenario.load(SCENARIOS / "fixed_demand.toml", [("agents.producer1.kind", "payoff")])
+    sol = nash.solve(sc)
+    assert not sol.monotone and sol.min_sym_eig < -1
+    assert "NOT monotone at the solution" in sol.describe(sc.agent_names)
+
+
+def test_solver_says_when_the_root_solve_fails(tmp_path):
+    # a Gain plant as a cost: J = k u has the constant gradient k, no root
+    path = tmp_path / "gain.toml"
+    path.write_text('[run]\nstep = 0.01\nstop_time = 1.0\n[fmus.g]\nfmu = "Gain"\nparameters = { k = 2.0 }\n'
+                    '[agents.a]\nalgorithm = "nesc"\ndrives = "g.x"\nmeasures = "g.y"\na = 0.1\ngamma = 0.1\n'
+                    'kappa = 0.5\n')
+    with pytest.raises(nash.NashError, match="did not converge"):
+        nash.solve(scenario.load(path))
+
+
+def test_run_without_a_known_ne_reports_the_solved_one(cli, tmp_path):
+    text = (SCENARIOS / "quadratic_nesc.toml").read_text()
+    text = text[: text.index("[nash]")]
+    (tmp_path / "q.toml").write_text(text)
+    r = cli("run", str(tmp_path / "q.toml"), "--stop-time", "1000", "--no-progress", "--out", str(tmp_path / "q.rrd"))
+    assert r.returncode == 0, r.stderr
+    assert "NE solved from the FMUs: player1 = 1, player2 = " in r.stdout
+    assert "NE error" in r.stdout
+    r = cli("nash", str(SCENARIOS / "fixed_demand.toml"))
+    assert r.returncode == 0 and "regulator = 43.3333" in r.stdout and "differs from the solution by at most" in r.stdout
