@@ -311,6 +311,85 @@ def _resolve_fmu(t: _Table, file: Path) -> tuple[Path, str]:
         raise t.err("fmu" if not build else "build", str(exc)) from None
 
 
+def _system(st: "_Table", file: Path, instance, aliases_in: dict, aliases_out: dict):
+    """The ``[system]`` table: an SSP's components, parameters, connections and system connectors."""
+    from . import ssp
+
+    src = st.string("ssp")
+    path = Path(src) if Path(src).is_absolute() else file.parent / src
+    try:
+        system = ssp.load(path)
+    except ssp.SspError as exc:
+        raise st.err("ssp", f"{path}: {exc}") from None
+    res_t = st.table("resources", {})
+    pset = st.string("parameter_set", "")
+    over_t = st.table("parameters", {})
+    values = dict(system.parameters)
+    if pset:
+        p = Path(pset)
+        p = p if p.is_absolute() else (system.root / p if (system.root / p).is_file() else file.parent / p)
+        try:
+            chosen = ssp.read_ssv(p)
+        except ssp.SspError as exc:
+            raise st.err("parameter_set", str(exc)) from None
+        for k, v in chosen.items():
+            if "." not in k or k.split(".", 1)[0] not in system.components:
+                raise st.err("parameter_set", f"{p.name}: parameter '{k}' names no component of the system")
+            values[tuple(k.split(".", 1))] = v
+    for k in list(over_t.data):  # "component.variable" = value, or component = { variable = value }
+        v = over_t.raw(k)
+        items = [(f"{k}.{var}", val) for var, val in v.items()] if isinstance(v, dict) else [(k, v)]
+        for key, val in items:
+            if "." not in key or key.split(".", 1)[0] not in system.components:
+                raise over_t.err(k, f"names no component of the system (components: "
+                                    f"{', '.join(system.components)})")
+            values[tuple(key.split(".", 1))] = val
+    over_t.done()
+    for key in list(res_t.data):
+        if not any(c.source == key for c in system.components.values()):
+            raise res_t.err(key, f"no component of {path.name} has the source '{key}'")
+    for comp in system.components.values():
+        if comp.source in res_t.data:
+            spec = res_t.raw(comp.source)
+            lib_t = _Table(file, res_t.field(comp.source), spec if isinstance(spec, dict) else {"fmu": spec})
+            fmu_path, source = _resolve_fmu(lib_t, file)
+            lib_t.done()
+        elif comp.path is None:
+            raise st.err("ssp", f"{path}: the FMU '{comp.source}' of component '{comp.name}' is missing from it")
+        else:
+            fmu_path, source = comp.path, str(comp.path)
+        params = [(var, v, f"{comp.name}.{var}") for (c, var), v in values.items() if c == comp.name]
+
+        def err(field, msg, comp=comp):
+            return ScenarioError(file, "system.ssp", f"{path}: component '{comp.name}': {msg}")
+
+        instance(comp.name, fmu_path, source, "fmu", params, err)
+        # the SSD's connectors against the FMU's variables
+        md_vars = {v.name: v for v in _model_description(fmu_path, file, "system.ssp").modelVariables}
+        for conn, kind in comp.connectors.items():
+            v = md_vars.get(conn)
+            if v is None:
+                raise st.err("ssp", f"{path}: connector '{comp.name}.{conn}' is not a variable of its FMU "
+                                    f"({comp.source})")
+            if kind not in ("input", "output", "parameter", "calculatedParameter") or v.causality != kind:
+                raise st.err("ssp", f"{path}: connector '{comp.name}.{conn}' is declared {kind}, but the FMU's "
+                                    f"variable is {'an' if v.causality[0] in 'aeiou' else 'a'} {v.causality}")
+    res_t.done()
+    st.done()
+    links = []
+    for se, sconn, ee, econn in system.connections:
+        if se is None and ee is None:
+            raise st.err("ssp", f"{path}: a connection from system connector '{sconn}' straight to '{econn}' "
+                                "is not supported")
+        if se is None:
+            aliases_in.setdefault(sconn, []).append((ee, econn))
+        elif ee is None:
+            aliases_out[econn] = (se, sconn)
+        else:
+            links.append((se, sconn, ee, econn))
+    return system, links
+
+
 _TYPES = {"Real": (float, int), "Integer": (int,), "Boolean": (bool,), "String": (str,), "Enumeration": (int,)}
 
 
@@ -348,48 +427,65 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
     window = analysis.number("window", min(250.0, stop_time - start_time), positive=True)
     analysis.done()
 
-    # FMU instances
-    fmus_t = top.table("fmus")
-    if not fmus_t.data:
-        raise fmus_t.err(None, "needs at least one FMU instance")
+    # FMU instances: from [system] (an SSP) and from [fmus]
     instances: list[FmuInstance] = []
     variables: dict[str, dict[str, Any]] = {}
-    for name in list(fmus_t.data):
-        t = fmus_t.table(name)
-        path, source = _resolve_fmu(t, file)
-        md = _model_description(path, file, t.field("fmu"))
+
+    def instance(name: str, path: Path, source: str, fmu_field: str, params: list, err) -> None:
+        """Check an FMU and its parameter values; ``params`` is [(name, value, error field)]."""
+        if name in variables:
+            raise err(fmu_field, f"a second FMU instance named '{name}'")
+        md = _model_description(path, file, fmu_field)
         if md.coSimulation is None:
-            raise t.err("fmu", f"{path} does not support FMI co-simulation")
+            raise err(fmu_field, f"{path} does not support FMI co-simulation")
         if md.fmiVersion != "2.0":
-            raise t.err("fmu", f"{path} is FMI {md.fmiVersion}; nesc-cosim runs FMI 2.0 co-simulation FMUs")
+            raise err(fmu_field, f"{path} is FMI {md.fmiVersion}; nesc-cosim runs FMI 2.0 co-simulation FMUs")
         vars_by_name = {v.name: v for v in md.modelVariables}
         shown = f"plant '{source}'" if path.parent == fmu_build.cache_dir() else f"FMU {path}"
         variables[name] = vars_by_name
-        params_t = t.table("parameters", {})
-        params = []
-        for pname in list(params_t.data):
-            value = params_t.raw(pname)
+        checked = []
+        for pname, value, field in params:
             v = vars_by_name.get(pname)
             if v is None:
-                raise params_t.err(pname, f"{shown} has no variable '{pname}'")
+                raise err(field, f"{shown} has no variable '{pname}'")
             if v.causality != "parameter" or v.variability not in ("fixed", "tunable"):
-                raise params_t.err(pname, f"'{pname}' of {shown} is a {v.variability} {v.causality}, "
-                                          "not a parameter that can be set")
+                raise err(field, f"'{pname}' of {shown} is a {v.variability} {v.causality}, "
+                                 "not a parameter that can be set")
             ok = _TYPES.get(v.type, ())
             if isinstance(value, bool) and v.type != "Boolean" or not isinstance(value, ok):
-                raise params_t.err(pname, f"'{pname}' of {shown} is of type {v.type}, got {value!r}")
+                raise err(field, f"'{pname}' of {shown} is of type {v.type}, got {value!r}")
             if v.type == "Real":
                 value = float(value)
-            params.append((pname, v.valueReference, v.type, value))
+            checked.append((pname, v.valueReference, v.type, value))
+        instances.append(FmuInstance(name, path, source, md.coSimulation.modelIdentifier, md.guid, tuple(checked)))
+
+    system = None
+    aliases_in: dict[str, list[tuple[str, str]]] = {}   # system input connector -> component inputs
+    aliases_out: dict[str, tuple[str, str]] = {}        # system output connector -> component output
+    ssp_links: list[tuple[str, str, str, str]] = []
+    if top.has("system"):
+        system, ssp_links = _system(top.table("system"), file, instance, aliases_in, aliases_out)
+
+    fmus_t = top.table("fmus", {})
+    if not fmus_t.data and system is None:
+        raise fmus_t.err(None, "needs at least one FMU instance (or a [system] from an SSP)")
+    for name in list(fmus_t.data):
+        t = fmus_t.table(name)
+        path, source = _resolve_fmu(t, file)
+        params_t = t.table("parameters", {})
+        params = [(pname, params_t.raw(pname), pname) for pname in list(params_t.data)]
         params_t.done()
+        instance(name, path, source, t.field("fmu"), params,
+                 lambda key, msg, t=t, pt=params_t: (pt if key in pt.data else t).err(key, msg))
         t.done()
-        instances.append(FmuInstance(name, path, source, md.coSimulation.modelIdentifier, md.guid, tuple(params)))
     fmus_t.done()
 
     def ref(t: _Table, key: str, text_ref: Any, want: str) -> VarRef:
         if not isinstance(text_ref, str) or "." not in text_ref:
             raise t.err(key, f"must name an FMU variable as 'instance.variable', got {text_ref!r}")
         inst, var = text_ref.split(".", 1)
+        if system is not None and inst == system.name:
+            raise t.err(key, f"'{text_ref}' is a system connector; it cannot be used here")
         if inst not in variables:
             raise t.err(key, f"no FMU instance '{inst}' (instances: {', '.join(variables)})")
         v = variables[inst].get(var)
@@ -409,7 +505,27 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
             raise t.err(key, f"input '{r}' is already driven by {driven[str(r)]}")
         driven[str(r)] = by
 
+    def refs(t: _Table, key: str, text_ref: Any, want: str) -> list[VarRef]:
+        """Like ref(), and a system connector of an SSP stands for what the SSD connects it to."""
+        if system is not None and isinstance(text_ref, str) and text_ref.startswith(system.name + "."):
+            conn = text_ref[len(system.name) + 1:]
+            if want == "input" and conn in aliases_in:
+                return [ref(t, key, f"{i}.{v}", want) for i, v in aliases_in[conn]]
+            if want == "output" and conn in aliases_out:
+                i, v = aliases_out[conn]
+                return [ref(t, key, f"{i}.{v}", want)]
+            kinds = {"input": "an input", "output": "an output"}
+            raise t.err(key, f"system '{system.name}' has no {want} connector '{conn}' connected to a component"
+                             f" (it must be {kinds[want]} connector of {system.source.name})")
+        return [ref(t, key, text_ref, want)]
+
     connections: list[Connection] = []
+    for se, sconn, ee, econn in ssp_links:
+        t_sys = _Table(file, "system", {})
+        src = ref(t_sys, "ssp", f"{se}.{sconn}", "output")
+        dst = ref(t_sys, "ssp", f"{ee}.{econn}", "input")
+        claim(t_sys, "ssp", dst, f"the SSD connection {se}.{sconn} -> {ee}.{econn}")
+        connections.append(Connection(src, dst))
     conn_list = top.raw("connections", [])
     if not isinstance(conn_list, list):
         raise ScenarioError(file, "connections", "must be an array of tables ([[connections]])")
@@ -446,10 +562,10 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
             raise t.err("drives", "must be an FMU input 'instance.variable' or a list of them")
         drives = []
         for j, item in enumerate(d_list):
-            r = ref(t, "drives", item, "input")
-            claim(t, "drives", r, f"agent '{name}'")
-            drives.append(r)
-        measures = ref(t, "measures", t.raw("measures"), "output")
+            for r in refs(t, "drives", item, "input"):
+                claim(t, "drives", r, f"agent '{name}'")
+                drives.append(r)
+        (measures,) = refs(t, "measures", t.raw("measures"), "output")
         esc = algorithm != "gradient"
         a = t.number("a", positive=True) if esc else t.number("a", 0.0, nonneg=True)
         if not esc and a != 0.0:
@@ -469,6 +585,12 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
         agents.append(Agent(name, algorithm, kind, tuple(drives), measures, a, gamma, epsilon, kappa, gain,
                             u0, z0, xi0, sigma))
     agents_t.done()
+    if system is not None:  # every input connector of the SSD must be fed by something
+        for comp in system.components.values():
+            for conn, kind in comp.connectors.items():
+                if kind == "input" and f"{comp.name}.{conn}" not in driven:
+                    raise ScenarioError(file, "system.ssp", f"{system.source}: input connector '{comp.name}.{conn}' "
+                                                            "is connected to nothing and no agent drives it")
     kappas = [a.kappa for a in agents if a.algorithm != "gradient"]
     if len(set(kappas)) != len(kappas):
         raise agents_t.err(None, "the ESC agents need distinct kappa (dither frequencies)")
