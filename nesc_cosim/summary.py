@@ -12,6 +12,15 @@ from .master import Result, Trace
 from .scenario import Scenario
 
 
+def format_table(rows: list[tuple]) -> str:
+    """Plain-text table: the first row is the header, first column left-aligned, the rest right."""
+    rows = [tuple(str(c) for c in r) for r in rows]
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths))) for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
 @dataclass
 class AgentSummary:
     name: str
@@ -40,10 +49,7 @@ class Summary:
             ne = "" if math.isnan(a.nash) else f"{a.nash:.6g}"
             err = "" if math.isnan(a.nash) else f"{a.mean - a.nash:+.3g}"
             rows.append((a.name, f"{a.final:.6g}", f"{a.mean:.6g}", f"{a.std:.3g}", ne, err))
-        widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-        lines = ["  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths)))
-                 for r in rows]
-        lines.insert(1, "  ".join("-" * w for w in widths))
+        lines = format_table(rows).split("\n")
         lines.append("")
         lines.append(f"status: {self.status} at t = {self.time:g} s" + (f" ({self.message})" if self.message else ""))
         if not math.isnan(self.ne_error):

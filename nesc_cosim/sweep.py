@@ -431,10 +431,9 @@ class SweepResult:
         rows = [("grid point", "members", "failed", f"mean {q}", f"std {q}", "bins")]
         for p in self.points:
             rows.append((p.label, str(p.members), str(p.failed), f"{p.mean:.6g}", f"{p.std:.4g}", str(len(p.counts))))
-        widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-        lines = ["  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths))) for r in rows]
-        lines.insert(1, "  ".join("-" * w for w in widths))
-        return "\n".join(lines)
+        from .summary import format_table
+
+        return format_table(rows)
 
 
 def histogram(x: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray]:
