@@ -110,6 +110,11 @@ def cmd_check(args) -> int:
 
 
 def cmd_fmus(args) -> int:
+    import os
+    import shutil
+
+    if args.library:
+        os.environ["NESC_COSIM_FMUS"] = str(Path(args.library).resolve())
     build = {}
     for item in args.build or []:
         key, value = parse_set(item)
@@ -118,6 +123,9 @@ def cmd_fmus(args) -> int:
     for name in names:
         if args.action == "build":
             path = fmu_build.build_fmu(name, build if args.names else None, force=args.force)
+            if args.into:
+                Path(args.into).mkdir(parents=True, exist_ok=True)
+                path = Path(shutil.copyfile(path, Path(args.into) / f"{name}.fmu"))
             print(f"{name}: {path}")
         else:
             print(fmu_build.describe(name, build if args.names else None))
@@ -214,6 +222,8 @@ def parser() -> argparse.ArgumentParser:
     f.add_argument("names", nargs="*", help="plants (default: all)")
     f.add_argument("--build", action="append", metavar="PARAM=N", help="build parameter, e.g. N=10")
     f.add_argument("--force", action="store_true", help="rebuild even when the cache is current")
+    f.add_argument("--library", metavar="DIR", help="a plant library of your own (folders with model.toml, model.c)")
+    f.add_argument("--into", metavar="DIR", help="also copy each built FMU to DIR/<name>.fmu")
     f.set_defaults(func=cmd_fmus)
     return p
 

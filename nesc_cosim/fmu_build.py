@@ -200,7 +200,8 @@ def _fmi2_header_dir() -> Path:
 
 def _sources(table: ModelTable) -> dict[str, bytes]:
     """Every file the build reads, by its name inside the FMU's sources/ folder."""
-    common = fmus_dir() / "common"
+    own = table.folder.parent / "common"  # a library of one's own may bring its glue, else ours
+    common = own if (own / "fmi2_glue.c").is_file() else Path(__file__).resolve().parent.parent / "fmus" / "common"
     files = {"fmi2_glue.c": common / "fmi2_glue.c", "model.h": common / "model.h",
              "model.c": table.folder / "model.c", "model.toml": table.folder / "model.toml"}
     hdr = _fmi2_header_dir()

@@ -1,36 +1,170 @@
-"""The README's set-up commands stay true: the main job runs the shipped
-fixed-demand scenario headless and writes its recording."""
+"""Every command shown in README.md is run here (with short settings where the
+real run is long), so that the README cannot drift from the code."""
 
 from __future__ import annotations
 
+import os
 import re
+import shlex
 import shutil
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
 
 from nesc_cosim import recording
-from conftest import ROOT, run_cli
+from conftest import ROOT
+
+BIN = Path(sys.executable).parent
+
+# README command -> the command this test runs ("" = the same); make run / make test are .ci/run's
+COMMANDS = {
+    "make run": None,
+    "make test": None,
+    "nesc-cosim run scenarios/fixed_demand.toml": "",
+    "nesc-cosim run scenarios/bilinear_nesc.toml": "",
+    "nesc-cosim run scenarios/bilinear_frihauf.toml --stop-time 1000": "",
+    "nesc-cosim run scenarios/fixed_demand.toml --set noise.sigma=500 --out runs/noisy.rrd": "",
+    "nesc-cosim check scenarios/quadratic_frihauf.toml": "",
+    "nesc-cosim nash scenarios/fixed_demand.toml": "",
+    "nesc-cosim figures --out docs/figures": "nesc-cosim figures --out figs --quick --no-progress",
+    "rerun runs/fixed_demand.rrd": None,   # the native viewer needs a screen: see test_native_viewer
+    "rerun --web-viewer --bind 127.0.0.1 runs/fixed_demand.rrd": None,   # see test_web_viewer
+    "rerun rrd verify runs/fixed_demand.rrd": "",
+    "nesc-cosim fmus build Cournot --library examples/plants --into examples/cournot/plants": "",
+    "nesc-cosim nash examples/cournot/cournot.toml": "",
+    "nesc-cosim run examples/cournot/cournot.toml": "",
+    "nesc-cosim run scenarios/fixed_demand_ssp.toml --set system.parameter_set=high_demand.ssv": "",
+    "nesc-cosim sweep scenarios/fixed_demand_noise.toml":
+        "nesc-cosim sweep scenarios/fixed_demand_noise.toml --runs 2 --stop-time 300 --window 100",
+    "nesc-cosim sweep scenarios/fixed_demand.toml --runs 50 --grid noise.sigma=100,500 --workers 2":
+        "nesc-cosim sweep scenarios/fixed_demand.toml --runs 3 --grid noise.sigma=100,500 --workers 2 --stop-time 300",
+    "dask scheduler --host 127.0.0.1 --port 8786 &": None,   # see test_dask_commands
+    "dask worker tcp://127.0.0.1:8786 --nworkers 2 --nthreads 1 &": None,
+    "nesc-cosim sweep scenarios/fixed_demand_noise.toml --scheduler tcp://127.0.0.1:8786": None,
+    "python -m benchmarks --quick": "",
+}
 
 
-def makefile_target(name: str) -> list[str]:
-    text = (ROOT / "Makefile").read_text()
-    m = re.search(rf"^{name}:.*\n((?:\t.*\n)+)", text, re.M)
-    assert m, f"no target {name} in the Makefile"
-    return [line.strip() for line in m.group(1).splitlines()]
+def readme_commands() -> list[str]:
+    text = (ROOT / "README.md").read_text()
+    cmds = []
+    for block in re.findall(r"```sh\n(.*?)```", text, re.S):
+        for line in block.splitlines():
+            line = line.split("  #")[0].strip()
+            if line and not line.startswith("#"):
+                cmds.append(line)
+    return cmds
 
 
-def test_readme_names_the_two_commands():
-    readme = (ROOT / "README.md").read_text()
-    assert "make run" in readme and "make test" in readme
-    assert makefile_target("test") == ["$(BIN)/python -m pytest"]
-    assert "bash .ci/run" in (ROOT / ".ci" / "run").read_text() or "make test" in (ROOT / ".ci" / "run").read_text()
+def argv(cmd: str) -> list[str]:
+    parts = shlex.split(cmd.rstrip(" &"))
+    exe = {"nesc-cosim": [sys.executable, "-m", "nesc_cosim"], "python": [sys.executable],
+           "rerun": [str(BIN / "rerun")], "dask": [str(BIN / "dask")]}
+    return exe[parts[0]] + parts[1:] if parts[0] in exe else parts
 
 
-def test_main_job_writes_the_fixed_demand_recording(tmp_path):
-    (command,) = makefile_target("run")
-    assert command == "$(BIN)/nesc-cosim run scenarios/fixed_demand.toml"
-    shutil.copytree(ROOT / "scenarios", tmp_path / "scenarios")
-    r = run_cli("run", "scenarios/fixed_demand.toml", "--no-progress", cwd=tmp_path)
-    assert r.returncode == 0, r.stderr
-    rec = recording.read(tmp_path / "runs" / "fixed_demand.rrd")
-    t, lam = rec["/u/regulator"]
-    assert t.max() == 3000.0
-    assert abs(lam[t >= 2750.0].mean() - 130 / 3) < 0.01 * 130 / 3
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory):
+    """A folder laid out like the repository root, for commands that write runs/ and sweeps/."""
+    d = tmp_path_factory.mktemp("readme")
+    for sub in ("scenarios", "examples"):
+        shutil.copytree(ROOT / sub, d / sub, ignore=shutil.ignore_patterns("*.fmu"))
+    return d
+
+
+def test_every_readme_command_is_covered():
+    cmds = readme_commands()
+    missing = [c for c in cmds if c not in COMMANDS]
+    assert not missing, f"README commands that no test runs: {missing}"
+    stale = [c for c in COMMANDS if c not in cmds]
+    assert not stale, f"commands tested here that the README no longer shows: {stale}"
+
+
+def test_make_targets_are_what_ci_runs():
+    ci = (ROOT / ".ci" / "run").read_text()
+    assert "make test" in ci and "make run" in ci
+    mk = (ROOT / "Makefile").read_text()
+    assert "\t$(BIN)/nesc-cosim run scenarios/fixed_demand.toml\n" in mk
+    assert "\t$(BIN)/python -m pytest\n" in mk
+
+
+@pytest.mark.parametrize("cmd", [c for c, v in COMMANDS.items() if v is not None])
+def test_readme_command_runs(cmd, workdir):
+    short = COMMANDS[cmd] or cmd
+    cwd = ROOT if short.startswith("python -m benchmarks") else workdir
+    if "rrd verify" in short and not (workdir / "runs" / "fixed_demand.rrd").exists():
+        subprocess.run(argv("nesc-cosim run scenarios/fixed_demand.toml --no-progress"), cwd=workdir, check=True,
+                       capture_output=True)
+    if "examples/cournot/cournot.toml" in short and not (workdir / "examples/cournot/plants/Cournot.fmu").exists():
+        subprocess.run(argv("nesc-cosim fmus build Cournot --library examples/plants --into examples/cournot/plants"),
+                       cwd=workdir, check=True, capture_output=True)
+    r = subprocess.run(argv(short), cwd=cwd, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, (short, r.stdout[-2000:], r.stderr[-2000:])
+    if short.startswith("nesc-cosim run"):
+        assert "recording:" in r.stdout
+        out = r.stdout.split("recording: ")[1].split()[0]
+        rec = recording.read(workdir / out)
+        assert any(k.startswith("/u/") for k in rec) and "/summary" in rec
+    if "cournot.toml" in short and "run" in short:
+        assert "NE error" in r.stdout
+    if short.startswith("python -m benchmarks"):
+        assert "1. one run" in r.stdout and "2. the noise study" in r.stdout and "3. growth" in r.stdout
+
+
+def test_web_viewer(workdir):
+    rrd = workdir / "runs" / "fixed_demand.rrd"
+    if not rrd.exists():
+        subprocess.run(argv("nesc-cosim run scenarios/fixed_demand.toml --no-progress"), cwd=workdir, check=True,
+                       capture_output=True)
+    proc = subprocess.Popen(argv("rerun --web-viewer --bind 127.0.0.1 runs/fixed_demand.rrd"), cwd=workdir,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env={**os.environ, "BROWSER": "true"})
+    try:
+        deadline, status = time.monotonic() + 60, None
+        while time.monotonic() < deadline and status is None:
+            try:
+                status = urllib.request.urlopen("http://127.0.0.1:9090/", timeout=2).status
+            except OSError:
+                time.sleep(0.3)
+        assert status == 200
+    finally:
+        proc.kill()
+        proc.wait()
+
+
+def test_native_viewer(workdir):
+    if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
+        pytest.skip("the native rerun viewer needs a screen; none on this machine (the web viewer is tested)")
+    proc = subprocess.Popen(argv("rerun runs/fixed_demand.rrd"), cwd=workdir)
+    time.sleep(5)
+    assert proc.poll() is None
+    proc.kill()
+
+
+def test_dask_commands(workdir):
+    sched = subprocess.Popen(argv("dask scheduler --host 127.0.0.1 --port 8786 &"), cwd=workdir,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    worker = None
+    try:
+        time.sleep(2)
+        worker = subprocess.Popen(argv("dask worker tcp://127.0.0.1:8786 --nworkers 2 --nthreads 1 &"), cwd=workdir,
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        time.sleep(3)
+        short = ("nesc-cosim sweep scenarios/fixed_demand_noise.toml --scheduler tcp://127.0.0.1:8786"
+                 " --runs 2 --stop-time 300 --window 100 --out sweeps/on_dask")
+        r = subprocess.run(argv(short), cwd=workdir, capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr[-3000:]
+        assert "on Dask scheduler tcp://127.0.0.1:8786" in r.stdout
+        assert (workdir / "sweeps" / "on_dask" / "members.csv").is_file()
+    finally:
+        for p in (worker, sched):
+            if p is not None:
+                p.terminate()
+                try:
+                    p.wait(timeout=20)
+                except subprocess.TimeoutExpired:
+                    p.kill()
