@@ -71,3 +71,19 @@ def test_ensemble_member_failures_are_the_same_on_both_engines():
     assert "plant[3]" in rp.failed[3] and "= nan" in rp.failed[3] and "t = 6 s" in rp.failed[3]
     assert np.array_equal(tp.data[: tp.rows], tc.data[: tc.rows], equal_nan=True)
     assert rp.status == rc.status == "ok"
+
+
+def test_without_a_compiler_the_plain_path_runs_with_one_warning(tmp_path):
+    import subprocess
+    import sys
+
+    env = {**__import__("os").environ, "CC": "no-such-compiler", "NESC_COSIM_CACHE": str(tmp_path / "cache")}
+    # the FMUs need a compiler too: build them first, with the real one, into the same fresh cache
+    subprocess.run([sys.executable, "-m", "nesc_cosim", "fmus", "build", "BilinearGame"], check=True,
+                   env={**env, "CC": "gcc"}, capture_output=True)
+    r = subprocess.run([sys.executable, "-m", "nesc_cosim", "run", str(SCENARIOS / "bilinear_nesc.toml"),
+                        "--stop-time", "50", "--no-progress", "--out", str(tmp_path / "b.rrd")],
+                       env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    warnings = [line for line in r.stderr.splitlines() if "warning" in line]
+    assert len(warnings) == 1 and "compiled engine unavailable" in warnings[0] and "plain Python path" in warnings[0]

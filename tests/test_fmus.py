@@ -225,3 +225,16 @@ def test_second_importer_libcosim_gives_the_same_outputs():
         assert j1 == pytest.approx((u1 - 2) * (u2 + 3), rel=1e-12, abs=1e-12)
         assert (j1, j2) == (e1, e2)
     s.close()
+
+
+def test_fmpy_command_line_simulates_each_fmu(tmp_path):
+    import subprocess
+    import sys
+
+    for name in PLANTS:
+        path = fmu_build.build_fmu(name)
+        out = tmp_path / f"{name}.csv"
+        r = subprocess.run([sys.executable, "-m", "fmpy.cli", "simulate", str(path), "--stop-time", "1",
+                            "--output-file", str(out)], capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, (name, r.stderr)
+        assert len(out.read_text().splitlines()) > 2
