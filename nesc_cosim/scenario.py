@@ -476,7 +476,8 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
         params = [(pname, params_t.raw(pname), pname) for pname in list(params_t.data)]
         params_t.done()
         instance(name, path, source, t.field("fmu"), params,
-                 lambda key, msg, t=t, pt=params_t: (pt if key in pt.data else t).err(key, msg))
+                 lambda key, msg, t=t, pt=params_t: (pt.err(key, msg) if key in pt.data else
+                                                     ScenarioError(file, key, msg)))
         t.done()
     fmus_t.done()
 

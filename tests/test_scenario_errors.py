@@ -100,3 +100,25 @@ def test_good_scenarios_check(cli):
         r = cli("check", str(path))
         assert r.returncode == 0, (path, r.stderr)
         assert ": ok:" in r.stdout
+
+
+def test_fmu_that_is_not_co_simulation_is_named(cli, tmp_path):
+    """A model-exchange-only FMU: the message names the instance's fmu field."""
+    import zipfile
+
+    from nesc_cosim import fmu_build
+
+    src = fmu_build.build_fmu("Gain")
+    dst = tmp_path / "me_only.fmu"
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename == "modelDescription.xml":
+                data = data.replace(b"<CoSimulation ", b"<ModelExchange ").replace(b"</CoSimulation>",
+                                                                                   b"</ModelExchange>")
+            zout.writestr(item, data)
+    text = FIXED.read_text().replace('fmu = "Market"\nbuild = { N = 3 }', f'fmu = "{dst}"')
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    line = check(cli, str(path))
+    assert f"{path}: fmus.market.fmu: {dst} does not support FMI co-simulation" in line
