@@ -363,7 +363,7 @@ def _system(st: "_Table", file: Path, instance, aliases_in: dict, aliases_out: d
         def err(field, msg, comp=comp):
             return ScenarioError(file, "system.ssp", f"{path}: component '{comp.name}': {msg}")
 
-        instance(comp.name, fmu_path, source, "fmu", params, err)
+        instance(comp.name, fmu_path, source, "system.ssp", params, err)
         # the SSD's connectors against the FMU's variables
         md_vars = {v.name: v for v in _model_description(fmu_path, file, "system.ssp").modelVariables}
         for conn, kind in comp.connectors.items():
