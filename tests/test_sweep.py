@@ -177,3 +177,21 @@ def test_killed_dask_worker_still_gives_a_complete_summary(dask_cluster, tmp_pat
     sweep.run(small_spec(ref, chunk=1, runs=30, sets=NEAR_NE + [("run.stop_time", 3000.0)]), ref,
               sweep.LocalExecutor(2), progress=False)
     assert (out / "members.csv").read_bytes() == (ref / "members.csv").read_bytes()
+
+
+def test_member_recordings_when_asked(tmp_path):
+    out = tmp_path / "rec"
+    spec = small_spec(out, runs=2, grid=[("noise.sigma", (250.0,))], record_members=True)
+    res = sweep.run(spec, out, sweep.LocalExecutor(2), progress=False)
+    files = sorted((out / "members").glob("member_*.rrd"))
+    assert [f.name for f in files] == ["member_00000.rrd", "member_00001.rrd"]
+    from nesc_cosim import recording
+
+    rec = recording.read(files[1])
+    t, lam = rec["/u/regulator"]
+    assert t.max() == pytest.approx(300.0)
+    # the recording's last lambda is the member's final lambda in members.csv
+    row = (out / "members.csv").read_text().splitlines()[2].split(",")
+    header = (out / "members.csv").read_text().splitlines()[0].split(",")
+    assert float(row[header.index("final_regulator")]) == lam[-1]
+    assert "noise" in rec["/scenario"] and "sigma = 250.0" in rec["/scenario"]
