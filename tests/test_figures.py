@@ -3,7 +3,6 @@ their captions, and a second call that reuses what the first one made."""
 
 from __future__ import annotations
 
-import time
 
 from PIL import Image
 

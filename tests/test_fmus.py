@@ -7,7 +7,6 @@ import multiprocessing as mp
 import os
 import shutil
 import zipfile
-from pathlib import Path
 
 import numpy as np
 import pytest

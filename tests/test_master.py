@@ -75,7 +75,7 @@ def test_nesc_matrices_follow_the_paper():
 def test_rk4_option_cross_checks_the_exact_run():
     exact = scenario.load(SCENARIOS / "fixed_demand.toml", [("run.stop_time", 200.0)])
     rk4 = scenario.load(SCENARIOS / "fixed_demand.toml", [("run.stop_time", 200.0), ("run.integrator", "rk4")])
-    (r1, t1), (r2, t2) = master.simulate(exact), master.simulate(rk4)
+    (r1, _t1), (r2, _t2) = master.simulate(exact), master.simulate(rk4)
     np.testing.assert_allclose(r1.final["u"], r2.final["u"], rtol=1e-7)
     assert not np.array_equal(r1.final["u"], r2.final["u"])
 

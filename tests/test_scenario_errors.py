@@ -3,7 +3,6 @@ traceback, nothing run."""
 
 from __future__ import annotations
 
-import shutil
 
 import pytest
 

@@ -160,7 +160,7 @@ def test_ssp_archive_with_fmus_from_elsewhere(tmp_path, monkeypatch):
     src = tmp_path / "ssd"
     src.mkdir()
     (src / "SystemStructure.ssd").write_text(COURNOT_SSD)
-    archive = ssp.pack(src, tmp_path / "duopoly.ssp", {"resources/Cournot.fmu": built})
+    ssp.pack(src, tmp_path / "duopoly.ssp", {"resources/Cournot.fmu": built})
     text = foreign.SCENARIO.replace('[fmus.duopoly]\nfmu = "plants/Cournot.fmu"\n'
                                     'parameters = { alpha = 12.0, beta = 1.0, c = 3.0 }\n',
                                     '[system]\nssp = "duopoly.ssp"\n')

@@ -85,7 +85,7 @@ def test_dask_cluster_gives_identical_summary(local_result, dask_cluster, tmp_pa
     out = tmp_path / "dask"
     ex = sweep.DaskExecutor(dask_cluster.scheduler_address)
     try:
-        res_d = sweep.run(small_spec(out), out, ex, progress=False)
+        sweep.run(small_spec(out), out, ex, progress=False)
     finally:
         ex.close()
     assert (out / "members.csv").read_bytes() == (res.out / "members.csv").read_bytes()
@@ -182,7 +182,7 @@ def test_killed_dask_worker_still_gives_a_complete_summary(dask_cluster, tmp_pat
 def test_member_recordings_when_asked(tmp_path):
     out = tmp_path / "rec"
     spec = small_spec(out, runs=2, grid=[("noise.sigma", (250.0,))], record_members=True)
-    res = sweep.run(spec, out, sweep.LocalExecutor(2), progress=False)
+    sweep.run(spec, out, sweep.LocalExecutor(2), progress=False)
     files = sorted((out / "members").glob("member_*.rrd"))
     assert [f.name for f in files] == ["member_00000.rrd", "member_00001.rrd"]
     from nesc_cosim import recording
