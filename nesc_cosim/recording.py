@@ -26,14 +26,22 @@ from .scenario import Scenario
 from .summary import Summary, ne_error
 
 APP_ID = "nesc-cosim"
+# one colour per agent, the same in every view (matplotlib's tab10)
+PALETTE = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
+           (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
 
 
 def _blueprint(sc: Scenario, phase: bool):
     import rerun.blueprint as rrb
 
-    series = [rrb.TimeSeriesView(origin=f"/{f}", name=f) for f in FIELDS]
+    import rerun as rr
+
+    # the whole run on the time axis (the viewer's default is a window around the cursor)
+    whole = rrb.TimeAxis(view_range=rr.TimeRange(start=rr.TimeRangeBoundary.infinite(),
+                                                 end=rr.TimeRangeBoundary.infinite()))
+    series = [rrb.TimeSeriesView(origin=f"/{f}", name=f, axis_x=whole) for f in FIELDS]
     if sc.nash is not None:
-        series.append(rrb.TimeSeriesView(origin="/ne_error", name="NE error"))
+        series.append(rrb.TimeSeriesView(origin="/ne_error", name="NE error", axis_x=whole))
     views = list(series)
     if phase:
         views.insert(0, rrb.Spatial2DView(origin="/phase", name=f"phase plane ({sc.agents[0].name}, "
@@ -41,7 +49,7 @@ def _blueprint(sc: Scenario, phase: bool):
     docs = rrb.Tabs(rrb.TextDocumentView(origin="/summary", name="summary"),
                     rrb.TextDocumentView(origin="/scenario", name="scenario"),
                     rrb.TextDocumentView(origin="/fault", name="fault"))
-    return rrb.Blueprint(rrb.Horizontal(rrb.Grid(*views), docs, column_shares=[4, 1]), collapse_panels=True)
+    return rrb.Blueprint(rrb.Horizontal(rrb.Grid(*views), docs, column_shares=[3, 1.2]), collapse_panels=True)
 
 
 def write(path: str | Path, sc: Scenario, trace: Trace, summary: Summary, member: int = 0) -> Path:
@@ -61,6 +69,8 @@ def write(path: str | Path, sc: Scenario, trace: Trace, summary: Summary, member
             for j, a in enumerate(sc.agents):
                 col = trace.data[:rows, member, j, fi].copy()
                 ok = ~np.isnan(col)
+                rec.log(f"/{f}/{a.name}", rr.SeriesLines(colors=[PALETTE[j % len(PALETTE)]], names=[a.name]),
+                        static=True)
                 rec.send_columns(f"/{f}/{a.name}", indexes=[rr.TimeColumn("sim_time", duration=t[ok].copy())],
                                  columns=rr.Scalars.columns(scalars=col[ok].copy()))
         u = trace.data[:rows, member, :, FIELDS.index("u")]

@@ -60,7 +60,15 @@ class Summary:
         return "\n".join(lines)
 
     def markdown(self) -> str:
-        return f"# {self.title}\n\n```\n{self.table()}\n```\n"
+        """The summary for the viewer's text panel: a real table, which wraps better than text."""
+        head = ["agent", "final u", f"mean (last {self.window:g} s)", "std", "NE", "mean - NE"]
+        rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        for a in self.agents:
+            ne = "" if math.isnan(a.nash) else f"{a.nash:.6g}"
+            err = "" if math.isnan(a.nash) else f"{a.mean - a.nash:+.3g}"
+            rows.append(f"| {a.name} | {a.final:.6g} | {a.mean:.6g} | {a.std:.3g} | {ne} | {err} |")
+        tail = self.table().split("\n\n", 1)[1] if "\n\n" in self.table() else ""
+        return f"# {self.title}\n\n" + "\n".join(rows) + "\n\n" + tail.replace("\n", "\n\n") + "\n"
 
 
 def ne_error(sc: Scenario, u: np.ndarray) -> np.ndarray:
@@ -104,4 +112,5 @@ def summarize(sc: Scenario, trace: Trace, result: Result, member: int = 0) -> Su
             ttc = float(t[outside[-1] + 1])
     return Summary(title=sc.title, status=result.status, message=result.message, time=result.time, agents=agents,
                    ne_error=final_err, ne_error_mean=float(ne_error(sc, mean_u)), time_to_1pct=ttc,
-                   resolution=sc.record.every * sc.step, window=sc.analysis_window)
+                   resolution=sc.record.every * sc.step,
+                   window=min(sc.analysis_window, sc.stop_time - sc.start_time))
