@@ -124,3 +124,20 @@ def read(path: str | Path) -> dict[str, object]:
         order = np.argsort(t, kind="stable")
         out[ent] = (t[order], v[order])
     return out
+
+
+def views(path: str | Path) -> list[tuple[str, str, str]]:
+    """The views of a recording's blueprint: (kind, name, origin), e.g. ("TimeSeries", "u", "/u")."""
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(str(path))
+    out = []
+    for store in reader.blueprints():
+        for chunk in reader.stream(store=store):
+            rb = chunk.to_record_batch()
+            if "ViewBlueprint:class_identifier" not in rb.schema.names:
+                continue
+            get = {n: rb.column(n).to_pylist()[0] for n in
+                   ("ViewBlueprint:class_identifier", "ViewBlueprint:display_name", "ViewBlueprint:space_origin")}
+            out.append(tuple((v or [""])[0] for v in get.values()))
+    return sorted(out)

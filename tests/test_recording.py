@@ -55,6 +55,23 @@ def test_recording_has_scenario_summary_blueprint_and_phase_plane(bilinear_run):
     assert "NE error" in cli_result.stdout and "player2" in cli_result.stdout
 
 
+def test_blueprint_views(bilinear_run, tmp_path):
+    out, sc, result, trace, _ = bilinear_run
+    v = recording.views(out)
+    series = {(name, origin) for kind, name, origin in v if kind == "TimeSeries"}
+    assert series == {("u", "/u"), ("z", "/z"), ("xi", "/xi"), ("applied", "/applied"), ("measured", "/measured"),
+                      ("NE error", "/ne_error")}
+    assert ("2D", "phase plane (player1, player2)", "/phase") in v
+    assert {name for kind, name, _ in v if kind == "TextDocument"} == {"summary", "scenario", "fault"}
+    # a market of four agents has no phase plane
+    sc4 = scenario.load(SCENARIOS / "fixed_demand.toml", [("run.stop_time", 10.0)])
+    r4, t4 = master.simulate(sc4)
+    from nesc_cosim.summary import summarize
+
+    p4 = recording.write(tmp_path / "m.rrd", sc4, t4, summarize(sc4, t4, r4))
+    assert not [x for x in recording.views(p4) if x[0] == "2D"]
+
+
 def test_every_recording_gets_its_own_id(tmp_path):
     sc = scenario.load(SCENARIOS / "quadratic_nesc.toml", [("run.stop_time", 5.0)])
     result, trace = master.simulate(sc)
