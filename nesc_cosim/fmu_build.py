@@ -249,7 +249,10 @@ def build_fmu(name: str, build: dict[str, int] | None = None, *, force: bool = F
 
 
 def _build_into(table: ModelTable, target: Path, sources: dict[str, bytes], key: str) -> None:
-    cc = _compiler()
+    try:
+        cc = _compiler()
+    except BuildError as exc:
+        raise BuildError(f"cannot build FMU '{table.name}': {exc}") from None
     guid = "{" + str(uuid.UUID(key[:32])) + "}"
     vars_h = _vars_h(table, guid)
     c_files = ["fmi2_glue.c", "model.c"]

@@ -182,7 +182,7 @@ def test_compile_error_names_the_model(tmp_path, monkeypatch):
 def test_missing_compiler_is_one_clear_message(tmp_path, monkeypatch):
     monkeypatch.setenv("NESC_COSIM_CACHE", str(tmp_path / "cache"))
     monkeypatch.setenv("CC", "no-such-cc-here")
-    with pytest.raises(fmu_build.BuildError, match="no C compiler: 'no-such-cc-here'"):
+    with pytest.raises(fmu_build.BuildError, match="cannot build FMU 'Gain': no C compiler: 'no-such-cc-here'"):
         fmu_build.build_fmu("Gain")
 
 
