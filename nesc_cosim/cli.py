@@ -149,7 +149,11 @@ def cmd_sweep(args) -> int:
                            record_members=args.record_members,
                            out=str(out))
     if args.scheduler:
-        executor = sweep.DaskExecutor(args.scheduler)
+        try:
+            executor = sweep.DaskExecutor(args.scheduler)
+        except Exception as exc:  # noqa: BLE001 - any failure to connect is the user's address
+            return _fail(f"cannot reach the Dask scheduler {args.scheduler}: {type(exc).__name__}: {exc}",
+                         EXIT_BAD_INPUT)
     else:
         executor = sweep.LocalExecutor(args.workers)
     try:

@@ -123,7 +123,9 @@ def figure4(out: Path, quick: bool, sweeps_dir: Path, progress: bool) -> Path:
     kw = dict(runs=10, sets=[("run.stop_time", 600.0)]) if quick else {}
     spec = sweep.spec_from(SCENARIOS / "fixed_demand_noise.toml", **kw)
     folder = sweeps_dir / ("fixed_demand_noise_quick" if quick else "fixed_demand_noise")
-    result = sweep.run(spec, folder, sweep.LocalExecutor(), progress=progress)  # resumes: no work if complete
+    # the same sweep resumes (no work when complete); results of another sweep there are replaced
+    result = sweep.run(spec, folder, sweep.LocalExecutor(), progress=progress,
+                       fresh=not sweep.matches(spec, folder))
     path = out / "fig4_price_distribution.png"
     sweep._figure(result, path)
     sig = ", ".join(p.label for p in result.points)

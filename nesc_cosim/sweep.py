@@ -285,7 +285,7 @@ class DaskExecutor:
         from distributed import Client
 
         self.address = address
-        self.client = Client(address, timeout="30s")
+        self.client = Client(address, timeout="10s")
         self.name = f"Dask scheduler {address}"
 
     def run(self, fn, tasks: list[tuple]) -> Iterator[tuple[tuple, Any]]:
@@ -327,6 +327,12 @@ def _load_done(folder: Path) -> dict[int, dict]:
         for j, i in enumerate(d["index"]):
             done[int(i)] = {k: (v[j] if k not in ("t", "cid") else v) for k, v in d.items()}
     return done
+
+
+def matches(spec: SweepSpec, out: Path) -> bool:
+    """Whether ``out`` holds (some of) this very sweep's results."""
+    meta = Path(out) / "sweep.json"
+    return meta.is_file() and json.loads(meta.read_text()).get("key") == spec.key()
 
 
 def run(spec: SweepSpec, out: Path, executor, *, progress: bool = True, fresh: bool = False) -> "SweepResult":

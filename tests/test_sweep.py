@@ -195,3 +195,11 @@ def test_member_recordings_when_asked(tmp_path):
     header = (out / "members.csv").read_text().splitlines()[0].split(",")
     assert float(row[header.index("final_regulator")]) == lam[-1]
     assert "noise" in rec["/scenario"] and "sigma = 250.0" in rec["/scenario"]
+
+
+def test_unreachable_scheduler_is_one_clear_message(cli, tmp_path):
+    r = cli("sweep", str(NOISE), "--runs", "1", "--scheduler", "tcp://127.0.0.1:9", "--out", str(tmp_path / "x"),
+            "--no-progress")
+    assert r.returncode == 2, r.stderr
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert "cannot reach the Dask scheduler tcp://127.0.0.1:9" in r.stderr
