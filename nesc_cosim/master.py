@@ -236,7 +236,9 @@ class Ensemble:
         tmp3 = np.zeros((3, K, n))
         amp, coef, sigma = self.amp, self.coef, self.sigma
         T0, T1, T2, T3 = (self.T[:, j] for j in range(4))   # each 3 x K x n
-        Xa, Xb = self.X
+        # views of both state buffers, made once: (z, u, xi, F, the first three rows)
+        V = [(X[0], X[1], X[2], X[3], X[:3]) for X in self.X]
+        cur = 0
         mc, ms = self.mu
         rc, rs = self.rot
         noisy, block = self.noisy, np.zeros((NOISE_BLOCK, K, n))
@@ -251,7 +253,7 @@ class Ensemble:
             for k in range(N):
                 t = t0 + k * h
                 hdr[1] = k
-                Za, Ua, XIa, Fa = Xa[0], Xa[1], Xa[2], Xa[3]
+                Za, Ua, XIa, Fa, _ = V[cur]
                 mul(amp, mc, out=tmp)
                 add(Ua, tmp, out=applied)
                 if not gauss_seidel:
@@ -307,7 +309,7 @@ class Ensemble:
                     js += 1
                     next_sample += sample_steps
                 # Xn = ((T0 z + T1 u) + T2 xi) + T3 F, the order of the compiled path
-                Xn = Xb[:3]
+                Xn = V[1 - cur][4]
                 mul(T0, Za, out=Xn)
                 mul(T1, Ua, out=tmp3)
                 add(Xn, tmp3, out=Xn)
@@ -321,7 +323,7 @@ class Ensemble:
                 mul(mc, rs, out=t4)
                 sub(t1, t2, out=mc)
                 add(t3, t4, out=ms)
-                Xa, Xb = Xb, Xa
+                cur = 1 - cur
             else:
                 k = N
                 t = t0 + N * h
@@ -329,7 +331,8 @@ class Ensemble:
             status, message = "failed", str(exc)
         except KeyboardInterrupt:
             status, message = "interrupted", f"interrupted by the user at t = {t:g} s"
-        self.X = [Xa, Xb]
+        if cur:                        # keep the current state first
+            self.X.reverse()
         samples.next, samples.js = next_sample, js
         return k, t, status, message
 
