@@ -83,7 +83,7 @@ def study(quick: bool) -> str:
 
 def market_raw(N: int, K: int, steps: int) -> dict:
     raw = {"title": f"market N={N}", "run": {"step": 0.01, "stop_time": steps * 0.01, "seed": 1},
-           "record": {"max_rows": 1000},
+           "record": {"every": steps},  # no trace rows in the loop: the cost of the step itself
            "fmus": {"market": {"fmu": "Market", "build": {"N": N}, "parameters": {"U_d": 100.0 * N}}},
            "agents": {}}
     for i in range(1, N + 1):
