@@ -7,6 +7,7 @@ import os
 import re
 import shlex
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -120,9 +121,10 @@ def test_web_viewer(workdir):
     if not rrd.exists():
         subprocess.run(argv("nesc-cosim run scenarios/fixed_demand.toml --no-progress"), cwd=workdir, check=True,
                        capture_output=True)
+    # its own process group: the `rerun` script starts the viewer binary as a child, and both must go
     proc = subprocess.Popen(argv("rerun --web-viewer --bind 127.0.0.1 runs/fixed_demand.rrd"), cwd=workdir,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            env={**os.environ, "BROWSER": "true"})
+                            env={**os.environ, "BROWSER": "true"}, start_new_session=True)
     try:
         deadline, status = time.monotonic() + 60, None
         while time.monotonic() < deadline and status is None:
@@ -132,27 +134,47 @@ def test_web_viewer(workdir):
                 time.sleep(0.3)
         assert status == 200
     finally:
-        proc.kill()
+        os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
 
 
 def test_native_viewer(workdir):
-    if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
-        pytest.skip("the native rerun viewer needs a screen; none on this machine (the web viewer is tested)")
-    proc = subprocess.Popen(argv("rerun runs/fixed_demand.rrd"), cwd=workdir)
-    time.sleep(5)
-    assert proc.poll() is None
-    proc.kill()
+    """The native viewer opens the recording on a screen (a virtual one, Xvfb, where there is no other)."""
+    rrd = workdir / "runs" / "fixed_demand.rrd"
+    if not rrd.exists():
+        subprocess.run(argv("nesc-cosim run scenarios/fixed_demand.toml --no-progress"), cwd=workdir, check=True,
+                       capture_output=True)
+    cmd = argv("rerun runs/fixed_demand.rrd") + ["--port", "auto"]   # a viewer of its own, never another's
+    env = dict(os.environ)
+    if not os.environ.get("DISPLAY"):
+        if not shutil.which("xvfb-run"):
+            pytest.skip("no screen and no xvfb-run for the native viewer (the web viewer is tested; .ci/run "
+                        "installs xvfb and mesa-vulkan-drivers)")
+        cmd = ["xvfb-run", "-a", "-s", "-screen 0 1280x800x24"] + cmd
+        env["WGPU_BACKEND"] = "vulkan"   # Mesa's software Vulkan renders what its software GL cannot
+    proc = subprocess.Popen(cmd, cwd=workdir, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True, env=env)
+    try:
+        time.sleep(8)
+        alive = proc.poll() is None
+    finally:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        out = proc.communicate()[0]
+    assert alive, out[-3000:]
+    assert "Loading" in out and "fixed_demand.rrd" in out and "panicked" not in out
 
 
 def test_dask_commands(workdir):
     sched = subprocess.Popen(argv("dask scheduler --host 127.0.0.1 --port 8786 &"), cwd=workdir,
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     worker = None
     try:
         time.sleep(2)
         worker = subprocess.Popen(argv("dask worker tcp://127.0.0.1:8786 --nworkers 2 --nthreads 1 &"), cwd=workdir,
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         time.sleep(3)
         short = ("nesc-cosim sweep scenarios/fixed_demand_noise.toml --scheduler tcp://127.0.0.1:8786"
                  " --runs 2 --stop-time 300 --window 100 --out sweeps/on_dask")
@@ -163,8 +185,9 @@ def test_dask_commands(workdir):
     finally:
         for p in (worker, sched):
             if p is not None:
-                p.terminate()
+                os.killpg(p.pid, signal.SIGTERM)
                 try:
                     p.wait(timeout=20)
                 except subprocess.TimeoutExpired:
-                    p.kill()
+                    os.killpg(p.pid, signal.SIGKILL)
+                    p.wait()
