@@ -220,8 +220,25 @@ def _compiler() -> str:
     return found
 
 
+_PATHS: dict[tuple, tuple] = {}
+
+
 def fmu_path(name: str, build: dict[str, int] | None = None) -> tuple[ModelTable, Path, dict[str, bytes], str]:
-    """Where the FMU for these sources and build parameters lives in the cache."""
+    """Where the FMU for these sources and build parameters lives in the cache. Remembered per
+    process while no source file changes (sweeps resolve the same plants for every member)."""
+    folder = fmus_dir() / name
+    dirs = (folder, folder.parent / "common", Path(__file__).resolve().parent.parent / "fmus" / "common")
+    stamp = tuple((str(p), p.stat().st_mtime_ns, p.stat().st_size) for d in dirs if d.is_dir()
+                  for p in sorted(d.glob("*")) if p.is_file())
+    memo = (str(folder), tuple(sorted((build or {}).items())), stamp, str(cache_dir()), os.environ.get("CC", ""))
+    if memo in _PATHS:
+        return _PATHS[memo]
+    result = _fmu_path(name, build)
+    _PATHS[memo] = result
+    return result
+
+
+def _fmu_path(name: str, build: dict[str, int] | None = None) -> tuple[ModelTable, Path, dict[str, bytes], str]:
     table = load_table(name, build)
     sources = _sources(table)
     h = hashlib.sha256()

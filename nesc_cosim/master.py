@@ -174,7 +174,6 @@ class Ensemble:
         except BaseException:
             self.close()
             raise
-        self.codes = {c[0]: c[1] for g in self.groups for c in g[2]}
 
         # ---- controllers, as arrays over (member, agent); state X = (z, u, xi, F) x K x n
         h, integ = sc.step, sc.integrator
@@ -191,7 +190,6 @@ class Ensemble:
         self.noisy = bool(self.sigma.any())
         self.rngs = [np.random.default_rng(m.seed) for m in members]
         self.failed: list[str | None] = [None] * K
-        self.in_vars = in_vars
         self.engine = _choose_engine(engine)
 
     def _noise_block(self, block: np.ndarray, steps: int) -> None:

@@ -43,32 +43,34 @@ class Summary:
     resolution: float          # the recording's time resolution (bounds time_to_1pct's accuracy)
     window: float
 
-    def table(self) -> str:
+    def rows(self) -> list[tuple[str, ...]]:
+        """The per-agent table, header first."""
         rows = [("agent", "final u", f"mean (last {self.window:g} s)", "std", "NE", "mean - NE")]
         for a in self.agents:
             ne = "" if math.isnan(a.nash) else f"{a.nash:.6g}"
             err = "" if math.isnan(a.nash) else f"{a.mean - a.nash:+.3g}"
             rows.append((a.name, f"{a.final:.6g}", f"{a.mean:.6g}", f"{a.std:.3g}", ne, err))
-        lines = format_table(rows).split("\n")
-        lines.append("")
-        lines.append(f"status: {self.status} at t = {self.time:g} s" + (f" ({self.message})" if self.message else ""))
+        return rows
+
+    def notes(self) -> list[str]:
+        """The lines under the table: status, NE error, time to 1 %."""
+        lines = [f"status: {self.status} at t = {self.time:g} s" + (f" ({self.message})" if self.message else "")]
         if not math.isnan(self.ne_error):
             ttc = ("not reached" if self.time_to_1pct is None
                    else f"{self.time_to_1pct:g} s (recorded every {self.resolution:g} s)")
             lines.append(f"NE error |u(T) - u*| = {self.ne_error:.4g}; |mean - u*| = {self.ne_error_mean:.4g}; "
                          f"within 1 % of the NE from {ttc}")
-        return "\n".join(lines)
+        return lines
+
+    def table(self) -> str:
+        return format_table(self.rows()) + "\n\n" + "\n".join(self.notes())
 
     def markdown(self) -> str:
         """The summary for the viewer's text panel: a real table, which wraps better than text."""
-        head = ["agent", "final u", f"mean (last {self.window:g} s)", "std", "NE", "mean - NE"]
-        rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-        for a in self.agents:
-            ne = "" if math.isnan(a.nash) else f"{a.nash:.6g}"
-            err = "" if math.isnan(a.nash) else f"{a.mean - a.nash:+.3g}"
-            rows.append(f"| {a.name} | {a.final:.6g} | {a.mean:.6g} | {a.std:.3g} | {ne} | {err} |")
-        tail = self.table().split("\n\n", 1)[1] if "\n\n" in self.table() else ""
-        return f"# {self.title}\n\n" + "\n".join(rows) + "\n\n" + tail.replace("\n", "\n\n") + "\n"
+        head, *body = self.rows()
+        md = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        md += ["| " + " | ".join(r) + " |" for r in body]
+        return f"# {self.title}\n\n" + "\n".join(md) + "\n\n" + "\n\n".join(self.notes()) + "\n"
 
 
 def ne_error(sc: Scenario, u: np.ndarray) -> np.ndarray:
