@@ -66,3 +66,14 @@ def test_quadratic_control_case_converges_for_both(name):
     assert ne == pytest.approx([1.0, 0.0])
     assert np.linalg.norm(result.final["u"][0] - ne) < 0.01
     assert ne_error(sc, result.final["u"][0]) < 0.01
+
+
+def test_fixed_demand_with_ten_producers():
+    """N = 10 from the same FMUs (the Market built for N = 10), only the scenario differs."""
+    sc, result, trace = run("fixed_demand_n10.toml")
+    U = np.array([172.0, 47.0, 66.0, 120.0, 95.0, 30.0, 150.0, 80.0, 60.0, 110.0])
+    lam = 2 * (1100.0 - U.sum()) / 10
+    ne = np.r_[U + lam / 2, lam]
+    t = trace.t[: trace.rows]
+    mean = trace.column("u")[t >= sc.stop_time - 250.0, 0, :].mean(axis=0)
+    assert np.all(np.abs(mean - ne) <= 1e-3 * np.abs(ne)), (mean, ne)
