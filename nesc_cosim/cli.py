@@ -177,7 +177,11 @@ def cmd_figures(args) -> int:
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="nesc-cosim", description=__doc__.split("\n\n")[0])
+    from . import __version__
+
+    p = argparse.ArgumentParser(prog="nesc-cosim", description="Co-simulation testbed for payoff-based Nash "
+                                "equilibrium seeking (NESC) on FMU plants: runs, sweeps, figures, NE solver.")
+    p.add_argument("--version", action="version", version=f"nesc-cosim {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run a scenario headless and write its rerun recording")
     r.add_argument("scenario")
