@@ -36,7 +36,7 @@ def run_or_reuse(name: str, sets: list, runs_dir: Path) -> tuple[scenario.Scenar
     if path.is_file():
         try:
             rec = recording.read(path)
-            if rec.get("/scenario", "") == f"```toml\n{sc.text}\n```":
+            if rec.get("/scenario", "") == recording.scenario_document(sc):
                 return sc, rec
         except Exception:  # noqa: BLE001 - an unreadable old recording is simply made again
             pass

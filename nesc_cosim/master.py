@@ -357,8 +357,17 @@ class Ensemble:
         err = FMUError(name, function, t, detail)
         if self.strict:
             raise err
-        self.failed[member] = str(err)
-        self._dirty = True
+        if self.failed[member] is None:   # a member's first fault is its message (as in _stepper.c)
+            self.failed[member] = str(err)
+            self._dirty = True
+
+    def _nonfinite_fault(self, m: int, c: int, value: float, t: float, applied_ok: bool) -> None:
+        """Member m's output in SIG column c was not finite after the step at t."""
+        colname = self.col_names[c]
+        inst = colname.split(".", 1)[0]
+        detail = (f"gave a non-finite output {colname} = {value!r}"
+                  + ("" if applied_ok else " (the applied actions were not finite: a controller diverged)"))
+        self._fault(m, inst if self.K == 1 else f"{inst}[{m}]", "fmi2DoStep", t, detail)
 
     def _drop_failed(self) -> list:
         """Ensemble mode: a failed member's instances are stepped no more and its agents go quiet."""
@@ -373,15 +382,9 @@ class Ensemble:
         return self.groups
 
     def _nonfinite(self, t: float) -> None:
-        bad = np.argwhere(~np.isfinite(self.SIG[:, self.n:]))
-        for m, j in bad:
-            colname = self.col_names[self.n + j]
-            inst = colname.split(".", 1)[0]
-            name = inst if self.K == 1 else f"{inst}[{m}]"
-            applied_ok = np.isfinite(self.SIG[m, : self.n]).all()
-            detail = (f"gave a non-finite output {colname} = {float(self.SIG[m, self.n + j])!r}"
-                      + ("" if applied_ok else " (the applied actions were not finite: a controller diverged)"))
-            self._fault(m, name, "fmi2DoStep", t, detail)
+        for m, j in np.argwhere(~np.isfinite(self.SIG[:, self.n:])):
+            c = self.n + int(j)
+            self._nonfinite_fault(int(m), c, float(self.SIG[m, c]), t, bool(np.isfinite(self.SIG[m, : self.n]).all()))
 
     def _run_compiled(self, trace: Trace, samples: Samples):
         """The same step, compiled (nesc_cosim/_stepper.c), in slices of NOISE_BLOCK steps."""
@@ -423,16 +426,10 @@ class Ensemble:
         for i in range(done, ctx.nfaults):
             k, j, fn, st, col = (int(v) for v in self._fault_buf[i])
             t = self.sc.start_time + k * self.sc.step
-            if fn == 3:
+            if fn == 3:                # st holds the bits of the non-finite value
                 m, c = divmod(col, self.W)
-                colname = self.col_names[c]
-                inst = colname.split(".", 1)[0]
-                name = inst if self.K == 1 else f"{inst}[{m}]"
-                applied_ok = np.isfinite(self.SIG[m, : self.n]).all() if self.strict else True
-                value = float(np.array([st], np.int64).view(np.float64)[0])
-                detail = (f"gave a non-finite output {colname} = {value!r}"
-                          + ("" if applied_ok else " (the applied actions were not finite: a controller diverged)"))
-                self._fault(m, name, "fmi2DoStep", t, detail)
+                applied_ok = bool(np.isfinite(self.SIG[m, : self.n]).all()) if self.strict else True
+                self._nonfinite_fault(m, c, float(np.array([st], np.int64).view(np.float64)[0]), t, applied_ok)
             else:
                 code, name, m = self._comp_list[j][:3]
                 self._fault(m, name, FN[fn], t, self._status_text(st, self.sc.max_discard_retries))

@@ -31,6 +31,11 @@ PALETTE = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 1
            (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
 
 
+def scenario_document(sc: Scenario) -> str:
+    """The text a recording holds at /scenario (figures.py compares it to reuse a recording)."""
+    return f"```toml\n{sc.text}\n```"
+
+
 def _blueprint(sc: Scenario, phase: bool):
     import rerun.blueprint as rrb
 
@@ -86,7 +91,7 @@ def write(path: str | Path, sc: Scenario, trace: Trace, summary: Summary, member
                                                    labels=["u*"]), static=True)
             rec.send_columns("/phase/now", indexes=[rr.TimeColumn("sim_time", duration=t.copy())],
                              columns=rr.Points2D.columns(positions=uv.copy()))
-        rec.log("/scenario", rr.TextDocument(f"```toml\n{sc.text}\n```", media_type=rr.MediaType.MARKDOWN),
+        rec.log("/scenario", rr.TextDocument(scenario_document(sc), media_type=rr.MediaType.MARKDOWN),
                 static=True)
         rec.log("/summary", rr.TextDocument(summary.markdown(), media_type=rr.MediaType.MARKDOWN), static=True)
         if summary.status != "ok":

@@ -352,7 +352,9 @@ def run(spec: SweepSpec, out: Path, executor, *, progress: bool = True, fresh: b
                                 "grid": [[k, list(v)] for k, v in spec.grid], "runs": spec.runs, "seed": spec.seed,
                                 "chunk": spec.chunk}, indent=1))
     done = _load_done(chunk_dir)
-    tasks = [(spec, cid, idx) for cid, idx in chunks(spec) if not all(i in done for i in idx)]
+    all_chunks = chunks(spec)
+    chunk_len = {cid: len(idx) for cid, idx in all_chunks}
+    tasks = [(spec, cid, idx) for cid, idx in all_chunks if not all(i in done for i in idx)]
     resumed = len(done)
     bar = None
     if progress:
@@ -379,7 +381,8 @@ def run(spec: SweepSpec, out: Path, executor, *, progress: bool = True, fresh: b
                     else:
                         value = _failed_result(spec, cid, idx, str(value))
                 if not isinstance(value, Exception):
-                    name = f"c{cid:05d}" + ("" if len(idx) > 1 or _chunk_len(spec, cid) == 1 else f"_m{idx[0]:05d}")
+                    whole = len(idx) == chunk_len[cid]
+                    name = f"c{cid:05d}" + ("" if whole else f"_m{idx[0]:05d}")
                     _save(chunk_dir / f"{name}.npz", value)
                     if bar is not None:
                         bar.update(len(idx))
@@ -391,10 +394,6 @@ def run(spec: SweepSpec, out: Path, executor, *, progress: bool = True, fresh: b
     result.wall = _time.monotonic() - t_start
     result.resumed = resumed
     return result
-
-
-def _chunk_len(spec: SweepSpec, cid: int) -> int:
-    return len(dict(chunks(spec))[cid])
 
 
 def _failed_result(spec: SweepSpec, cid: int, idx: tuple[int, ...], message: str) -> dict:
