@@ -77,6 +77,15 @@ def workdir(tmp_path_factory):
     return d
 
 
+def ensure(workdir: Path, path: str, cmd: str) -> None:
+    """Make ``path`` with ``cmd`` unless an earlier test already did (tests may run alone)."""
+    if not (workdir / path).exists():
+        subprocess.run(argv(cmd), cwd=workdir, check=True, capture_output=True)
+
+
+MARKET_RRD = ("runs/fixed_demand.rrd", "nesc-cosim run scenarios/fixed_demand.toml --no-progress")
+
+
 def test_every_readme_command_is_covered():
     cmds = readme_commands()
     missing = [c for c in cmds if c not in COMMANDS]
@@ -97,12 +106,11 @@ def test_make_targets_are_what_ci_runs():
 def test_readme_command_runs(cmd, workdir):
     short = COMMANDS[cmd] or cmd
     cwd = ROOT if short.startswith("python -m benchmarks") else workdir
-    if "rrd verify" in short and not (workdir / "runs" / "fixed_demand.rrd").exists():
-        subprocess.run(argv("nesc-cosim run scenarios/fixed_demand.toml --no-progress"), cwd=workdir, check=True,
-                       capture_output=True)
-    if "examples/cournot/cournot.toml" in short and not (workdir / "examples/cournot/plants/Cournot.fmu").exists():
-        subprocess.run(argv("nesc-cosim fmus build Cournot --library examples/plants --into examples/cournot/plants"),
-                       cwd=workdir, check=True, capture_output=True)
+    if "rrd verify" in short:
+        ensure(workdir, *MARKET_RRD)
+    if "examples/cournot/cournot.toml" in short:
+        ensure(workdir, "examples/cournot/plants/Cournot.fmu",
+               "nesc-cosim fmus build Cournot --library examples/plants --into examples/cournot/plants")
     r = subprocess.run(argv(short), cwd=cwd, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, (short, r.stdout[-2000:], r.stderr[-2000:])
     if short.startswith("nesc-cosim run"):
@@ -117,10 +125,7 @@ def test_readme_command_runs(cmd, workdir):
 
 
 def test_web_viewer(workdir):
-    rrd = workdir / "runs" / "fixed_demand.rrd"
-    if not rrd.exists():
-        subprocess.run(argv("nesc-cosim run scenarios/fixed_demand.toml --no-progress"), cwd=workdir, check=True,
-                       capture_output=True)
+    ensure(workdir, *MARKET_RRD)
     # its own process group: the `rerun` script starts the viewer binary as a child, and both must go
     proc = subprocess.Popen(argv("rerun --web-viewer --bind 127.0.0.1 runs/fixed_demand.rrd"), cwd=workdir,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
@@ -140,10 +145,7 @@ def test_web_viewer(workdir):
 
 def test_native_viewer(workdir):
     """The native viewer opens the recording on a screen (a virtual one, Xvfb, where there is no other)."""
-    rrd = workdir / "runs" / "fixed_demand.rrd"
-    if not rrd.exists():
-        subprocess.run(argv("nesc-cosim run scenarios/fixed_demand.toml --no-progress"), cwd=workdir, check=True,
-                       capture_output=True)
+    ensure(workdir, *MARKET_RRD)
     cmd = argv("rerun runs/fixed_demand.rrd") + ["--port", "auto"]   # a viewer of its own, never another's
     env = dict(os.environ)
     if not os.environ.get("DISPLAY"):

@@ -51,6 +51,15 @@ def test_bad_field_is_named(cli, override, field, words):
     assert words in line, line
 
 
+def variant(tmp_path, old: str, new: str):
+    """fixed_demand.toml with one piece of text replaced, as a scenario file of its own."""
+    text = FIXED.read_text()
+    assert old in text
+    path = tmp_path / "s.toml"
+    path.write_text(text.replace(old, new))
+    return path
+
+
 def test_missing_scenario_file(cli, tmp_path):
     line = check(cli, str(tmp_path / "nope.toml"))
     assert f"{tmp_path / 'nope.toml'}: no such scenario file" in line
@@ -64,9 +73,7 @@ def test_toml_syntax_error(cli, tmp_path):
 
 
 def test_missing_required_field(cli, tmp_path):
-    text = FIXED.read_text().replace('measures = "producer1.J"\n', "")
-    path = tmp_path / "s.toml"
-    path.write_text(text)
+    path = variant(tmp_path, 'measures = "producer1.J"\n', "")
     line = check(cli, str(path))
     assert f"{path}: agents.producer1.measures: is required" in line
 
@@ -75,9 +82,7 @@ def test_fmu_path_relative_to_the_scenario_file(cli, tmp_path):
     """A .fmu named by path resolves against the scenario's folder; a broken one is named."""
     (tmp_path / "plants").mkdir()
     (tmp_path / "plants" / "broken.fmu").write_bytes(b"not a zip file")
-    text = FIXED.read_text().replace('fmu = "Market"\nbuild = { N = 3 }', 'fmu = "plants/broken.fmu"')
-    path = tmp_path / "s.toml"
-    path.write_text(text)
+    path = variant(tmp_path, 'fmu = "Market"\nbuild = { N = 3 }', 'fmu = "plants/broken.fmu"')
     line = check(cli, str(path))
     assert f"{path}: fmus.market.fmu: cannot read FMU {tmp_path / 'plants' / 'broken.fmu'}" in line
 
@@ -116,8 +121,6 @@ def test_fmu_that_is_not_co_simulation_is_named(cli, tmp_path):
                 data = data.replace(b"<CoSimulation ", b"<ModelExchange ").replace(b"</CoSimulation>",
                                                                                    b"</ModelExchange>")
             zout.writestr(item, data)
-    text = FIXED.read_text().replace('fmu = "Market"\nbuild = { N = 3 }', f'fmu = "{dst}"')
-    path = tmp_path / "s.toml"
-    path.write_text(text)
+    path = variant(tmp_path, 'fmu = "Market"\nbuild = { N = 3 }', f'fmu = "{dst}"')
     line = check(cli, str(path))
     assert f"{path}: fmus.market.fmu: {dst} does not support FMI co-simulation" in line
