@@ -1,5 +1,5 @@
 """Turn a plant of ``fmus/`` (equations + variable table) into a real FMI 2.0
-co-simulation ``.fmu``.
+or FMI 3.0 ``.fmu`` offering co-simulation and model exchange.
 
 The builder generates, from ``model.toml``, the C header ``vars.h`` (value
 references, start values) and ``modelDescription.xml`` with the same GUID, then
@@ -24,10 +24,13 @@ import zipfile
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
-BUILDER_VERSION = "1"
+BUILDER_VERSION = "2"
+FMI_VERSIONS = (2, 3)
+PLATFORM = {2: "linux64", 3: "x86_64-linux"}   # the binaries/ folder of each standard
 CFLAGS = ("-std=gnu11", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", "-Werror=implicit-function-declaration",
           "-Wno-unused-parameter", "-Wl,-Bsymbolic")
-FMI2_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
+FMI_HEADERS = {2: ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"),
+               3: ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h")}
 CAUSALITIES = ("parameter", "input", "output", "local")
 UNITS = {  # unit name -> BaseUnit attributes, for the UnitDefinitions of the model description
     "kW": {"kg": "1", "m": "2", "s": "-3", "factor": "1000"},
@@ -61,6 +64,10 @@ class Variable:
     start: float | None
     description: str = ""
     unit: str | None = None
+    state: bool = False               # a continuous state (model exchange integrates it)
+    derivative: str | None = None     # for a state: the local variable holding its derivative
+    initial: str | None = None        # for a state: the parameter whose value it starts from
+    depends: tuple[str, ...] | None = None   # what an output depends on (None: everything)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,6 +81,10 @@ class ModelTable:
     has_step: bool
     variables: tuple[Variable, ...]
     folder: Path
+
+    @property
+    def states(self) -> list[Variable]:
+        return [v for v in self.variables if v.state]
 
 
 def list_models() -> list[str]:
@@ -109,9 +120,14 @@ def load_table(name: str, build: dict[str, int] | None = None) -> ModelTable:
         if v["causality"] in ("parameter", "input") and start is None:
             raise BuildError(f"{where}: a {v['causality']} needs a start value")
         count = v.get("count")
+        extra = {"state": bool(v.get("state", False)), "derivative": v.get("derivative"),
+                 "initial": v.get("initial"),
+                 "depends": tuple(v["depends"]) if isinstance(v.get("depends"), list) else None}
+        if extra["state"] and (count is not None or not isinstance(extra["derivative"], str)):
+            raise BuildError(f"{where}: a state needs derivative = \"<local variable>\" (and no count)")
         if count is None:
             variables.append(Variable(v["name"], v["causality"], None if start is None else float(start),
-                                      v.get("description", ""), v.get("unit")))
+                                      v.get("description", ""), v.get("unit"), **extra))
             continue
         n = params.get(count) if isinstance(count, str) else count
         if not isinstance(n, int):
@@ -122,6 +138,15 @@ def load_table(name: str, build: dict[str, int] | None = None) -> ModelTable:
     names = [v.name for v in variables]
     if len(set(names)) != len(names):
         raise BuildError(f"{path}: duplicate variable names")
+    by_name = {v.name: v for v in variables}
+    for v in variables:
+        if v.state and (by_name.get(v.derivative) is None or by_name[v.derivative].causality != "local"):
+            raise BuildError(f"{path}: variable '{v.name}': derivative '{v.derivative}' is not a local variable")
+        if v.initial is not None and (by_name.get(v.initial) is None or by_name[v.initial].causality != "parameter"):
+            raise BuildError(f"{path}: variable '{v.name}': initial '{v.initial}' is not a parameter")
+        for d in v.depends or ():
+            if d not in by_name:
+                raise BuildError(f"{path}: variable '{v.name}': depends on unknown variable '{d}'")
     return ModelTable(name=name, model_identifier=raw.get("model_identifier", name),
                       description=raw.get("description", ""), build=params,
                       has_step=bool(raw.get("has_step", False)), variables=tuple(variables), folder=folder)
@@ -138,6 +163,15 @@ def _vars_h(table: ModelTable, guid: str) -> str:
         lines.append(f"#define {key} {value}")
     for vr, v in enumerate(table.variables):
         lines.append(f"#define VR_{v.name} {vr}")
+    vr_of = {v.name: vr for vr, v in enumerate(table.variables)}
+    states = table.states
+    lines.append(f"#define NX {len(states)}")
+    if states:
+        lines.append(f"#define STATE_VRS {{ {', '.join(str(vr_of[v.name]) for v in states)} }}")
+        lines.append(f"#define DERIVATIVE_VRS {{ {', '.join(str(vr_of[v.derivative]) for v in states)} }}")
+        pairs = [f"{{ {vr_of[v.name]}, {vr_of[v.initial]} }}" for v in states if v.initial]
+        if pairs:
+            lines.append(f"#define STATE_INIT {{ {', '.join(pairs)} }}")
     starts = ", ".join(repr(v.start if v.start is not None else 0.0) for v in table.variables)
     lines.append(f"#define START_VALUES {{ {starts} }}")
     caus = ", ".join(f"CAUS_{v.causality.upper()}" for v in table.variables)
@@ -146,26 +180,48 @@ def _vars_h(table: ModelTable, guid: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _model_description(table: ModelTable, guid: str, sources: list[str]) -> str:
+def _model_description(table: ModelTable, guid: str, sources: list[str], fmi_version: int = 2) -> str:
+    return (_model_description3 if fmi_version == 3 else _model_description2)(table, guid, sources)
+
+
+def _units(table: ModelTable) -> list[str]:
+    units = sorted({v.unit for v in table.variables if v.unit})
+    if not units:
+        return []
+    out = ["  <UnitDefinitions>"]
+    for u in units:
+        attrs = " ".join(f'{k}="{val}"' for k, val in UNITS[u].items())
+        out.append(f'    <Unit name="{u}"><BaseUnit {attrs}/></Unit>')
+    out.append("  </UnitDefinitions>")
+    return out
+
+
+def _interfaces(table: ModelTable, sources: list[str], fmi_version: int) -> list[str]:
+    """Both kinds: co-simulation (the glue integrates any states) and model exchange."""
+    mi = table.model_identifier
+    files = ["    <SourceFiles>", *(f'      <File name="{s}"/>' for s in sources), "    </SourceFiles>"]
+    if fmi_version == 3:  # FMI 3 lists sources in the build description, not here
+        return [f'  <ModelExchange modelIdentifier="{mi}" canGetAndSetFMUState="false"/>',
+                f'  <CoSimulation modelIdentifier="{mi}" canHandleVariableCommunicationStepSize="true"'
+                ' canGetAndSetFMUState="false" hasEventMode="false"/>']
+    return [f'  <ModelExchange modelIdentifier="{mi}" canBeInstantiatedOnlyOncePerProcess="false"'
+            ' canNotUseMemoryManagementFunctions="true">', *files, "  </ModelExchange>",
+            f'  <CoSimulation modelIdentifier="{mi}" canHandleVariableCommunicationStepSize="true"'
+            ' canBeInstantiatedOnlyOncePerProcess="false" canNotUseMemoryManagementFunctions="true">',
+            *files, "  </CoSimulation>"]
+
+
+def _model_description2(table: ModelTable, guid: str, sources: list[str]) -> str:
+    index = {v.name: i + 1 for i, v in enumerate(table.variables)}   # FMI 2 counts variables from 1
     out = ['<?xml version="1.0" encoding="UTF-8"?>',
            f'<fmiModelDescription fmiVersion="2.0" modelName={quoteattr(table.model_identifier)} guid="{guid}"'
            f' description={quoteattr(table.description)} generationTool="nesc-cosim"'
-           ' variableNamingConvention="flat" numberOfEventIndicators="0">',
-           f'  <CoSimulation modelIdentifier="{table.model_identifier}" canHandleVariableCommunicationStepSize="true"'
-           ' canBeInstantiatedOnlyOncePerProcess="false" canNotUseMemoryManagementFunctions="true">',
-           "    <SourceFiles>"]
-    out += [f'      <File name="{s}"/>' for s in sources]
-    out += ["    </SourceFiles>", "  </CoSimulation>"]
-    units = sorted({v.unit for v in table.variables if v.unit})
-    if units:
-        out.append("  <UnitDefinitions>")
-        for u in units:
-            attrs = " ".join(f'{k}="{val}"' for k, val in UNITS[u].items())
-            out.append(f'    <Unit name="{u}"><BaseUnit {attrs}/></Unit>')
-        out.append("  </UnitDefinitions>")
+           ' variableNamingConvention="flat" numberOfEventIndicators="0">']
+    out += _interfaces(table, sources, 2)
+    out += _units(table)
     out.append('  <DefaultExperiment startTime="0" stopTime="10" stepSize="0.01"/>')
     out.append("  <ModelVariables>")
-    outputs: list[int] = []
+    derivative_of = {v.derivative: v.name for v in table.states}
     for vr, v in enumerate(table.variables):
         unit = f' unit="{v.unit}"' if v.unit else ""
         if v.causality == "parameter":
@@ -173,20 +229,70 @@ def _model_description(table: ModelTable, guid: str, sources: list[str]) -> str:
         elif v.causality == "input":
             attrs, real = 'variability="continuous"', f'<Real start="{v.start!r}"{unit}/>'
         else:
-            attrs, real = 'variability="continuous" initial="calculated"', f"<Real{unit}/>"
-            if v.causality == "output":
-                outputs.append(vr + 1)
+            attrs = 'variability="continuous" initial="calculated"'
+            der = f' derivative="{index[derivative_of[v.name]]}"' if v.name in derivative_of else ""
+            real = f"<Real{unit}{der}/>"
         out.append(f'    <ScalarVariable name="{v.name}" valueReference="{vr}" causality="{v.causality}" {attrs}'
                    f' description={quoteattr(v.description)}>{real}</ScalarVariable>')
     out.append("  </ModelVariables>")
+
+    def unknown(v: Variable) -> str:
+        dep = "" if v.depends is None else f' dependencies="{" ".join(str(index[d]) for d in v.depends)}"'
+        return f'      <Unknown index="{index[v.name]}"{dep}/>'
+
+    outputs = [v for v in table.variables if v.causality == "output"]
+    derivatives = [v for v in table.variables if v.name in derivative_of]
     out.append("  <ModelStructure>")
-    if outputs:
-        out.append("    <Outputs>")
-        out += [f'      <Unknown index="{i}"/>' for i in outputs]
-        out.append("    </Outputs>")
-        out.append("    <InitialUnknowns>")
-        out += [f'      <Unknown index="{i}"/>' for i in outputs]
-        out.append("    </InitialUnknowns>")
+    for tag, items in (("Outputs", outputs), ("Derivatives", derivatives)):
+        if items:
+            out += [f"    <{tag}>", *(unknown(v) for v in items), f"    </{tag}>"]
+    initial = sorted(outputs + derivatives, key=lambda v: index[v.name])
+    if initial:
+        out += ["    <InitialUnknowns>", *(f'      <Unknown index="{index[v.name]}"/>' for v in initial),
+                "    </InitialUnknowns>"]
+    out.append("  </ModelStructure>")
+    out.append("</fmiModelDescription>")
+    return "\n".join(out) + "\n"
+
+
+def _model_description3(table: ModelTable, guid: str, sources: list[str]) -> str:
+    vr_of = {v.name: vr for vr, v in enumerate(table.variables)}
+    out = ['<?xml version="1.0" encoding="UTF-8"?>',
+           f'<fmiModelDescription fmiVersion="3.0" modelName={quoteattr(table.model_identifier)}'
+           f' instantiationToken="{guid}" description={quoteattr(table.description)} generationTool="nesc-cosim"'
+           ' variableNamingConvention="flat">']
+    out += _interfaces(table, sources, 3)
+    out += _units(table)
+    out.append('  <DefaultExperiment startTime="0" stopTime="10" stepSize="0.01"/>')
+    out.append("  <ModelVariables>")
+    out.append(f'    <Float64 name="time" valueReference="{len(table.variables)}" causality="independent"'
+               ' variability="continuous" description="simulation time"/>')
+    derivative_of = {v.derivative: v.name for v in table.states}
+    for vr, v in enumerate(table.variables):
+        unit = f' unit="{v.unit}"' if v.unit else ""
+        if v.causality == "parameter":
+            attrs = f'variability="fixed" start="{v.start!r}"'
+        elif v.causality == "input":
+            attrs = f'start="{v.start!r}"'
+        else:
+            attrs = 'initial="calculated"'
+            if v.name in derivative_of:
+                attrs += f' derivative="{vr_of[derivative_of[v.name]]}"'
+        out.append(f'    <Float64 name="{v.name}" valueReference="{vr}" causality="{v.causality}" {attrs}{unit}'
+                   f' description={quoteattr(v.description)}/>')
+    out.append("  </ModelVariables>")
+
+    def unknown(tag: str, v: Variable, deps: bool = True) -> str:
+        dep = ("" if v.depends is None or not deps else
+               f' dependencies="{" ".join(str(vr_of[d]) for d in v.depends)}"')
+        return f'    <{tag} valueReference="{vr_of[v.name]}"{dep}/>'
+
+    outputs = [v for v in table.variables if v.causality == "output"]
+    derivatives = [v for v in table.variables if v.name in derivative_of]
+    out.append("  <ModelStructure>")
+    out += [unknown("Output", v) for v in outputs]
+    out += [unknown("ContinuousStateDerivative", v) for v in derivatives]
+    out += [unknown("InitialUnknown", v, deps=False) for v in sorted(outputs + derivatives, key=lambda v: vr_of[v.name])]
     out.append("  </ModelStructure>")
     out.append("</fmiModelDescription>")
     return "\n".join(out) + "\n"
@@ -198,14 +304,20 @@ def _fmi2_header_dir() -> Path:
     return Path(fmpy.__file__).parent / "c-code"
 
 
-def _sources(table: ModelTable) -> dict[str, bytes]:
-    """Every file the build reads, by its name inside the FMU's sources/ folder."""
+def _glue_dir(table: ModelTable, fmi_version: int) -> Path:
     own = table.folder.parent / "common"  # a library of one's own may bring its glue, else ours
-    common = own if (own / "fmi2_glue.c").is_file() else Path(__file__).resolve().parent.parent / "fmus" / "common"
-    files = {"fmi2_glue.c": common / "fmi2_glue.c", "model.h": common / "model.h",
+    ours = Path(__file__).resolve().parent.parent / "fmus" / "common"
+    return own if (own / f"fmi{fmi_version}_glue.c").is_file() and (own / "model_common.c").is_file() else ours
+
+
+def _sources(table: ModelTable, fmi_version: int = 2) -> dict[str, bytes]:
+    """Every file the build reads, by its name inside the FMU's sources/ folder."""
+    common = _glue_dir(table, fmi_version)
+    glue = f"fmi{fmi_version}_glue.c"
+    files = {glue: common / glue, "model_common.c": common / "model_common.c", "model.h": common / "model.h",
              "model.c": table.folder / "model.c", "model.toml": table.folder / "model.toml"}
     hdr = _fmi2_header_dir()
-    files.update({h: hdr / h for h in FMI2_HEADERS})
+    files.update({h: hdr / h for h in FMI_HEADERS[fmi_version]})
     missing = [str(p) for p in files.values() if not p.is_file()]
     if missing:
         raise BuildError(f"cannot build FMU '{table.name}': missing source {', '.join(missing)}")
@@ -223,36 +335,40 @@ def _compiler() -> str:
 _PATHS: dict[tuple, tuple] = {}
 
 
-def fmu_path(name: str, build: dict[str, int] | None = None) -> tuple[ModelTable, Path, dict[str, bytes], str]:
+def fmu_path(name: str, build: dict[str, int] | None = None,
+             fmi_version: int = 2) -> tuple[ModelTable, Path, dict[str, bytes], str]:
     """Where the FMU for these sources and build parameters lives in the cache. Remembered per
     process while no source file changes (sweeps resolve the same plants for every member)."""
     folder = fmus_dir() / name
     dirs = (folder, folder.parent / "common", Path(__file__).resolve().parent.parent / "fmus" / "common")
     stamp = tuple((str(p), p.stat().st_mtime_ns, p.stat().st_size) for d in dirs if d.is_dir()
                   for p in sorted(d.glob("*")) if p.is_file())
-    memo = (str(folder), tuple(sorted((build or {}).items())), stamp, str(cache_dir()), os.environ.get("CC", ""))
+    memo = (str(folder), tuple(sorted((build or {}).items())), fmi_version, stamp, str(cache_dir()),
+            os.environ.get("CC", ""))
     if memo in _PATHS:
         return _PATHS[memo]
-    result = _fmu_path(name, build)
+    result = _fmu_path(name, build, fmi_version)
     _PATHS[memo] = result
     return result
 
 
-def _fmu_path(name: str, build: dict[str, int] | None = None) -> tuple[ModelTable, Path, dict[str, bytes], str]:
+def _fmu_path(name: str, build: dict[str, int] | None, fmi_version: int) -> tuple[ModelTable, Path, dict[str, bytes], str]:
+    if fmi_version not in FMI_VERSIONS:
+        raise BuildError(f"plant '{name}': FMI version must be one of {FMI_VERSIONS}, got {fmi_version!r}")
     table = load_table(name, build)
-    sources = _sources(table)
+    sources = _sources(table, fmi_version)
     h = hashlib.sha256()
-    h.update(f"{BUILDER_VERSION}|{CFLAGS}|{sorted(table.build.items())}".encode())
+    h.update(f"{BUILDER_VERSION}|{CFLAGS}|{sorted(table.build.items())}|fmi{fmi_version}".encode())
     for fname in sorted(sources):
         h.update(fname.encode() + b"\0" + hashlib.sha256(sources[fname]).digest())
     key = h.hexdigest()
-    suffix = "".join(f"_{k}{v}" for k, v in sorted(table.build.items()))
+    suffix = "".join(f"_{k}{v}" for k, v in sorted(table.build.items())) + ("_fmi3" if fmi_version == 3 else "")
     return table, cache_dir() / f"{table.model_identifier}{suffix}-{key[:16]}.fmu", sources, key
 
 
-def build_fmu(name: str, build: dict[str, int] | None = None, *, force: bool = False) -> Path:
+def build_fmu(name: str, build: dict[str, int] | None = None, *, force: bool = False, fmi_version: int = 2) -> Path:
     """Build (or find in the cache) the FMU of plant ``name``; returns its path."""
-    table, target, sources, key = fmu_path(name, build)
+    table, target, sources, key = fmu_path(name, build, fmi_version)
     if target.is_file() and not force:
         return target
     target.parent.mkdir(parents=True, exist_ok=True)
@@ -261,19 +377,19 @@ def build_fmu(name: str, build: dict[str, int] | None = None, *, force: bool = F
         fcntl.flock(lock, fcntl.LOCK_EX)  # one builder at a time for this key; others wait, then reuse
         if target.is_file() and not force:
             return target
-        _build_into(table, target, sources, key)
+        _build_into(table, target, sources, key, fmi_version)
     return target
 
 
-def _build_into(table: ModelTable, target: Path, sources: dict[str, bytes], key: str) -> None:
+def _build_into(table: ModelTable, target: Path, sources: dict[str, bytes], key: str, fmi_version: int) -> None:
     try:
         cc = _compiler()
     except BuildError as exc:
         raise BuildError(f"cannot build FMU '{table.name}': {exc}") from None
     guid = "{" + str(uuid.UUID(key[:32])) + "}"
     vars_h = _vars_h(table, guid)
-    c_files = ["fmi2_glue.c", "model.c"]
-    md = _model_description(table, guid, c_files)
+    c_files = [f"fmi{fmi_version}_glue.c", "model.c"]
+    md = _model_description(table, guid, c_files, fmi_version)
     with tempfile.TemporaryDirectory(prefix=f"nesc-build-{table.name}-") as tmp:
         src = Path(tmp) / "sources"
         src.mkdir()
@@ -290,13 +406,23 @@ def _build_into(table: ModelTable, target: Path, sources: dict[str, bytes], key:
         tmp_fmu = Path(tmp) / "out.fmu"
         with zipfile.ZipFile(tmp_fmu, "w", zipfile.ZIP_DEFLATED) as zf:
             zf.writestr("modelDescription.xml", md)
-            zf.write(lib, f"binaries/linux64/{table.model_identifier}.so")
+            zf.write(lib, f"binaries/{PLATFORM[fmi_version]}/{table.model_identifier}.so")
+            if fmi_version == 3:
+                zf.writestr("sources/buildDescription.xml", _build_description(table, c_files))
             for f in sorted(src.iterdir()):
                 zf.write(f, f"sources/{f.name}")
         fd, part = tempfile.mkstemp(dir=target.parent, prefix=target.name, suffix=".part")
         os.close(fd)
         shutil.copyfile(tmp_fmu, part)
         os.replace(part, target)  # atomic: readers see the old file or the whole new one
+
+
+def _build_description(table: ModelTable, c_files: list[str]) -> str:
+    """FMI 3 names the sources to compile in sources/buildDescription.xml."""
+    files = "".join(f'\n      <SourceFile name="{f}"/>' for f in c_files)
+    return ('<?xml version="1.0" encoding="UTF-8"?>\n<fmiBuildDescription fmiVersion="3.0">\n'
+            f'  <BuildConfiguration modelIdentifier="{table.model_identifier}">\n    <SourceFileSet language="C99">'
+            f'{files}\n    </SourceFileSet>\n  </BuildConfiguration>\n</fmiBuildDescription>\n')
 
 
 def describe(name: str, build: dict[str, int] | None = None) -> str:

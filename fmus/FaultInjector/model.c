@@ -6,35 +6,39 @@ void model_outputs(Model *m) {
     V(J) = (V(u) - V(target)) * (V(u) - V(target));
 }
 
-fmi2Status model_step(Model *m, double t, double h) {
+ModelStatus model_step(Model *m, double t, double h) {
     int mode = (int)V(mode);
     (void)h;
     model_outputs(m);
-    if (mode == 0 || t < V(t_fault)) return fmi2OK;
+    if (mode == 0 || t < V(t_fault)) return MODEL_OK;
     switch (mode) {
     case 1:
-        model_log(m, fmi2Error, "logStatusError", "injected error at t = %g", t);
-        return fmi2Error;
+        model_log(m, MODEL_ERROR, "logStatusError", "injected error at t = %g", t);
+        return MODEL_ERROR;
     case 2:
         V(discards) += 1.0;
-        model_log(m, fmi2Discard, "logStatusDiscard", "injected discard at t = %g", t);
-        return fmi2Discard;
+        model_log(m, MODEL_DISCARD, "logStatusDiscard", "injected discard at t = %g", t);
+        return MODEL_DISCARD;
     case 3:
         V(J) = NAN;
-        return fmi2OK;
+        return MODEL_OK;
     case 4:
         abort();
     case 5:
         if (V(discards) == 0.0) {
             V(discards) = 1.0;
-            model_log(m, fmi2Discard, "logStatusDiscard", "injected transient discard at t = %g", t);
-            return fmi2Discard;
+            model_log(m, MODEL_DISCARD, "logStatusDiscard", "injected transient discard at t = %g", t);
+            return MODEL_DISCARD;
         }
-        return fmi2OK;
+        return MODEL_OK;
     case 6:
         V(J) = INFINITY;
-        return fmi2OK;
+        return MODEL_OK;
+    case 7:
+        m->terminate = 1;
+        model_log(m, MODEL_DISCARD, "logStatusDiscard", "injected request to terminate at t = %g", t);
+        return MODEL_DISCARD;
     default:
-        return fmi2OK;
+        return MODEL_OK;
     }
 }

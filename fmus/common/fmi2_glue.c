@@ -1,41 +1,37 @@
-/* FMI 2.0 co-simulation boilerplate, written once and shared by every plant.
+/* FMI 2.0 boilerplate (co-simulation and model exchange), written once and
+ * shared by every plant.
  *
  * Every fmi2* entry point exists (importers such as fmpy bind all of them when
- * they load the library); features a static plant has no use for (FMU state,
+ * they load the library); features a plant has no use for (FMU state,
  * directional derivatives, strings, integers, booleans) answer fmi2Error with a
  * logged reason. Only Real variables exist, addressed by value reference. */
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include "fmi2Functions.h"
 #include "model.h"
+#include "model_common.c"
 
 static const double start_values[NR > 0 ? NR : 1] = START_VALUES;
 static const int causality[NR > 0 ? NR : 1] = CAUSALITIES; /* CAUS_* from vars.h */
 
-void model_log(Model *m, fmi2Status status, const char *category, const char *fmt, ...) {
+void model_log(Model *m, ModelStatus status, const char *category, const char *fmt, ...) {
     char buf[1024];
     va_list ap;
-    if (!m || !m->cb || !m->cb->logger) return;
-    if (!m->logging_on && status == fmi2OK) return;
+    const fmi2CallbackFunctions *cb = m ? (const fmi2CallbackFunctions *)m->cb : NULL;
+    if (!cb || !cb->logger) return;
+    if (!m->logging_on && status == MODEL_OK) return;
     va_start(ap, fmt);
     vsnprintf(buf, sizeof buf, fmt, ap);
     va_end(ap);
     /* the importer formats the message with printf rules: pass the text as an argument */
-    m->cb->logger(m->cb->componentEnvironment, m->instance_name, status, category, "%s", buf);
+    cb->logger(cb->componentEnvironment, m->instance_name, (fmi2Status)status, category, "%s", buf);
 }
-
-#ifndef MODEL_HAS_STEP
-fmi2Status model_step(Model *m, double t, double h) {
-    (void)t; (void)h;
-    model_outputs(m);
-    return fmi2OK;
-}
-#endif
 
 #define M ((Model *)c)
-#define REQUIRE(cond, ...) do { if (!(cond)) { model_log(M, fmi2Error, "logStatusError", __VA_ARGS__); return fmi2Error; } } while (0)
-#define UNSUPPORTED(fname) do { if (c) model_log(M, fmi2Error, "logStatusError", fname " is not supported by " MODEL_IDENTIFIER); return fmi2Error; } while (0)
+#define REQUIRE(cond, ...) do { if (!(cond)) { model_log(M, MODEL_ERROR, "logStatusError", __VA_ARGS__); return fmi2Error; } } while (0)
+#define UNSUPPORTED(fname) do { if (c) model_log(M, MODEL_ERROR, "logStatusError", fname " is not supported by " MODEL_IDENTIFIER); return fmi2Error; } while (0)
 
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 const char *fmi2GetVersion(void) { return fmi2Version; }
@@ -55,9 +51,9 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     (void)fmuResourceLocation; (void)visible;
     if (!functions || !functions->logger) return NULL;
     if (!instanceName) instanceName = MODEL_IDENTIFIER;
-    if (fmuType != fmi2CoSimulation) {
+    if (fmuType != fmi2CoSimulation && fmuType != fmi2ModelExchange) {
         functions->logger(functions->componentEnvironment, instanceName, fmi2Error, "logStatusError",
-                          MODEL_IDENTIFIER " supports co-simulation only");
+                          "unknown fmuType %d", (int)fmuType);
         return NULL;
     }
     if (!fmuGUID || strcmp(fmuGUID, MODEL_GUID) != 0) {
@@ -72,6 +68,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     if (!m->instance_name) { free(m); return NULL; }
     memcpy(m->instance_name, instanceName, n);
     m->cb = functions;
+    m->me = fmuType == fmi2ModelExchange;
     m->logging_on = loggingOn;
     memcpy(m->r, start_values, sizeof start_values);
     m->state = MODEL_STATE_INSTANTIATED;
@@ -102,8 +99,9 @@ fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
 fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
     if (!c) return fmi2Error;
     REQUIRE(M->state == MODEL_STATE_INIT, "fmi2ExitInitializationMode called in the wrong state");
+    init_states(M);
     model_outputs(M);
-    M->state = MODEL_STATE_STEPPING;
+    M->state = M->me ? MODEL_STATE_EVENT : MODEL_STATE_STEPPING;
     return fmi2OK;
 }
 
@@ -118,12 +116,14 @@ fmi2Status fmi2Reset(fmi2Component c) {
     memcpy(M->r, start_values, sizeof start_values);
     M->state = MODEL_STATE_INSTANTIATED;
     M->time = 0.0;
+    M->terminate = 0;
     return fmi2OK;
 }
 
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
     size_t i;
     if (!c) return fmi2Error;
+    if (M->me && M->state != MODEL_STATE_INSTANTIATED) model_outputs(M); /* from the states and inputs set */
     for (i = 0; i < nvr; i++) {
         REQUIRE(vr[i] < NR, "fmi2GetReal: unknown value reference %u", vr[i]);
         value[i] = M->r[vr[i]];
@@ -179,9 +179,9 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSet
     fmi2Status status;
     (void)noSetFMUStatePriorToCurrentPoint;
     if (!c) return fmi2Error;
-    REQUIRE(M->state == MODEL_STATE_STEPPING, "fmi2DoStep called outside step mode");
+    REQUIRE(!M->me && M->state == MODEL_STATE_STEPPING, "fmi2DoStep called outside step mode");
     REQUIRE(h >= 0.0, "fmi2DoStep: negative step size %g", h);
-    status = model_step(M, t, h);
+    status = (fmi2Status)model_step(M, t, h);
     if (status == fmi2OK || status == fmi2Warning) M->time = t + h;
     else if (status >= fmi2Error) M->state = MODEL_STATE_ERROR;
     return status;
@@ -202,10 +202,90 @@ fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Int
 }
 fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value) {
     if (!c) return fmi2Error;
-    /* A discarded step never asks the importer to terminate: it may retry. */
-    if (s == fmi2Terminated) { *value = fmi2False; return fmi2OK; }
+    /* A discarded step asks the importer to terminate only when the model says so. */
+    if (s == fmi2Terminated) { *value = M->terminate ? fmi2True : fmi2False; return fmi2OK; }
     UNSUPPORTED("fmi2GetBooleanStatus for this status kind");
 }
 fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value) {
     (void)s; (void)value; UNSUPPORTED("fmi2GetStringStatus");
+}
+
+/* ---- model exchange: the states and derivatives of model_common.c -------- */
+
+fmi2Status fmi2EnterEventMode(fmi2Component c) {
+    if (!c) return fmi2Error;
+    REQUIRE(M->me, "fmi2EnterEventMode: not instantiated for model exchange");
+    M->state = MODEL_STATE_EVENT;
+    return fmi2OK;
+}
+
+fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *info) {
+    if (!c) return fmi2Error;
+    REQUIRE(M->me && M->state == MODEL_STATE_EVENT, "fmi2NewDiscreteStates called outside event mode");
+    model_outputs(M);
+    info->newDiscreteStatesNeeded = fmi2False;
+    info->terminateSimulation = M->terminate ? fmi2True : fmi2False;
+    info->nominalsOfContinuousStatesChanged = fmi2False;
+    info->valuesOfContinuousStatesChanged = fmi2False;
+    info->nextEventTimeDefined = fmi2False;
+    info->nextEventTime = 0.0;
+    return fmi2OK;
+}
+
+fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c) {
+    if (!c) return fmi2Error;
+    REQUIRE(M->me && M->state == MODEL_STATE_EVENT, "fmi2EnterContinuousTimeMode called outside event mode");
+    M->state = MODEL_STATE_STEPPING;
+    return fmi2OK;
+}
+
+fmi2Status fmi2CompletedIntegratorStep(fmi2Component c, fmi2Boolean noSetFMUStatePriorToCurrentPoint,
+                                       fmi2Boolean *enterEventMode, fmi2Boolean *terminateSimulation) {
+    (void)noSetFMUStatePriorToCurrentPoint;
+    if (!c) return fmi2Error;
+    *enterEventMode = fmi2False;
+    *terminateSimulation = M->terminate ? fmi2True : fmi2False;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetTime(fmi2Component c, fmi2Real time) {
+    if (!c) return fmi2Error;
+    M->time = time;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t nx) {
+    if (!c) return fmi2Error;
+    REQUIRE(nx == NX, "fmi2SetContinuousStates: %u states given, the model has %d", (unsigned)nx, NX);
+    set_states(M, x);
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real dx[], size_t nx) {
+    if (!c) return fmi2Error;
+    REQUIRE(nx == NX, "fmi2GetDerivatives: %u states asked, the model has %d", (unsigned)nx, NX);
+    get_derivatives(M, dx);
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetEventIndicators(fmi2Component c, fmi2Real z[], size_t nz) {
+    (void)z;
+    if (!c) return fmi2Error;
+    REQUIRE(nz == 0, "fmi2GetEventIndicators: the model has no event indicators");
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t nx) {
+    if (!c) return fmi2Error;
+    REQUIRE(nx == NX, "fmi2GetContinuousStates: %u states asked, the model has %d", (unsigned)nx, NX);
+    get_states(M, x);
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real nominals[], size_t nx) {
+    size_t i;
+    if (!c) return fmi2Error;
+    REQUIRE(nx == NX, "fmi2GetNominalsOfContinuousStates: %u states asked, the model has %d", (unsigned)nx, NX);
+    for (i = 0; i < nx; i++) nominals[i] = 1.0;
+    return fmi2OK;
 }

@@ -1,0 +1,79 @@
+/* What both glues share: the default co-simulation step (RK4 over the
+ * continuous states, for plants that have them) and the state vectors that
+ * model exchange exposes. Included by fmi2_glue.c and fmi3_glue.c. */
+#include <math.h>
+
+#ifndef CS_MAX_SUBSTEP
+#define CS_MAX_SUBSTEP 1e-3
+#endif
+
+#if NX > 0
+static const int state_vr[NX] = STATE_VRS;
+static const int deriv_vr[NX] = DERIVATIVE_VRS;
+#endif
+
+/* States whose start is a parameter's value (initial = "P0" in the table) take it
+ * when initialization ends. */
+static void init_states(Model *m) {
+#ifdef STATE_INIT
+    static const int pairs[][2] = STATE_INIT;
+    for (size_t i = 0; i < sizeof pairs / sizeof pairs[0]; i++) m->r[pairs[i][0]] = m->r[pairs[i][1]];
+#else
+    (void)m;
+#endif
+}
+
+static void get_states(Model *m, double *x) {
+#if NX > 0
+    for (int i = 0; i < NX; i++) x[i] = m->r[state_vr[i]];
+#else
+    (void)m; (void)x;
+#endif
+}
+
+static void set_states(Model *m, const double *x) {
+#if NX > 0
+    for (int i = 0; i < NX; i++) m->r[state_vr[i]] = x[i];
+#else
+    (void)m; (void)x;
+#endif
+}
+
+static void get_derivatives(Model *m, double *dx) {
+#if NX > 0
+    model_derivatives(m);
+    for (int i = 0; i < NX; i++) dx[i] = m->r[deriv_vr[i]];
+#else
+    (void)m; (void)dx;
+#endif
+}
+
+#if NX == 0
+void model_derivatives(Model *m) { (void)m; }
+#endif
+
+#ifndef MODEL_HAS_STEP
+ModelStatus model_step(Model *m, double t, double h) {
+#if NX > 0
+    int n = (int)ceil(h / CS_MAX_SUBSTEP - 1e-9), i, s;
+    double x[NX], k1[NX], k2[NX], k3[NX], k4[NX], y[NX], dt;
+    if (n < 1) n = 1;
+    dt = h / n;
+    get_states(m, x);
+    for (s = 0; s < n; s++) {
+        get_derivatives(m, k1);
+        for (i = 0; i < NX; i++) y[i] = x[i] + 0.5 * dt * k1[i];
+        set_states(m, y); get_derivatives(m, k2);
+        for (i = 0; i < NX; i++) y[i] = x[i] + 0.5 * dt * k2[i];
+        set_states(m, y); get_derivatives(m, k3);
+        for (i = 0; i < NX; i++) y[i] = x[i] + dt * k3[i];
+        set_states(m, y); get_derivatives(m, k4);
+        for (i = 0; i < NX; i++) x[i] = x[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+        set_states(m, x);
+    }
+#endif
+    (void)t; (void)h;
+    model_outputs(m);
+    return MODEL_OK;
+}
+#endif
