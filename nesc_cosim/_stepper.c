@@ -13,6 +13,7 @@
 typedef int (*set_real_t)(void *, const unsigned *, size_t, const double *);
 typedef int (*do_step_t)(void *, double, double, int);
 typedef int (*get_real_t)(void *, const unsigned *, size_t, double *);
+typedef int (*bool_status_t)(void *, int, int *);
 
 typedef struct {
     void *c;
@@ -28,12 +29,14 @@ typedef struct {
     double *pout;          /* into the member's SIG row */
     int64_t member;
     int64_t group;
+    bool_status_t terminated; /* fmi2GetBooleanStatus, asked after a Discard (FMI 2.0 CS), or NULL */
 } Comp;
 
 typedef struct {
-    int64_t K, n, W, ncomp, gauss_seidel, strict, retries;
+    int64_t K, n, W, ncomp, nheld, strict, retries;
+    const int64_t *held_src, *held_dst; /* delayed connections: SIG columns copied at the start of a step */
     double t0, h;
-    Comp *comps;           /* group-major (scenario FMU order), member-minor */
+    Comp *comps;           /* group-major (stepping order), member-minor */
     double *SIG;           /* K x W: [applied actions | outputs] */
     const int64_t *meas_idx;
     double *X[2];          /* 4 x K x n each: z, u, xi, F; X[cur] is the current state */
@@ -96,19 +99,23 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
                 double d = x->amp[m * n + a] * x->mc[m * n + a];
                 x->SIG[m * W + a] = U[m * n + a] + d;
             }
-        /* 2. inputs, doStep, outputs */
-        if (!x->gauss_seidel)
-            for (j = 0; j < x->ncomp; j++) gather(x, &x->comps[j]);
+        /* 2. inputs, doStep, outputs, in stepping order; delayed connections read the start of the step */
+        for (m = 0; m < K; m++)
+            for (i = 0; i < x->nheld; i++) x->SIG[m * W + x->held_dst[i]] = x->SIG[m * W + x->held_src[i]];
         for (j = 0; j < x->ncomp; j++) {
             const Comp *cp = &x->comps[j];
             int st;
             if (x->failed[cp->member]) continue;
-            if (x->gauss_seidel) gather(x, cp);
+            gather(x, cp);
             x->header[2] = 3 * j;
             st = cp->set_real(cp->c, cp->vin, (size_t)cp->nin, cp->pin);
             if (st > 1) { fault(x, k, j, 0, st, -1); if (x->strict) return k - k0; continue; }
             x->header[2] = 3 * j + 1;
             st = cp->do_step(cp->c, t, x->h, 1);
+            if (st == 2 && cp->terminated) {
+                int v = 0;
+                if (cp->terminated(cp->c, 3 /* fmi2Terminated */, &v) == 0 && v) st = 6; /* no retry */
+            }
             if (st == 2) {
                 int64_t r;
                 for (r = 0; r < x->retries && st == 2; r++) st = cp->do_step(cp->c, t, x->h, 1);
@@ -150,14 +157,15 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
             int64_t r = x->header[0];
             double *row = x->trace_data + r * KN * 5;
             x->trace_t[r] = t;
-            for (i = 0; i < KN; i++) {
-                m = i / n; a = i % n;
-                row[i * 5 + 0] = U[i];
-                row[i * 5 + 1] = Z[i];
-                row[i * 5 + 2] = XI[i];
-                row[i * 5 + 3] = x->SIG[m * W + a];
-                row[i * 5 + 4] = x->Y[i];
-            }
+            for (m = 0; m < K; m++)
+                for (a = 0; a < n; a++) {
+                    i = m * n + a;
+                    row[i * 5 + 0] = U[i];
+                    row[i * 5 + 1] = Z[i];
+                    row[i * 5 + 2] = XI[i];
+                    row[i * 5 + 3] = x->SIG[m * W + a];
+                    row[i * 5 + 4] = x->Y[i];
+                }
             x->header[0] = r + 1;
         }
         if (k == x->next_sample) {
@@ -167,16 +175,19 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
             x->next_sample += x->sample_steps;
         }
         /* 5. controller update: Xn_r = ((T_r0 z + T_r1 u) + T_r2 xi) + T_r3 F */
-        for (i = 0; i < 3 * KN; i++) {
-            const int64_t r = i / KN, e = i % KN;
-            const double *Tr = x->T + r * 4 * KN;
-            double acc = Tr[e] * Z[e];
-            double p = Tr[KN + e] * U[e];
-            acc = acc + p;
-            p = Tr[2 * KN + e] * XI[e];
-            acc = acc + p;
-            p = Tr[3 * KN + e] * F[e];
-            Xn[i] = acc + p;
+        for (a = 0; a < 3; a++) {    /* rows z, u, xi (no integer division per element) */
+            const double *Tr = x->T + a * 4 * KN;
+            double *out = Xn + a * KN;
+            int64_t e;
+            for (e = 0; e < KN; e++) {
+                double acc = Tr[e] * Z[e];
+                double p = Tr[KN + e] * U[e];
+                acc = acc + p;
+                p = Tr[2 * KN + e] * XI[e];
+                acc = acc + p;
+                p = Tr[3 * KN + e] * F[e];
+                out[e] = acc + p;
+            }
         }
         /* oscillator: one exact rotation */
         for (i = 0; i < KN; i++) {

@@ -21,6 +21,7 @@ import numpy as np
 from .fmu_build import cache_dir
 
 SOURCE = Path(__file__).with_name("_stepper.c")
+SOURCES = (SOURCE, Path(__file__).with_name("_slaves.c"))   # the step loop and the slaves' compiled forms
 CFLAGS = ("-std=gnu11", "-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math", "-Wall")
 
 _lib = None
@@ -30,12 +31,13 @@ _why: str | None = None
 class Comp(ctypes.Structure):
     _fields_ = [("c", c_void_p), ("set_real", c_void_p), ("do_step", c_void_p), ("get_real", c_void_p),
                 ("vin", c_void_p), ("nin", c_int64), ("pin", c_void_p), ("in_src", c_void_p),
-                ("vout", c_void_p), ("nout", c_int64), ("pout", c_void_p), ("member", c_int64), ("group", c_int64)]
+                ("vout", c_void_p), ("nout", c_int64), ("pout", c_void_p), ("member", c_int64), ("group", c_int64),
+                ("terminated", c_void_p)]
 
 
 class Ctx(ctypes.Structure):
-    _fields_ = [("K", c_int64), ("n", c_int64), ("W", c_int64), ("ncomp", c_int64), ("gauss_seidel", c_int64),
-                ("strict", c_int64), ("retries", c_int64), ("t0", c_double), ("h", c_double),
+    _fields_ = [("K", c_int64), ("n", c_int64), ("W", c_int64), ("ncomp", c_int64), ("nheld", c_int64),
+                ("strict", c_int64), ("retries", c_int64), ("held_src", c_void_p), ("held_dst", c_void_p), ("t0", c_double), ("h", c_double),
                 ("comps", c_void_p), ("SIG", c_void_p), ("meas_idx", c_void_p), ("X", c_void_p * 2),
                 ("T", c_void_p), ("mc", c_void_p), ("ms", c_void_p), ("rc", c_void_p), ("rs", c_void_p),
                 ("amp", c_void_p), ("coef", c_void_p), ("sigma", c_void_p), ("Y", c_void_p), ("noise", c_void_p),
@@ -46,7 +48,7 @@ class Ctx(ctypes.Structure):
 
 
 def _build() -> Path:
-    src = SOURCE.read_bytes()
+    src = b"\0".join(p.read_bytes() for p in SOURCES)
     key = hashlib.sha256(src + repr(CFLAGS).encode()).hexdigest()[:16]
     target = cache_dir() / f"stepper-{key}.so"
     if target.is_file():
@@ -61,9 +63,10 @@ def _build() -> Path:
             return target
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "stepper.so"
-            proc = subprocess.run([cc, *CFLAGS, "-o", str(out), str(SOURCE), "-lm"], capture_output=True, text=True)
+            proc = subprocess.run([cc, *CFLAGS, "-o", str(out), *map(str, SOURCES), "-lm"], capture_output=True,
+                                  text=True)
             if proc.returncode != 0:
-                raise RuntimeError(f"compiling {SOURCE.name} failed: {proc.stderr.strip()}")
+                raise RuntimeError(f"compiling {', '.join(p.name for p in SOURCES)} failed: {proc.stderr.strip()}")
             part = target.with_suffix(".part")
             shutil.copyfile(out, part)
             os.replace(part, target)
@@ -83,6 +86,11 @@ def available() -> bool:
             print(f"nesc-cosim: warning: compiled engine unavailable ({_why}); using the plain Python path",
                   file=sys.stderr)
     return _lib is not None
+
+
+def library():
+    """The loaded library (its slave adapters are handed to the FMU slaves), or None."""
+    return _lib if available() else None
 
 
 def why_not() -> str:
@@ -106,12 +114,12 @@ def context(ens, trace, samples) -> tuple[Ctx, list]:
     group_of = [g for g, (_, _, comps) in enumerate(ens.groups) for _ in comps]
     comps = (Comp * max(1, len(flat)))()
     for j, (c, g) in enumerate(zip(flat, group_of)):
-        code, name, m, set_real, do_step, get_real, comp, vin, nin, pin, vout, nout, pout = c
-        src = np.ascontiguousarray(ens.in_idx[g], dtype=np.int64)
+        code, name, m, _, _, _, _, vin, nin, pin, vout, nout, pout, _, inst = c
+        src = np.ascontiguousarray(ens.groups[g][0], dtype=np.int64)
         keep.append(src)
-        comps[j] = Comp(comp, ctypes.cast(set_real, c_void_p).value, ctypes.cast(do_step, c_void_p).value,
-                        ctypes.cast(get_real, c_void_p).value, ctypes.addressof(vin), nin, pin, _p(src),
-                        ctypes.addressof(vout), nout, pout, m, g)
+        handle, set_real, do_step, get_real, term = inst.compiled(_lib)
+        comps[j] = Comp(handle, set_real, do_step, get_real, ctypes.addressof(vin), nin, pin, _p(src),
+                        ctypes.addressof(vout), nout, pout, m, g, term or None)
     ens._comp_list = flat
     meas = np.ascontiguousarray(ens.meas_idx, dtype=np.int64)
     Y, tmp, tmp3 = np.zeros((K, n)), np.zeros((K, n)), np.zeros((3, K, n))
@@ -120,7 +128,10 @@ def context(ens, trace, samples) -> tuple[Ctx, list]:
     keep += [comps, meas, Y, tmp, tmp3, failed]
     ctx = Ctx()
     ctx.K, ctx.n, ctx.W, ctx.ncomp = K, n, ens.W, len(flat)
-    ctx.gauss_seidel = int(sc.scheme == "gauss-seidel")
+    held_src = np.ascontiguousarray(ens.held_src, dtype=np.int64)
+    held_dst = np.ascontiguousarray(ens.held_dst, dtype=np.int64)
+    keep += [held_src, held_dst]
+    ctx.nheld, ctx.held_src, ctx.held_dst = len(held_src), _p(held_src), _p(held_dst)
     ctx.strict, ctx.retries = int(ens.strict), sc.max_discard_retries
     ctx.t0, ctx.h = sc.start_time, sc.step
     ctx.comps, ctx.SIG, ctx.meas_idx = ctypes.addressof(comps), _p(ens.SIG), _p(meas)

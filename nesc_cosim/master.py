@@ -2,9 +2,12 @@
 
 Each communication step k (t_k = t0 + k h):
 1. every agent emits its applied action u + a cos(2 pi kappa t_k);
-2. the master sets the FMU inputs (agents' actions and, Jacobi, the outputs of
-   the previous step along connections; Gauss-Seidel, the newest outputs),
-   calls fmi2DoStep(t_k, h) on every instance and reads the outputs;
+2. the master steps the FMU instances in the scenario's order (see
+   scenario.stepping_order): for each it sets the inputs (agents' actions, and
+   along connections either the source's newest output or, for a delayed
+   connection, the value it had at the start of the step), steps it over
+   [t_k, t_k + h] and reads its outputs. Every FMU, whatever its standard and
+   kind, is stepped in one shape (plant.Slave: set_real, do_step, get_real);
 3. every agent receives the measurement its own applied action produced (plus
    its noise sample), demodulated with the same dither value, and advances its
    state exactly over the step (see controllers.py).
@@ -23,12 +26,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import controllers, plant
-from .plant import STATUS, FMUError
+from .plant import FMUError
 from .scenario import Scenario
 
 FIELDS = ("u", "z", "xi", "applied", "measured")
 NOISE_BLOCK = 4096
-FN = ("fmi2SetReal", "fmi2DoStep", "fmi2GetReal")
 HEADER = 8  # int64 words before the trace arrays: rows, step, crumb, ...
 
 
@@ -103,7 +105,8 @@ def _same_structure(members: list[Scenario]) -> None:
         if ([(f.name, f.path) for f in a.fmus] != [(f.name, f.path) for f in b.fmus]
                 or [(x.name, x.algorithm, x.drives, x.measures) for x in a.agents]
                 != [(x.name, x.algorithm, x.drives, x.measures) for x in b.agents]
-                or a.connections != b.connections
+                or [(f.kind, f.substeps) for f in a.fmus] != [(f.kind, f.substeps) for f in b.fmus]
+                or a.connections != b.connections or a.order != b.order
                 or (a.start_time, a.step, a.n_steps, a.scheme, a.record.every)
                 != (b.start_time, b.step, b.n_steps, b.scheme, b.record.every)):
             raise ValueError("the members of an ensemble must share FMUs, agents, connections, step and stop time")
@@ -117,7 +120,7 @@ class Ensemble:
         self.members, self.strict = members, strict
         sc = self.sc = members[0]
         K, n = self.K, self.n = len(members), len(sc.agents)
-        self.instances: list[plant.Instance] = []
+        self.instances: list[plant.Slave] = []
 
         # ---- signal layout: [applied actions of the agents | outputs of each FMU instance]
         out_vars: list[list] = [[] for _ in sc.fmus]
@@ -133,26 +136,38 @@ class Ensemble:
                 col[str(r)] = w
                 self.col_names.append(str(r))
                 w += 1
+        # delayed connections read a copy of their source column made at the start of each step
+        held_src, held_dst, held_col = [], [], {}
+        for c in sc.connections:
+            if c.delayed and str(c.src) not in held_col:
+                held_col[str(c.src)] = w
+                held_src.append(col[str(c.src)])
+                held_dst.append(w)
+                self.col_names.append(f"{c.src} (start of step)")
+                w += 1
+        self.held_src = np.array(held_src, dtype=np.intp)
+        self.held_dst = np.array(held_dst, dtype=np.intp)
         self.W = w
         in_vars: list[list] = [[] for _ in sc.fmus]
         for j, a in enumerate(sc.agents):
             for r in a.drives:
                 in_vars[spec_index[r.instance]].append((r, j))
         for c in sc.connections:
-            in_vars[spec_index[c.dst.instance]].append((c.dst, col[str(c.src)]))
+            in_vars[spec_index[c.dst.instance]].append((c.dst, held_col[str(c.src)] if c.delayed else col[str(c.src)]))
 
         self.SIG = np.zeros((K, w))
         self.IN = [np.zeros((K, len(v))) for v in in_vars]
         self.in_idx = [np.array([s for _, s in v], dtype=np.intp) for v in in_vars]
         self.meas_idx = np.array([col[str(a.measures)] for a in sc.agents], dtype=np.intp)
-        self.out_cols = (n, w)
+        self.out_cols = (n, n + sum(len(v) for v in out_vars))
 
         # ---- FMU instances, K per scenario FMU, initialised with each member's parameters
+        # groups in stepping order; a comp is one member's instance of one scenario FMU
         self.groups = []
         code = 0
         try:
-            for i, f in enumerate(sc.fmus):
-                lib = plant.library(f.path)
+            for i in sc.order:
+                f = sc.fmus[i]
                 vin = (ctypes.c_uint * max(1, len(in_vars[i])))(*[r.vr for r, _ in in_vars[i]])
                 vout = (ctypes.c_uint * max(1, len(out_vars[i])))(*[r.vr for r in out_vars[i]])
                 nin, nout = len(in_vars[i]), len(out_vars[i])
@@ -160,16 +175,17 @@ class Ensemble:
                 comps = []
                 for k, m in enumerate(members):
                     name = f.name if K == 1 else f"{f.name}[{k}]"
-                    inst = plant.Instance(lib, name)
+                    inst = plant.open_slave(f.path, name, kind=f.kind, logging=f.logging, substeps=f.substeps)
                     self.instances.append(inst)
-                    inst.initialize(m.start_time, m.stop_time, m.fmus[i].parameters)
+                    inst.initialize(m.start_time, m.stop_time, m.fmus[i].parameters, m.fmus[i].inputs)
                     pin = self.IN[i].ctypes.data + k * nin * 8
                     pout = self.SIG.ctypes.data + (k * w + col0) * 8
-                    comps.append((code, name, k, lib.set_real, lib.do_step, lib.get_real, inst.c,
-                                  vin, nin, pin, vout, nout, pout))
+                    set_real, do_step, get_real, handle, term = inst.plain()
+                    comps.append((code, name, k, set_real, do_step, get_real, handle,
+                                  vin, nin, pin, vout, nout, pout, term, inst))
                     code += 3
                     if nout:
-                        plant._check(lib.get_real(inst.c, vout, nout, pout), name, "fmi2GetReal", m.start_time)
+                        plant._check(get_real(handle, vout, nout, pout), name, inst.fn_names[2], m.start_time)
                 self.groups.append((self.in_idx[i], self.IN[i], comps))
         except BaseException:
             self.close()
@@ -226,7 +242,8 @@ class Ensemble:
         every = sc.record.every
         hdr, tcol, D = trace.header, trace.t, trace.data
         SIG, groups, meas_idx = self.SIG, self.groups, self.meas_idx
-        gauss_seidel = sc.scheme == "gauss-seidel"
+        held_src, held_dst = self.held_src, self.held_dst
+        held = len(held_src) > 0
         outs = SIG[:, self.out_cols[0]: self.out_cols[1]]
         applied = SIG[:, :n]
         Y, tmp = np.zeros((K, n)), np.zeros((K, n))
@@ -254,29 +271,30 @@ class Ensemble:
                 Za, Ua, XIa, Fa, _ = V[cur]
                 mul(amp, mc, out=tmp)
                 add(Ua, tmp, out=applied)
-                if not gauss_seidel:
-                    for idx, IN, _ in groups:
-                        take(SIG, idx, axis=1, out=IN)
+                if held:
+                    SIG[:, held_dst] = SIG[:, held_src]
                 for idx, IN, comps in groups:
-                    if gauss_seidel:
-                        take(SIG, idx, axis=1, out=IN)
-                    for code, name, m, set_real, do_step, get_real, c, vin, nin, pin, vout, nout, pout in comps:
+                    take(SIG, idx, axis=1, out=IN)
+                    for (code, name, m, set_real, do_step, get_real, c, vin, nin, pin, vout, nout, pout, term,
+                         inst) in comps:
                         hdr[2] = code
                         st = set_real(c, vin, nin, pin)
                         if st > 1:
-                            self._fault(m, name, "fmi2SetReal", t, self._status_text(st, retries))
+                            self._fault(m, name, inst.function_name(0), t, self._status_text(st, retries))
                             continue
                         hdr[2] = code + 1
                         st = do_step(c, t, h, 1)
                         if st > 1:
+                            if st == 2 and term is not None and term(c):
+                                st = plant.TERMINATED
                             st = self._retry(st, do_step, c, t, h, retries)
                             if st > 1:
-                                self._fault(m, name, "fmi2DoStep", t, self._status_text(st, retries))
+                                self._fault(m, name, inst.function_name(1), t, self._status_text(st, retries))
                                 continue
                         hdr[2] = code + 2
                         st = get_real(c, vout, nout, pout)
                         if st > 1:
-                            self._fault(m, name, "fmi2GetReal", t, self._status_text(st, retries))
+                            self._fault(m, name, inst.function_name(2), t, self._status_text(st, retries))
                             continue
                 hdr[2] = -1
                 if not isfinite(outs.sum()):
@@ -348,10 +366,7 @@ class Ensemble:
 
     @staticmethod
     def _status_text(st: int, retries: int) -> str:
-        name = STATUS[st] if 0 <= st < len(STATUS) else str(st)
-        if st == 2:
-            return f"returned Discard {retries + 1} times in a row (max_discard_retries = {retries})"
-        return f"returned {name}"
+        return plant.status_text(st, retries)
 
     def _fault(self, member: int, name: str, function: str, t: float, detail: str) -> None:
         err = FMUError(name, function, t, detail)
@@ -432,7 +447,8 @@ class Ensemble:
                 self._nonfinite_fault(m, c, float(np.array([st], np.int64).view(np.float64)[0]), t, applied_ok)
             else:
                 code, name, m = self._comp_list[j][:3]
-                self._fault(m, name, FN[fn], t, self._status_text(st, self.sc.max_discard_retries))
+                inst = self._comp_list[j][14]
+                self._fault(m, name, inst.function_name(fn), t, self._status_text(st, self.sc.max_discard_retries))
         self._faults_seen = ctx.nfaults
         self._dirty = False
 

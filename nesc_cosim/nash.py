@@ -14,7 +14,6 @@ repeated along connections until the outputs settle.
 
 from __future__ import annotations
 
-import ctypes
 from dataclasses import dataclass
 
 import numpy as np
@@ -56,27 +55,21 @@ class StaticEvaluator:
         self.calls = 0
         try:
             for f in sc.fmus:
-                lib = plant.library(f.path)
-                inst = plant.Instance(lib, f"{f.name}#nash")
-                self.instances.append((f, lib, inst))
-                inst.initialize(sc.start_time, sc.stop_time, f.parameters)
+                inst = plant.open_slave(f.path, f"{f.name}#nash", kind=f.kind, substeps=f.substeps)
+                self.instances.append((f, inst))
+                inst.initialize(sc.start_time, sc.stop_time, f.parameters, f.inputs)
         except BaseException:
             self.close()
             raise
-        self.by_name = {f.name: (lib, inst) for f, lib, inst in self.instances}
+        self.by_name = {f.name: inst for f, inst in self.instances}
         # along connections, outputs need up to one pass per FMU to reach every input
         self.passes = len(sc.fmus) + 1 if sc.connections else 1
 
     def _set(self, ref, value: float) -> None:
-        lib, inst = self.by_name[ref.instance]
-        vr = (ctypes.c_uint * 1)(ref.vr)
-        plant._check(lib.set_real(inst.c, vr, 1, (ctypes.c_double * 1)(value)), inst.name, "fmi2SetReal", self.t)
+        self.by_name[ref.instance].set([ref.vr], [value], self.t)
 
     def _get(self, ref) -> float:
-        lib, inst = self.by_name[ref.instance]
-        vr, out = (ctypes.c_uint * 1)(ref.vr), (ctypes.c_double * 1)()
-        plant._check(lib.get_real(inst.c, vr, 1, out), inst.name, "fmi2GetReal", self.t)
-        return out[0]
+        return self.by_name[ref.instance].get([ref.vr], self.t)[0]
 
     def measure(self, u: np.ndarray) -> np.ndarray:
         """Every agent's measurement at actions u (no dither, no noise)."""
@@ -88,13 +81,13 @@ class StaticEvaluator:
         for _ in range(self.passes):
             for c in sc.connections:
                 self._set(c.dst, self._get(c.src))
-            for f, lib, inst in self.instances:
-                plant._check(lib.do_step(inst.c, self.t, sc.step, 1), inst.name, "fmi2DoStep", self.t)
+            for i in sc.order or range(len(self.instances)):
+                self.instances[i][1].step(self.t, sc.step)
             self.t += sc.step
         return np.array([self._get(a.measures) for a in sc.agents])
 
     def close(self) -> None:
-        for _, _, inst in self.instances:
+        for _, inst in self.instances:
             inst.free()
         self.instances = []
 

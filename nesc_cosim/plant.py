@@ -1,11 +1,26 @@
-"""FMU instances as the master steps them: fmpy extracts, loads and describes
-an FMU; the stepping goes through the library's raw fmi2 entry points, bound
-once with plain ctypes signatures, so that a communication step costs three
-foreign calls per instance and nothing else.
+"""FMU instances as the master steps them, whatever their standard and kind.
 
-The FMI logger callback is created once per process and never released:
-fmpy's loader and the FMUs keep pointers to it (a collected callback crashes
-the process). It keeps the last messages of each instance for fault reports.
+The master knows one shape, a *slave*: ``set_real(h, vrs, n, values)``,
+``do_step(h, t, dt, flag)`` and ``get_real(h, vrs, n, values)`` with FMI 2.0
+co-simulation's signatures and statuses, plus an optional ``terminated(h)``
+asked after a Discard. Each standard implements that shape once:
+
+- FMI 2.0 co-simulation: the FMU's own entry points, called directly;
+- FMI 3.0 co-simulation: ``fmi3SetFloat64`` / ``fmi3DoStep`` (its out-arguments
+  turned into statuses) / ``fmi3GetFloat64``;
+- model exchange, FMI 2.0 and 3.0: the step integrates the FMU's continuous
+  states over the communication step with inputs held (RK4, ``substeps`` per
+  step), handling step, time and state events at sub-step boundaries.
+
+Each has a plain form (Python over ctypes, for the plain engine) and a
+compiled form (``_slaves.c``, function pointers for the compiled engine); the
+two perform the same floating-point operations in the same order.
+
+fmpy extracts the FMU and reads its model description; the shared library is
+loaded with ctypes and its entry points bound once. The FMI logger callbacks
+are created once per process and never released (a collected callback crashes
+the process); they keep the last messages of each instance for fault reports,
+and print every message of instances whose scenario asks for ``logging``.
 """
 
 from __future__ import annotations
@@ -14,30 +29,45 @@ import atexit
 import collections
 import ctypes
 import shutil
+import sys
 import tempfile
-from ctypes import byref, c_double, c_int, c_size_t, c_uint, c_void_p
+from ctypes import (POINTER, byref, c_bool, c_char_p, c_double, c_int, c_int64, c_size_t, c_uint, c_void_p)
 from pathlib import Path
 
-from fmpy import extract, read_model_description
-from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+import numpy as np
+from fmpy import calloc, extract, free, read_model_description
+from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
+                       fmi2CallbackLoggerTYPE)
 
-from fmpy import calloc, free
+STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending", "Terminated", "EventHandlingNeeded")
+TERMINATED, EVENT_NEEDED = 6, 7
+PLATFORM = {2: "linux64", 3: "x86_64-linux"}
 
-STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
-
-# --- process-wide logger: kept alive for the life of the process -------------
+# --- process-wide loggers: kept alive for the life of the process -------------
 _LOG: dict[str, collections.deque] = collections.defaultdict(lambda: collections.deque(maxlen=8))
+_ECHO: set[str] = set()           # instances whose every message is printed (scenario: logging = true)
+_ENV_NAMES: dict[int, str] = {}   # FMI 3 instance environment -> instance name
 
 
-def _logger(env, instance, status, category, message):  # noqa: ANN001 - ctypes callback
-    name = instance.decode("utf-8", "replace") if instance else "?"
-    text = message.decode("utf-8", "replace") if message else ""
+def _record(name: str, status: int, category: str, text: str) -> None:
     _LOG[name].append((int(status), text))
+    if name in _ECHO:
+        label = STATUS[status] if 0 <= status < len(STATUS) else str(status)
+        print(f"[{name}] [{label}] {category}: {text}", file=sys.stderr, flush=True)
+
+
+def _logger2(env, instance, status, category, message):  # noqa: ANN001 - ctypes callback
+    _record(instance.decode("utf-8", "replace") if instance else "?", status,
+            category.decode("utf-8", "replace") if category else "", message.decode("utf-8", "replace") if message else "")
+
+
+def _logger3(env, status, category, message):  # noqa: ANN001 - ctypes callback
+    _record(_ENV_NAMES.get(env or 0, "?"), status, category.decode("utf-8", "replace") if category else "",
+            message.decode("utf-8", "replace") if message else "")
 
 
 _CALLBACKS = fmi2CallbackFunctions()
-_CALLBACKS.logger = fmi2CallbackLoggerTYPE(_logger)
+_CALLBACKS.logger = fmi2CallbackLoggerTYPE(_logger2)
 _CALLBACKS.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
 _CALLBACKS.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
 try:  # fmpy's native proxy formats the variadic message before it reaches Python
@@ -46,6 +76,7 @@ try:  # fmpy's native proxy formats the variadic message before it reaches Pytho
     addLoggerProxy(byref(_CALLBACKS))
 except Exception:  # pragma: no cover - without it messages arrive unformatted
     pass
+_LOG3 = ctypes.CFUNCTYPE(None, c_void_p, c_int, c_char_p, c_char_p)(_logger3)
 
 
 def last_messages(instance: str) -> str:
@@ -69,98 +100,589 @@ class FMUError(Exception):
                          + (f" (FMU log: {msgs})" if msgs else ""))
 
 
-class Fmi2Library:
-    """One extracted FMU and its loaded shared library, with raw entry points."""
+def status_text(st: int, retries: int = 0) -> str:
+    if st == 2:
+        return f"returned Discard {retries + 1} times in a row (max_discard_retries = {retries})"
+    if st == TERMINATED:
+        return "terminated the simulation (the FMU asked to end it)"
+    if st == EVENT_NEEDED:
+        return "asked for event handling (eventHandlingNeeded), which co-simulation here does not do"
+    return f"returned {STATUS[st] if 0 <= st < len(STATUS) else st}"
 
-    def __init__(self, path: Path):
-        self.path = Path(path)
+
+def _check(status: int, instance: str, function: str, time: float) -> None:
+    if status > 1:
+        raise FMUError(instance, function, time, status_text(status))
+
+
+# --- one FMU file: extracted once, its library loaded once --------------------
+
+class FmuLibrary:
+    """One extracted FMU and its loaded shared library, for one interface (CS or ME)."""
+
+    def __init__(self, path: Path, kind: str):
+        self.path, self.kind = Path(path), kind
         self.md = read_model_description(str(self.path), validate=False)
+        self.fmi = 3 if self.md.fmiVersion.startswith("3") else 2
+        iface = self.md.coSimulation if kind == "cs" else self.md.modelExchange
+        self.model_identifier = iface.modelIdentifier
         self.unzip_dir = extract(str(self.path), unzipdir=tempfile.mkdtemp(prefix="nesc-fmu-"))
-        self._slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,
-                                modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName="loader")
-        dll = self._slave.dll
+        so = Path(self.unzip_dir, "binaries", PLATFORM[self.fmi], self.model_identifier + ".so")
+        self.dll = ctypes.CDLL(str(so))
+        self.token = (self.md.guid or "").encode()
+        if self.fmi == 2:
+            self.resource = Path(self.unzip_dir, "resources").as_uri().encode()
+        else:
+            self.resource = (str(Path(self.unzip_dir, "resources")) + "/").encode()
+        self.nx = len(self.md.derivatives)
+        self.nz = int(self.md.numberOfEventIndicators or 0)
 
-        def bind(name: str, argtypes: list, restype=c_int):
-            f = dll[name]  # a fresh function object: fmpy's own bindings stay untouched
-            f.argtypes, f.restype = argtypes, restype
-            return f
+    def bind(self, name: str, argtypes: list, restype=c_int):
+        f = self.dll[name]  # a fresh function object each time: fmpy's own bindings stay untouched
+        f.argtypes, f.restype = argtypes, restype
+        return f
 
-        self.instantiate = bind("fmi2Instantiate", [ctypes.c_char_p, c_int, ctypes.c_char_p, ctypes.c_char_p,
-                                                    c_void_p, c_int, c_int], c_void_p)
-        self.free_instance = bind("fmi2FreeInstance", [c_void_p], None)
-        self.setup_experiment = bind("fmi2SetupExperiment", [c_void_p, c_int, c_double, c_double, c_int, c_double])
-        self.enter_init = bind("fmi2EnterInitializationMode", [c_void_p])
-        self.exit_init = bind("fmi2ExitInitializationMode", [c_void_p])
-        self.terminate = bind("fmi2Terminate", [c_void_p])
-        self.set_real = bind("fmi2SetReal", [c_void_p, c_void_p, c_size_t, c_void_p])
-        self.get_real = bind("fmi2GetReal", [c_void_p, c_void_p, c_size_t, c_void_p])
-        self.set_integer = bind("fmi2SetInteger", [c_void_p, c_void_p, c_size_t, c_void_p])
-        self.set_boolean = bind("fmi2SetBoolean", [c_void_p, c_void_p, c_size_t, c_void_p])
-        self.set_string = bind("fmi2SetString", [c_void_p, c_void_p, c_size_t, c_void_p])
-        self.do_step = bind("fmi2DoStep", [c_void_p, c_double, c_double, c_int])
-        self.resource_uri = Path(self.unzip_dir, "resources").as_uri().encode()
+    def address(self, name: str) -> int:
+        return ctypes.cast(self.dll[name], c_void_p).value
 
     def close(self) -> None:
         shutil.rmtree(self.unzip_dir, ignore_errors=True)
 
 
-_LIBS: dict[Path, Fmi2Library] = {}
+_LIBS: dict[tuple, FmuLibrary] = {}
 
 
-def library(path: Path) -> Fmi2Library:
-    """Load each FMU file once per process; instances share its library."""
-    key = Path(path).resolve()
+def library(path: Path, kind: str = "cs") -> FmuLibrary:
+    """Load each FMU file once per process and interface; instances share its library."""
+    key = (Path(path).resolve(), kind)
     lib = _LIBS.get(key)
     if lib is None:
-        lib = _LIBS[key] = Fmi2Library(key)
+        lib = _LIBS[key] = FmuLibrary(key[0], kind)
     return lib
-
-
-def _check(status: int, instance: str, function: str, time: float) -> None:
-    if status > 1:
-        raise FMUError(instance, function, time, f"returned {STATUS[status] if status < len(STATUS) else status}")
-
-
-class Instance:
-    """One FMU instance (one member of one scenario FMU)."""
-
-    def __init__(self, lib: Fmi2Library, name: str):
-        self.lib, self.name = lib, name
-        _LOG.pop(name, None)  # messages of an earlier instance of the same name are not this one's
-        c = lib.instantiate(name.encode(), 1, lib.md.guid.encode(), lib.resource_uri,
-                            ctypes.addressof(_CALLBACKS), 0, 0)
-        if not c:
-            raise FMUError(name, "fmi2Instantiate", 0.0, "failed (returned NULL)")
-        self.c = c
-        self.alive = True
-
-    def initialize(self, start_time: float, stop_time: float, parameters) -> None:
-        lib, c, name = self.lib, self.c, self.name
-        _check(lib.setup_experiment(c, 0, 0.0, start_time, 1, stop_time), name, "fmi2SetupExperiment", start_time)
-        for pname, vr, vtype, value in parameters:
-            vrs = (c_uint * 1)(vr)
-            if vtype == "Real":
-                st, fn = lib.set_real(c, vrs, 1, (c_double * 1)(value)), "fmi2SetReal"
-            elif vtype in ("Integer", "Enumeration"):
-                st, fn = lib.set_integer(c, vrs, 1, (c_int * 1)(value)), "fmi2SetInteger"
-            elif vtype == "Boolean":
-                st, fn = lib.set_boolean(c, vrs, 1, (c_int * 1)(int(value))), "fmi2SetBoolean"
-            else:
-                st, fn = lib.set_string(c, vrs, 1, (ctypes.c_char_p * 1)(value.encode())), "fmi2SetString"
-            _check(st, name, f"{fn} (parameter {pname})", start_time)
-        _check(lib.enter_init(c), name, "fmi2EnterInitializationMode", start_time)
-        _check(lib.exit_init(c), name, "fmi2ExitInitializationMode", start_time)
-
-    def free(self) -> None:
-        if self.alive:
-            self.alive = False
-            try:
-                self.lib.terminate(self.c)
-            finally:
-                self.lib.free_instance(self.c)
 
 
 @atexit.register
 def _remove_extracted() -> None:
     for lib in _LIBS.values():
         lib.close()
+
+
+# --- parameters of any type -------------------------------------------------------
+
+_CTYPE2 = {"Real": ("fmi2SetReal", c_double), "Integer": ("fmi2SetInteger", c_int),
+           "Enumeration": ("fmi2SetInteger", c_int), "Boolean": ("fmi2SetBoolean", c_int),
+           "String": ("fmi2SetString", c_char_p)}
+_CTYPE3 = {"Float64": c_double, "Float32": ctypes.c_float, "Int8": ctypes.c_int8, "UInt8": ctypes.c_uint8,
+           "Int16": ctypes.c_int16, "UInt16": ctypes.c_uint16, "Int32": ctypes.c_int32, "UInt32": ctypes.c_uint32,
+           "Int64": ctypes.c_int64, "UInt64": ctypes.c_uint64, "Boolean": c_bool, "String": c_char_p,
+           "Enumeration": ctypes.c_int64}
+
+
+def _setter(lib: FmuLibrary, vtype: str):
+    """(FMI function name, ctypes type, callable(inst, vrs, value array)) for one variable type."""
+    if lib.fmi == 2:
+        fname, ct = _CTYPE2[vtype]
+        f = lib.bind(fname, [c_void_p, c_void_p, c_size_t, c_void_p])
+        return fname, ct, lambda inst, vrs, vals: f(inst, vrs, 1, vals)
+    ct = _CTYPE3[vtype]
+    fname = "fmi3Set" + ("Int64" if vtype == "Enumeration" else vtype)
+    f = lib.bind(fname, [c_void_p, c_void_p, c_size_t, c_void_p, c_size_t])
+    return fname, ct, lambda inst, vrs, vals: f(inst, vrs, 1, vals, 1)
+
+
+def _value(ct, value):
+    if ct is c_char_p:
+        return value.encode()
+    if ct in (c_bool,):
+        return bool(value)
+    return value
+
+
+# --- the compiled adapters' shared state: mirrors struct Slave in _slaves.c -----------
+
+class SlaveStruct(ctypes.Structure):
+    _fields_ = [("inst", c_void_p), ("fmi", c_int64), ("nx", c_int64), ("nz", c_int64), ("nsub", c_int64),
+                ("set", c_void_p), ("get", c_void_p), ("do_step", c_void_p),
+                ("set_time", c_void_p), ("set_x", c_void_p), ("get_dx", c_void_p), ("get_x", c_void_p),
+                ("get_z", c_void_p), ("completed", c_void_p), ("enter_event", c_void_p),
+                ("update", c_void_p), ("enter_cont", c_void_p),
+                ("x", c_void_p), ("k", c_void_p), ("y", c_void_p), ("z", c_void_p), ("zprev", c_void_p),
+                ("next_event", c_double), ("has_next_event", c_int64), ("events", c_int64), ("last_fn", c_int64)]
+
+
+ME_FN = {2: ("fmi2SetTime", "fmi2SetContinuousStates", "fmi2GetDerivatives", "fmi2CompletedIntegratorStep",
+             "fmi2NewDiscreteStates", "fmi2GetEventIndicators", "fmi2GetContinuousStates",
+             "fmi2EnterEventMode", "fmi2EnterContinuousTimeMode"),
+         3: ("fmi3SetTime", "fmi3SetContinuousStates", "fmi3GetContinuousStateDerivatives",
+             "fmi3CompletedIntegratorStep", "fmi3UpdateDiscreteStates", "fmi3GetEventIndicators",
+             "fmi3GetContinuousStates", "fmi3EnterEventMode", "fmi3EnterContinuousTimeMode")}
+FN_SET_TIME, FN_SET_X, FN_GET_DX, FN_COMPLETED, FN_UPDATE, FN_GET_Z, FN_GET_X, FN_ENTER_EVENT, FN_ENTER_CONT = range(9)
+
+
+class Slave:
+    """One FMU instance (one member of one scenario FMU), in the shape the master steps."""
+
+    kind = "cs"
+    fn_names = ("fmi2SetReal", "fmi2DoStep", "fmi2GetReal")
+
+    def __init__(self, lib: FmuLibrary, name: str, *, logging: bool = False, substeps: int = 1):
+        self.lib, self.name = lib, name
+        self.alive = False
+        _LOG.pop(name, None)  # messages of an earlier instance of the same name are not this one's
+        if logging:
+            _ECHO.add(name)
+        else:
+            _ECHO.discard(name)
+        self.logging = logging
+        self._instantiate()
+        self.alive = True
+
+    # the master's shape: set_real, do_step, get_real, handle, terminated (plain engine)
+    def plain(self) -> tuple:
+        raise NotImplementedError
+
+    def compiled(self, clib) -> tuple[int, int, int, int, int]:
+        """(handle, set_real, do_step, get_real, terminated) as addresses, for _stepper.c."""
+        raise NotImplementedError
+
+    def function_name(self, which: int) -> str:
+        return self.fn_names[which]
+
+    # convenience for the solver and tests (not the hot loop)
+    def set(self, vrs: list[int], values: list[float], t: float = 0.0) -> None:
+        set_real, _, _, h, _ = self.plain()
+        n = len(vrs)
+        _check(set_real(h, (c_uint * n)(*vrs), n, ctypes.addressof((c_double * n)(*values))) if n else 0,
+               self.name, self.fn_names[0], t)
+
+    def get(self, vrs: list[int], t: float = 0.0) -> list[float]:
+        _, _, get_real, h, _ = self.plain()
+        n = len(vrs)
+        out = (c_double * max(1, n))()
+        if n:
+            _check(get_real(h, (c_uint * n)(*vrs), n, ctypes.addressof(out)), self.name, self.fn_names[2], t)
+        return list(out[:n])
+
+    def step(self, t: float, h: float) -> None:
+        _, do_step, _, hd, term = self.plain()
+        st = do_step(hd, t, h, 1)
+        if st == 2 and term is not None and term(hd):
+            st = TERMINATED
+        _check(st, self.name, self.function_name(1), t)
+
+
+class Fmi2Slave(Slave):
+    """FMI 2.0: co-simulation straight through the FMU's entry points; the base of
+    the FMI 2.0 model-exchange slave."""
+
+    fmi_type = 1  # fmi2CoSimulation
+
+    def _instantiate(self) -> None:
+        lib = self.lib
+        inst = lib.bind("fmi2Instantiate", [c_char_p, c_int, c_char_p, c_char_p, c_void_p, c_int, c_int], c_void_p)
+        c = inst(self.name.encode(), self.fmi_type, lib.token, lib.resource, ctypes.addressof(_CALLBACKS), 0,
+                 int(self.logging))
+        if not c:
+            raise FMUError(self.name, "fmi2Instantiate", 0.0, "failed (returned NULL)")
+        self.c = c
+        if self.logging:
+            lib.bind("fmi2SetDebugLogging", [c_void_p, c_int, c_size_t, c_void_p])(c, 1, 0, None)
+        self.set_real = lib.bind("fmi2SetReal", [c_void_p, c_void_p, c_size_t, c_void_p])
+        self.get_real = lib.bind("fmi2GetReal", [c_void_p, c_void_p, c_size_t, c_void_p])
+
+    def initialize(self, start_time: float, stop_time: float, parameters, inputs=()) -> None:
+        lib, c, name = self.lib, self.c, self.name
+        setup = lib.bind("fmi2SetupExperiment", [c_void_p, c_int, c_double, c_double, c_int, c_double])
+        _check(setup(c, 0, 0.0, start_time, 1, stop_time), name, "fmi2SetupExperiment", start_time)
+        self._set_values(parameters, "parameter", start_time)
+        self._set_values(inputs, "input", start_time)
+        _check(lib.bind("fmi2EnterInitializationMode", [c_void_p])(c), name, "fmi2EnterInitializationMode",
+               start_time)
+        _check(lib.bind("fmi2ExitInitializationMode", [c_void_p])(c), name, "fmi2ExitInitializationMode",
+               start_time)
+
+    def _set_values(self, values, what: str, t: float) -> None:
+        for pname, vr, vtype, value in values:
+            fname, ct, f = _setter(self.lib, vtype)
+            st = f(self.c if self.lib.fmi == 2 else self.inst, (c_uint * 1)(vr), (ct * 1)(_value(ct, value)))
+            _check(st, self.name, f"{fname} ({what} {pname})", t)
+
+    def plain(self) -> tuple:
+        p = getattr(self, "_plain", None)
+        if p is None:
+            lib = self.lib
+            do_step = lib.bind("fmi2DoStep", [c_void_p, c_double, c_double, c_int])
+            status = lib.bind("fmi2GetBooleanStatus", [c_void_p, c_int, POINTER(c_int)])
+            flag = c_int(0)
+
+            def terminated(c) -> bool:   # fmi2Terminated = 3
+                flag.value = 0
+                return status(c, 3, byref(flag)) == 0 and bool(flag.value)
+
+            p = self._plain = (self.set_real, do_step, self.get_real, self.c, terminated)
+        return p
+
+    def compiled(self, clib) -> tuple[int, int, int, int, int]:
+        lib = self.lib
+        return (self.c, lib.address("fmi2SetReal"), lib.address("fmi2DoStep"), lib.address("fmi2GetReal"),
+                lib.address("fmi2GetBooleanStatus"))
+
+    def free(self) -> None:
+        if self.alive:
+            self.alive = False
+            try:
+                self.lib.bind("fmi2Terminate", [c_void_p])(self.c)
+            finally:
+                self.lib.bind("fmi2FreeInstance", [c_void_p], None)(self.c)
+
+
+class Fmi3Slave(Slave):
+    """FMI 3.0 co-simulation: fmi3DoStep's out-arguments become statuses
+    (terminateSimulation -> Terminated, eventHandlingNeeded -> an error); the base
+    of the FMI 3.0 model-exchange slave."""
+
+    fn_names = ("fmi3SetFloat64", "fmi3DoStep", "fmi3GetFloat64")
+    _env_counter = [0]
+
+    def _instantiate(self) -> None:
+        lib = self.lib
+        Fmi3Slave._env_counter[0] += 1
+        self.env = Fmi3Slave._env_counter[0]
+        _ENV_NAMES[self.env] = self.name
+        inst = self._instantiate3()
+        if not inst:
+            raise FMUError(self.name, self._inst_fn, 0.0, "failed (returned NULL)")
+        self.inst = self.c = inst
+        if self.logging:
+            lib.bind("fmi3SetDebugLogging", [c_void_p, c_bool, c_size_t, c_void_p])(inst, True, 0, None)
+        self.set_f64 = lib.bind("fmi3SetFloat64", [c_void_p, c_void_p, c_size_t, c_void_p, c_size_t])
+        self.get_f64 = lib.bind("fmi3GetFloat64", [c_void_p, c_void_p, c_size_t, c_void_p, c_size_t])
+        self.st = SlaveStruct()
+        self.st.inst, self.st.fmi = inst, 3
+
+    _inst_fn = "fmi3InstantiateCoSimulation"
+
+    def _instantiate3(self):
+        lib = self.lib
+        f = lib.bind("fmi3InstantiateCoSimulation", [c_char_p, c_char_p, c_char_p, c_bool, c_bool, c_bool, c_bool,
+                                                     c_void_p, c_size_t, c_void_p, c_void_p, c_void_p], c_void_p)
+        return f(self.name.encode(), lib.token, lib.resource, False, self.logging, False, False, None, 0,
+                 self.env, ctypes.cast(_LOG3, c_void_p), None)
+
+    def initialize(self, start_time: float, stop_time: float, parameters, inputs=()) -> None:
+        lib, inst, name = self.lib, self.inst, self.name
+        Fmi2Slave._set_values(self, parameters, "parameter", start_time)
+        Fmi2Slave._set_values(self, inputs, "input", start_time)
+        enter = lib.bind("fmi3EnterInitializationMode", [c_void_p, c_bool, c_double, c_double, c_bool, c_double])
+        _check(enter(inst, False, 0.0, start_time, True, stop_time), name, "fmi3EnterInitializationMode", start_time)
+        _check(lib.bind("fmi3ExitInitializationMode", [c_void_p])(inst), name, "fmi3ExitInitializationMode",
+               start_time)
+        self._after_init(start_time)
+
+    def _after_init(self, t: float) -> None:
+        pass
+
+    # plain forms: the same calls as _slaves.c's cs3_*
+    def _set(self, h, vrs, n, values) -> int:
+        return self.set_f64(self.inst, vrs, n, values, n)
+
+    def _get(self, h, vrs, n, values) -> int:
+        return self.get_f64(self.inst, vrs, n, values, n)
+
+    def plain(self) -> tuple:
+        p = getattr(self, "_plain", None)
+        if p is None:
+            do_step = self.lib.bind("fmi3DoStep", [c_void_p, c_double, c_double, c_bool, POINTER(c_bool),
+                                                   POINTER(c_bool), POINTER(c_bool), POINTER(c_double)])
+            ehn, term, early, last = c_bool(), c_bool(), c_bool(), c_double()
+            refs = (byref(ehn), byref(term), byref(early), byref(last))
+            inst = self.inst
+
+            def step(h, t, dt, flag) -> int:
+                st = do_step(inst, t, dt, True, *refs)
+                if st > 1:
+                    return st
+                if term.value:
+                    return TERMINATED
+                if ehn.value:
+                    return EVENT_NEEDED
+                return st
+
+            p = self._plain = (self._set, step, self._get, None, None)
+        return p
+
+    def compiled(self, clib) -> tuple[int, int, int, int, int]:
+        lib, st = self.lib, self.st
+        st.set, st.get, st.do_step = lib.address("fmi3SetFloat64"), lib.address("fmi3GetFloat64"), lib.address("fmi3DoStep")
+        return (ctypes.addressof(st), _addr(clib.slave_set), _addr(clib.cs3_step), _addr(clib.slave_get), 0)
+
+    def free(self) -> None:
+        if self.alive:
+            self.alive = False
+            try:
+                self.lib.bind("fmi3Terminate", [c_void_p])(self.inst)
+            finally:
+                self.lib.bind("fmi3FreeInstance", [c_void_p], None)(self.inst)
+                _ENV_NAMES.pop(self.env, None)
+
+
+def _addr(f) -> int:
+    return ctypes.cast(f, c_void_p).value
+
+
+class _ModelExchange:
+    """Model exchange, either standard: the master's step integrates the FMU's
+    continuous states over [t, t + h] with the inputs held, by RK4 in ``substeps``
+    equal sub-steps, and handles events at sub-step boundaries: the FMU's own
+    request (completedIntegratorStep), a time event reached (nextEventTime), or a
+    sign change of an event indicator; each by event iteration, as fmpy's own
+    model-exchange loop does. ``_slaves.c`` (me_step) does exactly the same."""
+
+    kind = "me"
+
+    def _setup_me(self, substeps: int) -> None:
+        lib, fmi = self.lib, self.lib.fmi
+        nx, nz = lib.nx, lib.nz
+        self.nsub = substeps
+        self.x = np.zeros(max(1, nx))
+        self.k = np.zeros((4, max(1, nx)))
+        self.y = np.zeros(max(1, nx))
+        self.acc = np.zeros(max(1, nx))
+        self.z, self.zprev = np.zeros(max(1, nz)), np.zeros(max(1, nz))
+        names = ME_FN[fmi]
+        b = lib.bind
+        h = self.c
+        self.f_set_time = b(names[FN_SET_TIME], [c_void_p, c_double])
+        self.f_set_x = b(names[FN_SET_X], [c_void_p, c_void_p, c_size_t])
+        self.f_get_dx = b(names[FN_GET_DX], [c_void_p, c_void_p, c_size_t])
+        self.f_get_x = b(names[FN_GET_X], [c_void_p, c_void_p, c_size_t])
+        self.f_get_z = b(names[FN_GET_Z], [c_void_p, c_void_p, c_size_t])
+        self.f_enter_event = b(names[FN_ENTER_EVENT], [c_void_p])
+        self.f_enter_cont = b(names[FN_ENTER_CONT], [c_void_p])
+        B = c_bool if fmi == 3 else c_int
+        self.f_completed = b(names[FN_COMPLETED], [c_void_p, B, POINTER(B), POINTER(B)])
+        self._flags = (B(), B())
+        if fmi == 2:
+            self.f_update = b(names[FN_UPDATE], [c_void_p, c_void_p])
+            self._info = (c_int * 5)()   # fmi2EventInfo: 5 fmi2Booleans, then the next event time
+            self._info_buf = ctypes.create_string_buffer(64)
+        else:
+            self.f_update = b(names[FN_UPDATE], [c_void_p] + [POINTER(c_bool)] * 5 + [POINTER(c_double)])
+            self._upd = tuple(c_bool() for _ in range(5)) + (c_double(),)
+        self.h = h
+        self.events = 0
+        self.last_fn = 0
+        self.has_next_event, self.next_event = False, 0.0
+        st = self.st
+        st.inst, st.fmi, st.nx, st.nz, st.nsub = h, fmi, nx, nz, substeps
+        st.x, st.k, st.y = self.x.ctypes.data, self.k.ctypes.data, self.y.ctypes.data
+        st.z, st.zprev = self.z.ctypes.data, self.zprev.ctypes.data
+
+    def _after_init(self, t: float) -> None:
+        """Initialization ends in event mode: event iteration, then continuous time."""
+        st = self._event_iteration(t, entered=True)
+        if st > 1:
+            raise FMUError(self.name, self.function_name(1), t, status_text(st))
+
+    # ---- the step (plain form); _slaves.c me_step is the same, statement for statement
+    def _fail(self, fn: int, st: int) -> int:
+        self.last_fn = fn
+        return st
+
+    def _event_iteration(self, t: float, entered: bool = False) -> int:
+        h = self.h
+        if not entered:
+            st = self.f_enter_event(h)
+            if st > 1:
+                return self._fail(FN_ENTER_EVENT, st)
+        while True:
+            if self.lib.fmi == 2:
+                buf = self._info_buf
+                st = self.f_update(h, buf)
+                if st > 1:
+                    return self._fail(FN_UPDATE, st)
+                flags = np.frombuffer(buf, np.int32, 5)
+                need, term, _, changed, has_next = (bool(v) for v in flags)
+                nxt = float(np.frombuffer(buf, np.float64, 1, 24)[0])
+            else:
+                u = self._upd
+                st = self.f_update(h, *(byref(v) for v in u))
+                if st > 1:
+                    return self._fail(FN_UPDATE, st)
+                need, term, _, changed, has_next = (v.value for v in u[:5])
+                nxt = u[5].value
+            if term:
+                return self._fail(FN_UPDATE, TERMINATED)
+            if not need:
+                break
+        st = self.f_enter_cont(h)
+        if st > 1:
+            return self._fail(FN_ENTER_CONT, st)
+        nx, nz = self.lib.nx, self.lib.nz
+        if nx and (changed or entered):
+            st = self.f_get_x(h, self.x.ctypes.data, nx)
+            if st > 1:
+                return self._fail(FN_GET_X, st)
+        self.has_next_event, self.next_event = bool(has_next), nxt
+        self.st.has_next_event, self.st.next_event = int(bool(has_next)), nxt
+        if nz:
+            st = self.f_get_z(h, self.zprev.ctypes.data, nz)
+            if st > 1:
+                return self._fail(FN_GET_Z, st)
+        if not entered:
+            self.events += 1
+        return 0
+
+    def _me_step(self, hd, t: float, dt: float, flag) -> int:
+        h, nx, nz, nsub = self.h, self.lib.nx, self.lib.nz, self.nsub
+        x, y, k, acc = self.x, self.y, self.k, self.acc
+        px, py = x.ctypes.data, y.ctypes.data
+        set_time, set_x, get_dx = self.f_set_time, self.f_set_x, self.f_get_dx
+        mul, add = np.multiply, np.add
+        fl = self._flags
+        for i in range(nsub):
+            t0 = t + i * (dt / nsub)
+            t1 = t + dt if i == nsub - 1 else t + (i + 1) * (dt / nsub)
+            hh = t1 - t0
+            if nx:
+                half = 0.5 * hh
+                sixth = hh / 6.0
+                if (st := set_time(h, t0)) > 1:
+                    return self._fail(FN_SET_TIME, st)
+                if (st := set_x(h, px, nx)) > 1:
+                    return self._fail(FN_SET_X, st)
+                if (st := get_dx(h, k[0].ctypes.data, nx)) > 1:
+                    return self._fail(FN_GET_DX, st)
+                mul(k[0, :nx], half, out=acc[:nx]); add(x[:nx], acc[:nx], out=y[:nx])
+                if (st := set_time(h, t0 + half)) > 1:
+                    return self._fail(FN_SET_TIME, st)
+                if (st := set_x(h, py, nx)) > 1:
+                    return self._fail(FN_SET_X, st)
+                if (st := get_dx(h, k[1].ctypes.data, nx)) > 1:
+                    return self._fail(FN_GET_DX, st)
+                mul(k[1, :nx], half, out=acc[:nx]); add(x[:nx], acc[:nx], out=y[:nx])
+                if (st := set_x(h, py, nx)) > 1:
+                    return self._fail(FN_SET_X, st)
+                if (st := get_dx(h, k[2].ctypes.data, nx)) > 1:
+                    return self._fail(FN_GET_DX, st)
+                mul(k[2, :nx], hh, out=acc[:nx]); add(x[:nx], acc[:nx], out=y[:nx])
+                if (st := set_time(h, t1)) > 1:
+                    return self._fail(FN_SET_TIME, st)
+                if (st := set_x(h, py, nx)) > 1:
+                    return self._fail(FN_SET_X, st)
+                if (st := get_dx(h, k[3].ctypes.data, nx)) > 1:
+                    return self._fail(FN_GET_DX, st)
+                # x = x + sixth * (((k1 + 2 k2) + 2 k3) + k4)
+                mul(k[1, :nx], 2.0, out=acc[:nx]); add(k[0, :nx], acc[:nx], out=acc[:nx])
+                mul(k[2, :nx], 2.0, out=y[:nx]); add(acc[:nx], y[:nx], out=acc[:nx])
+                add(acc[:nx], k[3, :nx], out=acc[:nx]); mul(acc[:nx], sixth, out=acc[:nx])
+                add(x[:nx], acc[:nx], out=x[:nx])
+                if (st := set_x(h, px, nx)) > 1:
+                    return self._fail(FN_SET_X, st)
+            else:
+                if (st := set_time(h, t1)) > 1:
+                    return self._fail(FN_SET_TIME, st)
+            st = self.f_completed(h, 1, byref(fl[0]), byref(fl[1]))
+            if st > 1:
+                return self._fail(FN_COMPLETED, st)
+            if fl[1].value:
+                return self._fail(FN_COMPLETED, TERMINATED)
+            event = bool(fl[0].value) or (self.has_next_event and self.next_event <= t1)
+            if nz:
+                if (st := self.f_get_z(h, self.z.ctypes.data, nz)) > 1:
+                    return self._fail(FN_GET_Z, st)
+                z, zp = self.z[:nz], self.zprev[:nz]
+                if not event and bool(np.any((z > 0.0) != (zp > 0.0))):
+                    event = True
+                zp[:] = z
+            if event:
+                st = self._event_iteration(t1)
+                if st > 1:
+                    return st
+        return 0
+
+    def function_name(self, which: int) -> str:
+        if which != 1:
+            return self.fn_names[which]
+        last = self.last_fn if getattr(self, "_compiled_used", False) is False else int(self.st.last_fn)
+        return ME_FN[self.lib.fmi][last] + f" (model exchange, {self.nsub} RK4 sub-steps per step)"
+
+    def compiled_step(self, clib) -> tuple[int, int]:
+        lib, st = self.lib, self.st
+        names = ME_FN[lib.fmi]
+        st.set_time, st.set_x, st.get_dx = (lib.address(names[i]) for i in (FN_SET_TIME, FN_SET_X, FN_GET_DX))
+        st.get_x, st.get_z, st.completed = (lib.address(names[i]) for i in (FN_GET_X, FN_GET_Z, FN_COMPLETED))
+        st.enter_event, st.update, st.enter_cont = (lib.address(names[i])
+                                                    for i in (FN_ENTER_EVENT, FN_UPDATE, FN_ENTER_CONT))
+        st.set = lib.address("fmi2SetReal" if lib.fmi == 2 else "fmi3SetFloat64")
+        st.get = lib.address("fmi2GetReal" if lib.fmi == 2 else "fmi3GetFloat64")
+        self._compiled_used = True
+        return ctypes.addressof(st), _addr(clib.me_step)
+
+
+class Me2Slave(_ModelExchange, Fmi2Slave):
+    fmi_type = 0  # fmi2ModelExchange
+
+    def __init__(self, lib, name, *, logging=False, substeps=1):
+        self.st = SlaveStruct()
+        Fmi2Slave.__init__(self, lib, name, logging=logging)
+        self._setup_me(substeps)
+
+    def initialize(self, start_time, stop_time, parameters, inputs=()) -> None:
+        Fmi2Slave.initialize(self, start_time, stop_time, parameters, inputs)
+        self._after_init(start_time)
+
+    def plain(self) -> tuple:
+        p = getattr(self, "_plain", None)
+        if p is None:
+            p = self._plain = (self.set_real, self._me_step, self.get_real, self.c, None)
+        return p
+
+    def compiled(self, clib) -> tuple[int, int, int, int, int]:
+        handle, step = self.compiled_step(clib)
+        return (handle, _addr(clib.slave_set), step, _addr(clib.slave_get), 0)
+
+
+class Me3Slave(_ModelExchange, Fmi3Slave):
+    _inst_fn = "fmi3InstantiateModelExchange"
+
+    def __init__(self, lib, name, *, logging=False, substeps=1):
+        Fmi3Slave.__init__(self, lib, name, logging=logging)
+        self._setup_me(substeps)
+
+    def _instantiate3(self):
+        lib = self.lib
+        f = lib.bind("fmi3InstantiateModelExchange", [c_char_p, c_char_p, c_char_p, c_bool, c_bool, c_void_p,
+                                                      c_void_p], c_void_p)
+        return f(self.name.encode(), lib.token, lib.resource, False, self.logging, self.env,
+                 ctypes.cast(_LOG3, c_void_p))
+
+    def plain(self) -> tuple:
+        p = getattr(self, "_plain", None)
+        if p is None:
+            p = self._plain = (self._set, self._me_step, self._get, None, None)
+        return p
+
+    def compiled(self, clib) -> tuple[int, int, int, int, int]:
+        handle, step = self.compiled_step(clib)
+        return (handle, _addr(clib.slave_set), step, _addr(clib.slave_get), 0)
+
+
+def function_names(fmi: int, kind: str) -> tuple[str, str, str]:
+    """The FMI functions behind set_real, do_step and get_real of a slave, for messages."""
+    if kind == "me":
+        return (("fmi2SetReal", "fmi3SetFloat64")[fmi == 3],
+                f"the model-exchange step ({', '.join(ME_FN[fmi][:3])})", ("fmi2GetReal", "fmi3GetFloat64")[fmi == 3])
+    return Fmi3Slave.fn_names if fmi == 3 else Slave.fn_names
+
+
+def open_slave(path: Path, name: str, *, kind: str = "cs", logging: bool = False, substeps: int = 1) -> Slave:
+    """An instance of the FMU at ``path`` in the master's shape, for its standard and the kind asked."""
+    lib = library(path, kind)
+    if kind == "me":
+        return (Me3Slave if lib.fmi == 3 else Me2Slave)(lib, name, logging=logging, substeps=substeps)
+    return (Fmi3Slave if lib.fmi == 3 else Fmi2Slave)(lib, name, logging=logging)
+
+
+# kept for the callers that name the FMI 2.0 co-simulation instance directly
+Instance = Fmi2Slave

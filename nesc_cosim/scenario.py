@@ -20,7 +20,9 @@ from . import fmu_build
 
 ALGORITHMS = ("nesc", "frihauf", "frihauf-filtered", "gradient")
 KINDS = ("cost", "payoff", "gradient")
-SCHEMES = ("jacobi", "gauss-seidel")
+SCHEMES = ("ordered", "jacobi", "gauss-seidel")
+FMU_KINDS = ("cs", "me")
+REAL_TYPES = ("Real", "Float64")   # FMI 2.0 and FMI 3.0 names of a double
 INTEGRATORS = ("exact", "rk4")
 
 
@@ -55,12 +57,18 @@ class FmuInstance:
     model_identifier: str
     guid: str
     parameters: tuple[tuple[str, int, str, Any], ...]  # (name, vr, type, value)
+    fmi: int = 2               # FMI version of the file: 2 or 3
+    kind: str = "cs"           # run as co-simulation ("cs") or model exchange ("me", integrated by the master)
+    substeps: int = 4          # model exchange: RK4 sub-steps per communication step
+    logging: bool = False      # print the FMU's log messages as they arrive
+    inputs: tuple[tuple[str, int, str, Any], ...] = ()  # inputs held at a constant value (name, vr, type, value)
 
 
 @dataclasses.dataclass(frozen=True)
 class Connection:
     src: VarRef
     dst: VarRef
+    delayed: bool = False      # the receiver reads the source's value from the start of the step
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,6 +114,7 @@ class Scenario:
     connections: tuple[Connection, ...]
     agents: tuple[Agent, ...]
     nash: tuple[float, ...] | None   # per agent, in agent order, where known
+    order: tuple[int, ...] = ()      # the order in which the FMU instances are stepped (indexes into fmus)
 
     @property
     def agent_names(self) -> list[str]:
@@ -286,13 +295,21 @@ def _model_description(path: Path, file: Path, field: str):
     return _md_cache[key]
 
 
+MAX_BUILD_PARAMETER = 10_000
+
+
 def _resolve_fmu(t: _Table, file: Path) -> tuple[Path, str]:
     source = t.string("fmu")
     build_t = t.table("build", {})
     build = {}
     for k in list(build_t.data):
         build[k] = build_t.integer(k, minimum=1)
+        if build[k] > MAX_BUILD_PARAMETER:
+            raise build_t.err(k, f"must be at most {MAX_BUILD_PARAMETER}, got {build[k]}")
     build_t.done()
+    fmi_version = t.integer("fmi_version", 2) if t.has("fmi_version") else 2
+    if fmi_version not in fmu_build.FMI_VERSIONS:
+        raise t.err("fmi_version", f"must be 2 or 3, got {fmi_version}")
     if source.endswith(".fmu") or "/" in source:
         p = Path(source)
         if not p.is_absolute():
@@ -301,12 +318,14 @@ def _resolve_fmu(t: _Table, file: Path) -> tuple[Path, str]:
             raise t.err("fmu", f"no such FMU file: {p}")
         if build:
             raise t.err("build", "applies only to plants of the library (fmus/), not to a .fmu path")
+        if t.has("fmi_version"):
+            raise t.err("fmi_version", "applies only to plants of the library (fmus/); a .fmu file has its own")
         return p, source
     if source not in fmu_build.list_models():
         raise t.err("fmu", f"'{source}' is neither a .fmu path nor a plant of the library "
                            f"(known: {', '.join(fmu_build.list_models())})")
     try:
-        return fmu_build.build_fmu(source, build), source
+        return fmu_build.build_fmu(source, build, fmi_version=fmi_version), source
     except fmu_build.BuildError as exc:
         raise t.err("fmu" if not build else "build", str(exc)) from None
 
@@ -390,7 +409,40 @@ def _system(st: "_Table", file: Path, instance, aliases_in: dict, aliases_out: d
     return system, links
 
 
-_TYPES = {"Real": (float, int), "Integer": (int,), "Boolean": (bool,), "String": (str,), "Enumeration": (int,)}
+_TYPES = {"Real": (float, int), "Integer": (int,), "Boolean": (bool,), "String": (str,), "Enumeration": (int,),
+          "Float64": (float, int), "Float32": (float, int), "Int8": (int,), "UInt8": (int,), "Int16": (int,),
+          "UInt16": (int,), "Int32": (int,), "UInt32": (int,), "Int64": (int,), "UInt64": (int,)}
+
+
+def _binary_check(md, path: Path, kind: str) -> str | None:
+    """Why the FMU cannot run here (no binary for this platform), or None."""
+    import zipfile
+
+    iface = md.coSimulation if kind == "cs" else md.modelExchange
+    folder = "x86_64-linux" if md.fmiVersion.startswith("3") else "linux64"
+    member = f"binaries/{folder}/{iface.modelIdentifier}.so"
+    try:
+        with zipfile.ZipFile(path) as zf:
+            names = zf.namelist()
+    except (zipfile.BadZipFile, OSError) as exc:
+        return f"{path} is not a readable FMU archive ({exc})"
+    bad = [n for n in names if n.startswith("/") or ".." in Path(n).parts]
+    if bad:
+        return f"{path} holds a file outside the FMU ({bad[0]}); refusing to extract it"
+    if member not in names:
+        have = sorted({n.split("/")[1] for n in names if n.startswith("binaries/") and n.count("/") >= 2})
+        return (f"{path} has no binary for this platform ({member}; it has: {', '.join(have) or 'no binaries'})")
+    return None
+
+
+def _outputs_feed_through(md) -> dict[str, bool]:
+    """Per output name: does it depend directly on an input of its FMU (ModelStructure)?
+    Without dependency information the answer is yes."""
+    result = {}
+    for u in md.outputs:
+        deps = u.dependencies
+        result[u.variable.name] = True if deps is None else any(d.causality == "input" for d in deps)
+    return result
 
 
 def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
@@ -409,7 +461,7 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
     if n_steps < 1 or abs(n_steps * step - (stop_time - start_time)) > 1e-9 * max(1.0, stop_time):
         raise run.err("stop_time", f"must be start_time plus a whole number of steps of {step}")
     seed = run.integer("seed", 0, minimum=0)
-    scheme = run.string("scheme", "jacobi", choices=SCHEMES)
+    scheme = run.string("scheme", "ordered", choices=SCHEMES)
     integrator = run.string("integrator", "exact", choices=INTEGRATORS)
     retries = run.integer("max_discard_retries", 3, minimum=0)
     run.done()
@@ -431,33 +483,62 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
     instances: list[FmuInstance] = []
     variables: dict[str, dict[str, Any]] = {}
 
-    def instance(name: str, path: Path, source: str, fmu_field: str, params: list, err) -> None:
+    feedthrough: dict[str, dict[str, bool]] = {}
+
+    def instance(name: str, path: Path, source: str, fmu_field: str, params: list, err, *,
+                 kind: str | None = None, kind_field: str = "kind", substeps: int = 4, logging: bool = False,
+                 inputs: list | None = None) -> None:
         """Check an FMU and its parameter values; ``params`` is [(name, value, error field)]."""
         if name in variables:
             raise err(fmu_field, f"a second FMU instance named '{name}'")
         md = _model_description(path, file, fmu_field)
-        if md.coSimulation is None:
-            raise err(fmu_field, f"{path} does not support FMI co-simulation")
-        if md.fmiVersion != "2.0":
-            raise err(fmu_field, f"{path} is FMI {md.fmiVersion}; nesc-cosim runs FMI 2.0 co-simulation FMUs")
+        if md.fmiVersion not in ("2.0",) and not md.fmiVersion.startswith("3."):
+            raise err(fmu_field, f"{path} is FMI {md.fmiVersion}; nesc-cosim runs FMI 2.0 and 3.0 FMUs")
+        offered = [k for k, iface in (("cs", md.coSimulation), ("me", md.modelExchange)) if iface is not None]
+        if not offered:
+            raise err(fmu_field, f"{path} offers neither co-simulation nor model exchange")
+        if kind is None:
+            kind = offered[0]          # co-simulation when the FMU offers both
+        elif kind not in offered:
+            names = {"cs": "co-simulation", "me": "model exchange"}
+            raise err(kind_field, f"{path} does not offer {names[kind]} (it offers: "
+                                  f"{', '.join(names[k] for k in offered)})")
+        why = _binary_check(md, path, kind)
+        if why:
+            raise err(fmu_field, why)
         vars_by_name = {v.name: v for v in md.modelVariables}
         shown = f"plant '{source}'" if path.parent == fmu_build.cache_dir() else f"FMU {path}"
         variables[name] = vars_by_name
-        checked = []
-        for pname, value, field in params:
-            v = vars_by_name.get(pname)
-            if v is None:
-                raise err(field, f"{shown} has no variable '{pname}'")
-            if v.causality != "parameter" or v.variability not in ("fixed", "tunable"):
-                raise err(field, f"'{pname}' of {shown} is a {v.variability} {v.causality}, "
-                                 "not a parameter that can be set")
-            ok = _TYPES.get(v.type, ())
-            if isinstance(value, bool) and v.type != "Boolean" or not isinstance(value, ok):
-                raise err(field, f"'{pname}' of {shown} is of type {v.type}, got {value!r}")
-            if v.type == "Real":
-                value = float(value)
-            checked.append((pname, v.valueReference, v.type, value))
-        instances.append(FmuInstance(name, path, source, md.coSimulation.modelIdentifier, md.guid, tuple(checked)))
+        feedthrough[name] = _outputs_feed_through(md)
+
+        def values(items: list, causalities: tuple[str, ...], what: str) -> list:
+            checked = []
+            for pname, value, field in items:
+                v = vars_by_name.get(pname)
+                if v is None:
+                    raise err(field, f"{shown} has no variable '{pname}'")
+                if what == "parameter" and (v.causality != "parameter" or v.variability not in ("fixed", "tunable")):
+                    raise err(field, f"'{pname}' of {shown} is a {v.variability} {v.causality}, "
+                                     "not a parameter that can be set")
+                if what == "input" and v.causality != "input":
+                    raise err(field, f"'{pname}' of {shown} is {'an' if v.causality[0] in 'aeiou' else 'a'} "
+                                     f"{v.causality}, not an input")
+                if getattr(v, "dimensions", None):
+                    raise err(field, f"'{pname}' of {shown} is an array; only scalar variables can be set here")
+                ok = _TYPES.get(v.type, ())
+                if isinstance(value, bool) and v.type != "Boolean" or not isinstance(value, ok):
+                    raise err(field, f"'{pname}' of {shown} is of type {v.type}, got {value!r}")
+                if v.type in ("Real", "Float64", "Float32"):
+                    value = float(value)
+                checked.append((pname, v.valueReference, v.type, value))
+            return checked
+
+        checked = values(params, ("parameter",), "parameter")
+        held = values(inputs or [], ("input",), "input")
+        iface = md.coSimulation if kind == "cs" else md.modelExchange
+        instances.append(FmuInstance(name, path, source, iface.modelIdentifier, md.guid, tuple(checked),
+                                     fmi=3 if md.fmiVersion.startswith("3") else 2, kind=kind, substeps=substeps,
+                                     logging=logging, inputs=tuple(held)))
 
     system = None
     aliases_in: dict[str, list[tuple[str, str]]] = {}   # system input connector -> component inputs
@@ -475,9 +556,30 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
         params_t = t.table("parameters", {})
         params = [(pname, params_t.raw(pname), pname) for pname in list(params_t.data)]
         params_t.done()
-        instance(name, path, source, t.field("fmu"), params,
-                 lambda key, msg, t=t, pt=params_t: (pt.err(key, msg) if key in pt.data else
-                                                     ScenarioError(file, key, msg)))
+        inputs_t = t.table("inputs", {})
+        inputs = [(iname, inputs_t.raw(iname), f"inputs.{iname}") for iname in list(inputs_t.data)]
+        inputs_t.done()
+        kind = t.string("kind", choices=FMU_KINDS) if t.has("kind") else None
+        substeps = t.integer("substeps", 4, minimum=1)
+        if substeps > 100_000:
+            raise t.err("substeps", f"must be at most 100000, got {substeps}")
+        logging = t.raw("logging", False)
+        if not isinstance(logging, bool):
+            raise t.err("logging", f"must be true or false, got {logging!r}")
+
+        def err(key, msg, t=t, pt=params_t, it=inputs_t):
+            if key in pt.data:
+                return pt.err(key, msg)
+            if key.startswith("inputs."):
+                return it.err(key[len("inputs."):], msg)
+            if key == "kind":
+                return t.err("kind", msg)
+            return ScenarioError(file, key, msg)
+
+        instance(name, path, source, t.field("fmu"), params, err, kind=kind, kind_field="kind",
+                 substeps=substeps, logging=logging, inputs=inputs)
+        if substeps != 4 and instances[-1].kind != "me":
+            raise t.err("substeps", "applies to model exchange only (kind = \"me\")")
         t.done()
     fmus_t.done()
 
@@ -495,11 +597,16 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
         if v.causality != want:
             raise t.err(key, f"'{text_ref}' is {'an' if v.causality[0] in 'aeiou' else 'a'} {v.causality}; "
                              f"it must be an {want}")
-        if v.type != "Real":
-            raise t.err(key, f"'{text_ref}' is of type {v.type}; only Real variables can be {want}s here")
+        if v.type not in REAL_TYPES:
+            raise t.err(key, f"'{text_ref}' is of type {v.type}; only Real (Float64) variables can be {want}s here")
+        if getattr(v, "dimensions", None):
+            raise t.err(key, f"'{text_ref}' is an array; only scalar variables can be {want}s here")
         return VarRef(inst, var, v.valueReference, v.type, v.causality)
 
     driven: dict[str, str] = {}
+    for f in instances:   # inputs held at a constant value
+        for iname, *_ in f.inputs:
+            driven[f"{f.name}.{iname}"] = f"the constant inputs of [fmus.{f.name}]"
 
     def claim(t: _Table, key: str, r: VarRef, by: str) -> None:
         if str(r) in driven:
@@ -607,8 +714,86 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
             raise nt.err(None, "names no agent")
         nash = tuple(values)
     top.done()
+    order, connections = stepping_order(instances, connections, scheme, feedthrough, file)
 
     return Scenario(file=file, text=text, title=title, start_time=start_time, step=step, stop_time=stop_time,
                     n_steps=n_steps, seed=seed, scheme=scheme, integrator=integrator, max_discard_retries=retries,
                     record=Record(Path(rpath) if rpath else None, every), analysis_window=window,
-                    fmus=tuple(instances), connections=tuple(connections), agents=tuple(agents), nash=nash)
+                    fmus=tuple(instances), connections=tuple(connections), agents=tuple(agents), nash=nash,
+                    order=order)
+
+
+def stepping_order(instances: list[FmuInstance], connections: list[Connection], scheme: str,
+                   feedthrough: dict[str, dict[str, bool]], file: Path) -> tuple[tuple[int, ...], list[Connection]]:
+    """The order in which the instances are stepped, and which connections read the value
+    their source had at the start of the step.
+
+    - ``ordered`` (default): a connection whose source output feeds through (depends directly
+      on its FMU's inputs, per ModelStructure; assumed when not declared) makes its source step
+      first, so that the receiver gets the value of this step; a connection from an output
+      without feedthrough (a state, say) reads the value from the start of the step. A cycle
+      of feedthrough connections is an algebraic loop, refused with its members named.
+    - ``gauss-seidel``: the listed order, every connection reading the newest value.
+    - ``jacobi``: the listed order, every connection reading the value from the start of the
+      step (one step of delay on every connection)."""
+    n = len(instances)
+    index = {f.name: i for i, f in enumerate(instances)}
+    if scheme == "jacobi":
+        return tuple(range(n)), [dataclasses.replace(c, delayed=True) for c in connections]
+    if scheme == "gauss-seidel":
+        return tuple(range(n)), [dataclasses.replace(c, delayed=False) for c in connections]
+    out, edges = [], {i: set() for i in range(n)}
+    live: dict[tuple[int, int], list[Connection]] = {}
+    for c in connections:
+        ft = feedthrough.get(c.src.instance, {}).get(c.src.name, True)
+        out.append(dataclasses.replace(c, delayed=not ft))
+        a, b = index[c.src.instance], index[c.dst.instance]
+        if ft:
+            if a == b:
+                raise ScenarioError(file, "connections", f"algebraic loop: {c.src} -> {c.dst} feeds an output of "
+                                                         f"'{c.src.instance}' straight back to its own input "
+                                                         + _LOOP_HINT)
+            edges[a].add(b)
+            live.setdefault((a, b), []).append(c)
+    indeg = [0] * n
+    for a in edges:
+        for b in edges[a]:
+            indeg[b] += 1
+    ready = sorted(i for i in range(n) if indeg[i] == 0)
+    order: list[int] = []
+    while ready:
+        i = ready.pop(0)          # the smallest listed index first: the listed order where free
+        order.append(i)
+        for b in sorted(edges[i]):
+            indeg[b] -= 1
+            if indeg[b] == 0:
+                ready.append(b)
+                ready.sort()
+    if len(order) < n:
+        cycle = _find_cycle({i for i in range(n) if i not in order}, edges)
+        links = []
+        for a, b in zip(cycle, cycle[1:] + cycle[:1]):
+            links.append(str(live[(a, b)][0].src) + " -> " + str(live[(a, b)][0].dst))
+        members = ", ".join(instances[i].name for i in cycle)
+        raise ScenarioError(file, "connections", f"algebraic loop between {members}: {'; '.join(links)} "
+                                                 "(each of these outputs feeds through to its FMU's inputs) "
+                                                 + _LOOP_HINT)
+    return tuple(order), out
+
+
+_LOOP_HINT = ('; nesc-cosim does not iterate algebraic loops: break it with run.scheme = "jacobi" '
+              "(every connection delayed by one step) or remove a connection")
+
+
+def _find_cycle(nodes: set[int], edges: dict[int, set[int]]) -> list[int]:
+    """One cycle among ``nodes``, the instances left over by the topological sort: each has a
+    predecessor among them, so walking predecessors must come round."""
+    preds = {b: sorted(a for a in nodes if b in edges[a]) for b in nodes}
+    start = min(nodes)
+    path, seen = [start], {start: 0}
+    while True:
+        prev = preds[path[-1]][0]
+        if prev in seen:
+            return path[seen[prev]:][::-1]
+        seen[prev] = len(path)
+        path.append(prev)

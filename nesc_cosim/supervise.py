@@ -14,7 +14,8 @@ import signal
 import time as _time
 from multiprocessing import shared_memory
 
-from .master import FN, Ensemble, Result, Trace, n_rows
+from .master import Ensemble, Result, Trace, n_rows
+from .plant import function_names
 from .scenario import Scenario
 
 PHASE_INIT = -2  # breadcrumb while the FMUs are instantiated and initialised
@@ -50,8 +51,9 @@ def crash_message(sc: Scenario, trace: Trace, exitcode: int | None) -> str:
         return f"the simulation process {how} while instantiating and initialising the FMUs"
     if crumb < 0:
         return f"the simulation process {how} at t = {t:g} s, outside any FMI call"
-    inst = sc.fmus[crumb // 3].name
-    return f"FMU instance '{inst}': the simulation process {how} in {FN[crumb % 3]} at t = {t:g} s"
+    f = sc.fmus[sc.order[crumb // 3]] if sc.order else sc.fmus[crumb // 3]
+    fn = function_names(f.fmi, f.kind)[crumb % 3]
+    return f"FMU instance '{f.name}': the simulation process {how} in {fn} at t = {t:g} s"
 
 
 def run(sc: Scenario, *, progress: bool = True, engine: str = "auto") -> tuple[Result, Trace]:

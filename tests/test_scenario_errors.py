@@ -42,7 +42,7 @@ def check(cli, *args):
     ("fmus.market.build.M=3", "fmus.market.build", "has no build parameter 'M'"),
     ("agents.regulator.drives=producer1.u", "agents.regulator.drives", "already driven by agent 'producer1'"),
     ("record.every=0", "record.every", "must be at least 1"),
-    ("run.scheme=random", "run.scheme", "must be one of jacobi, gauss-seidel"),
+    ("run.scheme=random", "run.scheme", "must be one of ordered, jacobi, gauss-seidel"),
     ("nash.someone=1.0", "nash.someone", "unknown field"),
 ])
 def test_bad_field_is_named(cli, override, field, words):
@@ -106,21 +106,25 @@ def test_good_scenarios_check(cli):
         assert ": ok:" in r.stdout
 
 
-def test_fmu_that_is_not_co_simulation_is_named(cli, tmp_path):
-    """A model-exchange-only FMU: the message names the instance's fmu field."""
+def test_fmu_without_the_kind_asked_is_named(cli, tmp_path):
+    """A model-exchange-only FMU runs as model exchange by default; asked to run as
+    co-simulation, the message names the instance's kind field."""
+    import re
     import zipfile
 
     from nesc_cosim import fmu_build
 
-    src = fmu_build.build_fmu("Gain")
+    src = fmu_build.build_fmu("Market")
     dst = tmp_path / "me_only.fmu"
     with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
         for item in zin.infolist():
             data = zin.read(item.filename)
             if item.filename == "modelDescription.xml":
-                data = data.replace(b"<CoSimulation ", b"<ModelExchange ").replace(b"</CoSimulation>",
-                                                                                   b"</ModelExchange>")
+                data = re.sub(rb"<CoSimulation .*?</CoSimulation>", b"", data, flags=re.S)
             zout.writestr(item, data)
     path = variant(tmp_path, 'fmu = "Market"\nbuild = { N = 3 }', f'fmu = "{dst}"')
+    r = cli("check", str(path))
+    assert r.returncode == 0, r.stderr
+    path = variant(tmp_path, 'fmu = "Market"\nbuild = { N = 3 }', f'fmu = "{dst}"\nkind = "cs"')
     line = check(cli, str(path))
-    assert f"{path}: fmus.market.fmu: {dst} does not support FMI co-simulation" in line
+    assert f"{path}: fmus.market.kind: {dst} does not offer co-simulation (it offers: model exchange)" in line
