@@ -751,7 +751,7 @@ def stepping_order(instances: list[FmuInstance], connections: list[Connection], 
         if ft:
             if a == b:
                 raise ScenarioError(file, "connections", f"algebraic loop: {c.src} -> {c.dst} feeds an output of "
-                                                         f"'{c.src.instance}' straight back to its own input "
+                                                         f"'{c.src.instance}' straight back to its own input"
                                                          + _LOOP_HINT)
             edges[a].add(b)
             live.setdefault((a, b), []).append(c)
@@ -776,7 +776,7 @@ def stepping_order(instances: list[FmuInstance], connections: list[Connection], 
             links.append(str(live[(a, b)][0].src) + " -> " + str(live[(a, b)][0].dst))
         members = ", ".join(instances[i].name for i in cycle)
         raise ScenarioError(file, "connections", f"algebraic loop between {members}: {'; '.join(links)} "
-                                                 "(each of these outputs feeds through to its FMU's inputs) "
+                                                 "(each of these outputs feeds through to its FMU's inputs)"
                                                  + _LOOP_HINT)
     return tuple(order), out
 
@@ -794,6 +794,8 @@ def _find_cycle(nodes: set[int], edges: dict[int, set[int]]) -> list[int]:
     while True:
         prev = preds[path[-1]][0]
         if prev in seen:
-            return path[seen[prev]:][::-1]
+            cycle = path[seen[prev]:][::-1]
+            first = cycle.index(min(cycle))        # start at the first listed instance
+            return cycle[first:] + cycle[:first]
         seen[prev] = len(path)
         path.append(prev)

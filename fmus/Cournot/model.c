@@ -1,0 +1,8 @@
+#include "model.h"
+
+void model_outputs(Model *m) {
+    double s = 0.0;
+    for (int i = 0; i < N; i++) s += VA(q, i);
+    V(price) = V(alpha) - V(beta) * s;
+    for (int i = 0; i < N; i++) VA(profit, i) = VA(q, i) * (V(price) - VA(c, i));
+}
