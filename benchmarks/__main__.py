@@ -8,7 +8,11 @@ Speed as ratios against baselines measured in the same run (never a timed test):
    FMUs) on local processes, against a vectorised numpy implementation of the same
    equations without FMUs (benchmarks/numpy_reference.py);
 3. growth: steps/s for N = 3, 10, 30, 100 producers and K = 1, 10, 100, 1000 members, and
-   the cost per agent-step.
+   the cost per agent-step;
+4. kinds: the fixed-demand market built as FMI 3.0 co-simulation FMUs against the same
+   market as FMI 2.0 (target: within 20 %), and a model-exchange plant (LagGenerator, RK4)
+   against a hand-written C loop making the same FMI calls (benchmarks/me_loop.c, the limit):
+   the cost per evaluation of the right-hand side.
 """
 
 from __future__ import annotations
@@ -120,13 +124,110 @@ def growth(quick: bool) -> str:
     return "3. growth (compiled engine, no noise, N + 1 agents and N + 1 FMUs per member)\n" + table(rows)
 
 
+LAG_ME = {"title": "lag generator, model exchange", "run": {"step": 0.01, "stop_time": 1000.0},
+          "record": {"every": 100000},
+          "fmus": {"gen": {"fmu": "LagGenerator", "kind": "me", "substeps": 4,
+                           "parameters": {"tau": 0.2, "Pref": 3.0}, "inputs": {"lambda": 2.0}}},
+          "agents": {"gen": {"algorithm": "nesc", "drives": "gen.u", "measures": "gen.J", "a": 0.5, "gamma": 0.1,
+                             "epsilon": 0.3, "kappa": 0.5, "u0": 1.0}}}
+
+
+def _me_limit(steps: int, nsub: int) -> float:
+    """Seconds of benchmarks/me_loop.c over the same FMU (FMI 2.0 model exchange)."""
+    import ctypes
+    import subprocess
+    import zipfile
+
+    from fmpy import read_model_description
+
+    from nesc_cosim import fmu_build
+
+    fmu = fmu_build.build_fmu("LagGenerator")
+    md = read_model_description(str(fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    with tempfile.TemporaryDirectory() as tmp:
+        lib = Path(tmp) / "me_loop.so"
+        subprocess.run(["gcc", "-O2", "-fPIC", "-shared", "-ffp-contract=off", "-o", str(lib),
+                        str(Path(__file__).with_name("me_loop.c")), "-ldl"], check=True)
+        with zipfile.ZipFile(fmu) as zf:
+            zf.extractall(tmp)
+        so = Path(tmp) / "binaries" / "linux64" / "LagGenerator.so"
+        f = ctypes.CDLL(str(lib)).me_loop
+        f.restype = ctypes.c_double
+        f.argtypes = [ctypes.c_char_p, ctypes.c_char_p, ctypes.c_char_p, ctypes.c_uint, ctypes.c_double,
+                      ctypes.c_uint, ctypes.c_long, ctypes.c_long, ctypes.c_double, ctypes.POINTER(ctypes.c_double)]
+        out = ctypes.c_double()
+        dt = f(str(so).encode(), md.guid.encode(), Path(tmp, "resources").as_uri().encode(), vr["u"], 4.0, vr["J"],
+               steps, nsub, 0.01, ctypes.byref(out))
+        if dt < 0:
+            raise RuntimeError(f"me_loop failed ({dt})")
+        return dt
+
+
+def kinds(quick: bool) -> str:
+    from nesc_cosim import master, scenario
+
+    repeats = 3
+    stop = 300.0 if quick else 3000.0
+
+    def market(fmi: int):
+        sets = [("run.stop_time", stop), ("record.every", 10**9)]
+        sets += [(f"fmus.{f}.fmi_version", fmi) for f in ("producer1", "producer2", "producer3", "market")]
+        return scenario.load(SCENARIOS / "fixed_demand.toml", sets)
+
+    def rate(sc) -> float:
+        ens = master.Ensemble([sc], engine="compiled")
+        t0 = time.perf_counter()
+        res = ens.run()
+        dt = time.perf_counter() - t0
+        ens.close()
+        assert res.status == "ok", res.message
+        return sc.n_steps / dt
+
+    sc2, sc3 = market(2), market(3)
+    r2, r3 = [], []
+    for _ in range(repeats):   # interleaved, so that load on the machine hits both alike
+        r2.append(rate(sc2))
+        r3.append(rate(sc3))
+    r2.sort()
+    r3.sort()
+    m2, m3 = r2[repeats // 2], r3[repeats // 2]
+    rows = [("plant", "steps", "steps/s (median of 3)", "min", "max", "ratio"),
+            ("fixed_demand, FMI 2.0 CS", sc2.n_steps, f"{m2:,.0f}", f"{r2[0]:,.0f}", f"{r2[-1]:,.0f}", "1.00"),
+            ("fixed_demand, FMI 3.0 CS", sc3.n_steps, f"{m3:,.0f}", f"{r3[0]:,.0f}", f"{r3[-1]:,.0f}",
+             f"{m3 / m2:.2f}")]
+    # model exchange: cost per right-hand-side evaluation (4 per RK4 sub-step)
+    raw = dict(LAG_ME, run={"step": 0.01, "stop_time": 100.0 if quick else 1000.0})
+    sc = scenario.from_dict(raw, Path("lag_me.toml"))
+    nsub = sc.fmus[0].substeps
+    evals = sc.n_steps * nsub * 4
+    ours, limit = [], []
+    for _ in range(repeats):
+        ours.append(sc.n_steps / rate(sc))
+        limit.append(_me_limit(sc.n_steps, nsub))
+    ours.sort()
+    limit.sort()
+
+    def ns(x: float) -> str:
+        return f"{x / evals * 1e9:.1f}"
+
+    o, li = ours[repeats // 2], limit[repeats // 2]
+    rows2 = [("model exchange, LagGenerator (RK4, 4 sub-steps)", "RHS evaluations", "ns per evaluation (median)",
+              "min", "max", "ratio to the limit"),
+             ("nesc-cosim (compiled engine, one NESC agent)", evals, ns(o), ns(ours[0]), ns(ours[-1]),
+              f"{o / li:.2f}"),
+             ("hand-written C loop, same FMI calls (the limit)", evals, ns(li), ns(limit[0]), ns(limit[-1]), "1.00")]
+    return ("4. FMU kinds: FMI 3.0 co-simulation against FMI 2.0 (target: within 20 %), and model exchange "
+            "against the C limit\n" + table(rows) + "\n\n" + table(rows2))
+
+
 def main() -> None:
     p = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="smaller sizes (about a minute)")
-    p.add_argument("--only", default="single,study,growth")
+    p.add_argument("--only", default="single,study,growth,kinds")
     args = p.parse_args()
     for name in args.only.split(","):
-        print({"single": single, "study": study, "growth": growth}[name](args.quick), flush=True)
+        print({"single": single, "study": study, "growth": growth, "kinds": kinds}[name](args.quick), flush=True)
         print(flush=True)
 
 

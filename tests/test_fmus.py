@@ -17,7 +17,8 @@ from fmpy.validation import validate_fmu
 from nesc_cosim import fmu_build
 from conftest import ROOT
 
-PLANTS = ["BilinearGame", "Producer", "Market", "QuadraticGame", "Gain", "FaultInjector"]
+PLANTS = ["BilinearGame", "Producer", "Market", "QuadraticGame", "Gain", "FaultInjector", "LagGenerator", "Cournot",
+          "CournotPrice", "CournotFirm"]
 
 
 def test_library_lists_every_plant():

@@ -47,6 +47,10 @@ COMMANDS = {
     "dask worker tcp://127.0.0.1:8786 --nworkers 2 --nthreads 1 &": None,
     "nesc-cosim sweep scenarios/fixed_demand_noise.toml --scheduler tcp://127.0.0.1:8786": None,
     "python -m benchmarks --quick": "",
+    "nesc-cosim fmus info LagGenerator --fmi 3": "",
+    "nesc-cosim run scenarios/lag_generator_me.toml": "",
+    "nesc-cosim run scenarios/cournot_split.toml": "",
+    "nesc-cosim run scenarios/cournot_split.toml --set run.scheme=jacobi": "",
 }
 
 
@@ -122,6 +126,7 @@ def test_readme_command_runs(cmd, workdir):
         assert "NE error" in r.stdout
     if short.startswith("python -m benchmarks"):
         assert "1. one run" in r.stdout and "2. the noise study" in r.stdout and "3. growth" in r.stdout
+        assert "4. FMU kinds" in r.stdout
 
 
 def test_web_viewer(workdir):
