@@ -58,6 +58,13 @@ typedef struct {
     int64_t cur;
     double *tmp;           /* K x n scratch */
     double *tmp3;          /* 3 x K x n scratch */
+    int64_t bounded;       /* clip the applied action and u into [lo, hi] */
+    const double *lo, *hi; /* K x n */
+    int64_t nusrc;         /* agents' nominal actions as connection sources */
+    const int64_t *u_src, *u_dst; /* channel -> SIG column */
+    int64_t washed;        /* washout filters on the measurements */
+    const double *wc;      /* K x n: 1 - exp(-w h), 0 where off */
+    double *eta, *Yw;      /* K x n: filter state, high-passed measurement */
 } Ctx;
 
 static void fault(Ctx *x, int64_t k, int64_t j, int64_t fn, int64_t status, int64_t col) {
@@ -97,8 +104,15 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
         for (m = 0; m < K; m++)
             for (a = 0; a < n; a++) {
                 double d = x->amp[m * n + a] * x->mc[m * n + a];
-                x->SIG[m * W + a] = U[m * n + a] + d;
+                double v = U[m * n + a] + d;
+                if (x->bounded) {
+                    if (v < x->lo[m * n + a]) v = x->lo[m * n + a];
+                    if (v > x->hi[m * n + a]) v = x->hi[m * n + a];
+                }
+                x->SIG[m * W + a] = v;
             }
+        for (m = 0; m < K; m++)
+            for (i = 0; i < x->nusrc; i++) x->SIG[m * W + x->u_dst[i]] = U[m * n + x->u_src[i]];
         /* 2. inputs, doStep, outputs, in stepping order; delayed connections read the start of the step */
         for (m = 0; m < K; m++)
             for (i = 0; i < x->nheld; i++) x->SIG[m * W + x->held_dst[i]] = x->SIG[m * W + x->held_src[i]];
@@ -151,7 +165,18 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
             const double *nz = x->noise + (k - k0) * KN;
             for (i = 0; i < KN; i++) { double d = x->sigma[i] * nz[i]; x->Y[i] = x->Y[i] + d; }
         }
-        for (i = 0; i < KN; i++) { double d = x->coef[i] * x->Y[i]; F[i] = d * x->mc[i]; }
+        if (x->washed) {
+            if (k == 0)
+                for (i = 0; i < KN; i++) if (x->wc[i] > 0.0) x->eta[i] = x->Y[i];
+            for (i = 0; i < KN; i++) {
+                double yw = x->Y[i] - x->eta[i], d = x->wc[i] * yw;
+                x->Yw[i] = yw;
+                x->eta[i] = x->eta[i] + d;
+            }
+            for (i = 0; i < KN; i++) { double d = x->coef[i] * x->Yw[i]; F[i] = d * x->mc[i]; }
+        } else {
+            for (i = 0; i < KN; i++) { double d = x->coef[i] * x->Y[i]; F[i] = d * x->mc[i]; }
+        }
         /* 4. trace and samples */
         if (k % x->every == 0) {
             int64_t r = x->header[0];
@@ -187,6 +212,13 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
                 acc = acc + p;
                 p = Tr[3 * KN + e] * F[e];
                 out[e] = acc + p;
+            }
+        }
+        if (x->bounded) {
+            double *Un = Xn + KN;
+            for (i = 0; i < KN; i++) {
+                if (Un[i] < x->lo[i]) Un[i] = x->lo[i];
+                if (Un[i] > x->hi[i]) Un[i] = x->hi[i];
             }
         }
         /* oscillator: one exact rotation */

@@ -44,7 +44,9 @@ class Ctx(ctypes.Structure):
                 ("every", c_int64), ("trace_t", c_void_p), ("trace_data", c_void_p), ("header", c_void_p),
                 ("next_sample", c_int64), ("sample_steps", c_int64), ("js", c_int64), ("sample_u", c_void_p),
                 ("failed", c_void_p), ("nfaults", c_int64), ("faults", c_void_p), ("cur", c_int64),
-                ("tmp", c_void_p), ("tmp3", c_void_p)]
+                ("tmp", c_void_p), ("tmp3", c_void_p), ("bounded", c_int64), ("lo", c_void_p), ("hi", c_void_p),
+                ("nusrc", c_int64), ("u_src", c_void_p), ("u_dst", c_void_p), ("washed", c_int64), ("wc", c_void_p),
+                ("eta", c_void_p), ("Yw", c_void_p)]
 
 
 def _build() -> Path:
@@ -147,4 +149,11 @@ def context(ens, trace, samples) -> tuple[Ctx, list]:
     ctx.sample_u = _p(samples.u)
     ctx.failed, ctx.nfaults, ctx.faults = _p(failed), 0, _p(ens._fault_buf)
     ctx.cur, ctx.tmp, ctx.tmp3 = 0, _p(tmp), _p(tmp3)
+    u_src = np.ascontiguousarray(ens.u_src, dtype=np.int64)
+    u_dst = np.ascontiguousarray(ens.u_dst, dtype=np.int64)
+    Yw = np.zeros((K, n))
+    keep += [u_src, u_dst, Yw]
+    ctx.bounded, ctx.lo, ctx.hi = int(ens.bounded), _p(ens.lo), _p(ens.hi)
+    ctx.nusrc, ctx.u_src, ctx.u_dst = len(u_src), _p(u_src), _p(u_dst)
+    ctx.washed, ctx.wc, ctx.eta, ctx.Yw = int(ens.washed), _p(ens.wc), _p(ens.eta), _p(Yw)
     return ctx, keep

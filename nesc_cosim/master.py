@@ -125,17 +125,31 @@ class Ensemble:
         # ---- signal layout: [applied actions of the agents | outputs of each FMU instance]
         out_vars: list[list] = [[] for _ in sc.fmus]
         spec_index = {f.name: i for i, f in enumerate(sc.fmus)}
-        for r in [a.measures for a in sc.agents] + [c.src for c in sc.connections]:
+        for r in [a.measures for a in sc.agents] + [c.src for c in sc.connections if c.src.causality != "agent"]:
             lst = out_vars[spec_index[r.instance]]
             if r not in lst:
                 lst.append(r)
         col, self.col_names = {}, [f"{a.name} (applied)" for a in sc.agents]
+        chan = {a.name: j for j, a in enumerate(sc.agents)}
+        for c in sc.connections:          # agents' applied actions are the first n columns
+            if c.src.causality == "agent" and c.src.name == "applied":
+                col[str(c.src)] = chan[c.src.instance[len("agents."):]]
         w = n
         for i, lst in enumerate(out_vars):
             for r in lst:
                 col[str(r)] = w
                 self.col_names.append(str(r))
                 w += 1
+        # agents' nominal actions as sources: a column each, written at the start of every step
+        u_src, u_dst = [], []
+        for c in sc.connections:
+            if c.src.causality == "agent" and c.src.name == "u" and str(c.src) not in col:
+                col[str(c.src)] = w
+                u_src.append(chan[c.src.instance[len("agents."):]])
+                u_dst.append(w)
+                self.col_names.append(f"{c.src} (nominal action)")
+                w += 1
+        self.u_src, self.u_dst = np.array(u_src, dtype=np.intp), np.array(u_dst, dtype=np.intp)
         # delayed connections read a copy of their source column made at the start of each step
         held_src, held_dst, held_col = [], [], {}
         for c in sc.connections:
@@ -159,7 +173,7 @@ class Ensemble:
         self.IN = [np.zeros((K, len(v))) for v in in_vars]
         self.in_idx = [np.array([s for _, s in v], dtype=np.intp) for v in in_vars]
         self.meas_idx = np.array([col[str(a.measures)] for a in sc.agents], dtype=np.intp)
-        self.out_cols = (n, n + sum(len(v) for v in out_vars))
+        self.out_cols = (n, n + sum(len(v) for v in out_vars))   # the FMU outputs, checked for finiteness
 
         # ---- FMU instances, K per scenario FMU, initialised with each member's parameters
         # groups in stepping order; a comp is one member's instance of one scenario FMU
@@ -204,6 +218,19 @@ class Ensemble:
         self.coef = np.array([[controllers.demodulation_gain(a) for a in m.agents] for m in members])
         self.sigma = np.array([[a.noise_sigma for a in m.agents] for m in members])
         self.noisy = bool(self.sigma.any())
+        # a vector agent's actions share one measurement, and so one noise sample per step
+        owners = list(dict.fromkeys(a.owner for a in sc.agents))
+        self.noise_slot = np.array([owners.index(a.owner) for a in sc.agents], dtype=np.intp)
+        self.n_slots = len(owners)
+        # bounds on the actions (applied action and u kept inside); none: the loop skips the clipping
+        self.lo = np.array([[a.u_min for a in m.agents] for m in members])
+        self.hi = np.array([[a.u_max for a in m.agents] for m in members])
+        self.bounded = bool(np.isfinite(self.lo).any() or np.isfinite(self.hi).any())
+        # washout (high-pass) on the measurement: eta += wc (y - eta), the agent demodulates y - eta
+        self.wc = np.array([[-math.expm1(-2.0 * math.pi * a.washout * h) if a.washout else 0.0 for a in m.agents]
+                            for m in members])
+        self.washed = bool(self.wc.any())
+        self.eta = np.zeros((K, n))
         self.rngs = [np.random.default_rng(m.seed) for m in members]
         self.failed: list[str | None] = [None] * K
         self.engine = _choose_engine(engine)
@@ -211,7 +238,10 @@ class Ensemble:
     def _noise_block(self, block: np.ndarray, steps: int) -> None:
         """Noise for the next ``steps`` steps (both engines draw the same streams)."""
         for m, rng in enumerate(self.rngs):
-            block[:steps, m, :] = rng.standard_normal((steps, self.n))
+            if self.n_slots == self.n:
+                block[:steps, m, :] = rng.standard_normal((steps, self.n))
+            else:
+                block[:steps, m, :] = rng.standard_normal((steps, self.n_slots))[:, self.noise_slot]
 
     # ------------------------------------------------------------------ run --
     def run(self, trace: Trace | None = None, samples: Samples | None = None) -> Result:
@@ -244,6 +274,12 @@ class Ensemble:
         SIG, groups, meas_idx = self.SIG, self.groups, self.meas_idx
         held_src, held_dst = self.held_src, self.held_dst
         held = len(held_src) > 0
+        u_src, u_dst = self.u_src, self.u_dst
+        u_sources = len(u_src) > 0
+        bounded, lo, hi, clip = self.bounded, self.lo, self.hi, np.clip
+        washed, wc, eta = self.washed, self.wc, self.eta
+        on = wc > 0.0
+        Yw, dw = np.zeros((K, n)), np.zeros((K, n))
         outs = SIG[:, self.out_cols[0]: self.out_cols[1]]
         applied = SIG[:, :n]
         Y, tmp = np.zeros((K, n)), np.zeros((K, n))
@@ -271,6 +307,10 @@ class Ensemble:
                 Za, Ua, XIa, Fa, _ = V[cur]
                 mul(amp, mc, out=tmp)
                 add(Ua, tmp, out=applied)
+                if bounded:
+                    clip(applied, lo, hi, out=applied)
+                if u_sources:
+                    SIG[:, u_dst] = Ua[:, u_src]
                 if held:
                     SIG[:, held_dst] = SIG[:, held_src]
                 for idx, IN, comps in groups:
@@ -308,7 +348,15 @@ class Ensemble:
                         self._noise_block(block, min(NOISE_BLOCK, N - k))
                     mul(sigma, block[j], out=tmp)
                     add(Y, tmp, out=Y)
-                mul(coef, Y, out=tmp)
+                if washed:
+                    if k == 0:
+                        np.copyto(eta, Y, where=on)
+                    sub(Y, eta, out=Yw)
+                    mul(wc, Yw, out=dw)
+                    add(eta, dw, out=eta)
+                    mul(coef, Yw, out=tmp)
+                else:
+                    mul(coef, Y, out=tmp)
                 mul(tmp, mc, out=Fa)
                 if k % every == 0:
                     tcol[r] = t
@@ -333,6 +381,8 @@ class Ensemble:
                 add(Xn, tmp3, out=Xn)
                 mul(T3, Fa, out=tmp3)
                 add(Xn, tmp3, out=Xn)
+                if bounded:
+                    clip(Xn[1], lo, hi, out=Xn[1])
                 mul(mc, rc, out=t1)
                 mul(ms, rs, out=t2)
                 mul(ms, rc, out=t3)

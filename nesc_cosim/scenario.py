@@ -87,6 +87,18 @@ class Agent:
     z0: float
     xi0: float
     noise_sigma: float
+    u_min: float = -math.inf   # bounds on the action: the applied action and u are kept inside them
+    u_max: float = math.inf
+    washout: float = 0.0       # corner frequency (Hz) of a high-pass filter on the measurement; 0: none
+    group: str = ""            # the agent that owns this action (a vector agent has several)
+    component: int = 0         # which of its actions (0-based)
+
+    @property
+    def owner(self) -> str:
+        return self.group or self.name
+
+
+AGENT_SIGNALS = ("u", "applied")   # what an agent offers as a connection source: agents.NAME.u
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,6 +122,8 @@ class Scenario:
     max_discard_retries: int
     record: Record
     analysis_window: float
+    tolerance: float                 # the verdict: |mean - u*| <= tolerance * max(|u*|, 1) ...
+    spread: float                    # ... and the window's spread of u <= spread * max(|u*|, 1)
     fmus: tuple[FmuInstance, ...]
     connections: tuple[Connection, ...]
     agents: tuple[Agent, ...]
@@ -477,6 +491,11 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
 
     analysis = top.table("analysis", {})
     window = analysis.number("window", min(250.0, stop_time - start_time), positive=True)
+    window = min(window, stop_time - start_time)   # a shorter run (--stop-time) analyses all of it
+    if window < step * 2 - 1e-12:
+        raise analysis.err("window", f"must cover at least two steps ({2 * step:g} s), got {window:g}")
+    tolerance = analysis.number("tolerance", 0.01, positive=True)
+    spread = analysis.number("spread", tolerance, positive=True)
     analysis.done()
 
     # FMU instances: from [system] (an SSP) and from [fmus]
@@ -637,9 +656,19 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
     conn_list = top.raw("connections", [])
     if not isinstance(conn_list, list):
         raise ScenarioError(file, "connections", "must be an array of tables ([[connections]])")
+    agent_sources: list[tuple[_Table, VarRef]] = []
     for i, c in enumerate(conn_list):
         t = _Table(file, f"connections[{i}]", c)
-        src = ref(t, "from", t.raw("from"), "output")
+        frm = t.raw("from")
+        if isinstance(frm, str) and frm.startswith("agents."):
+            chan, _, sig = frm[len("agents."):].rpartition(".")
+            if sig not in AGENT_SIGNALS or not chan:
+                raise t.err("from", f"an agent's signal is 'agents.NAME.u' (its nominal action) or "
+                                    f"'agents.NAME.applied' (with the dither), got {frm!r}")
+            src = VarRef(f"agents.{chan}", sig, -1, "Real", "agent")
+            agent_sources.append((t, src))
+        else:
+            src = ref(t, "from", frm, "output")
         dst = ref(t, "to", t.raw("to"), "input")
         claim(t, "to", dst, f"connections[{i}]")
         t.done()
@@ -664,34 +693,33 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
         if (algorithm == "gradient") != (kind == "gradient"):
             raise t.err("kind", f"algorithm '{algorithm}' cannot use a measurement of kind '{kind}' "
                                 "(the gradient algorithm takes a gradient; the ESC algorithms a cost or a payoff)")
-        d = t.raw("drives")
-        d_list = [d] if isinstance(d, str) else d
-        if not isinstance(d_list, list) or not d_list:
-            raise t.err("drives", "must be an FMU input 'instance.variable' or a list of them")
-        drives = []
-        for j, item in enumerate(d_list):
-            for r in refs(t, "drives", item, "input"):
-                claim(t, "drives", r, f"agent '{name}'")
-                drives.append(r)
         (measures,) = refs(t, "measures", t.raw("measures"), "output")
         esc = algorithm != "gradient"
-        a = t.number("a", positive=True) if esc else t.number("a", 0.0, nonneg=True)
-        if not esc and a != 0.0:
-            raise t.err("a", "the gradient algorithm applies no dither; leave a out")
-        kappa = t.number("kappa", positive=True) if esc else t.number("kappa", 0.0, nonneg=True)
-        if not esc and kappa != 0.0:
-            raise t.err("kappa", "the gradient algorithm has no oscillator; leave kappa out")
         gamma = t.number("gamma", positive=True)
         epsilon = t.number("epsilon", 1.0, positive=True)
         gain = t.number("gain", 1.0, positive=True)
-        u0 = t.number("u0", 0.0)
-        z0 = t.number("z0", u0)
-        xi0 = t.number("xi0", 0.0)
         default_sigma = noise_sigma if (noise_agents is None and esc) or (noise_agents and name in noise_agents) else 0.0
         sigma = t.number("noise_sigma", default_sigma, nonneg=True)
+        washout = t.number("washout", 0.0, nonneg=True)
+        if washout and not esc:
+            raise t.err("washout", "the gradient algorithm measures a gradient; a washout filter is for costs")
+        common = dict(algorithm=algorithm, kind=kind, measures=measures, gamma=gamma, epsilon=epsilon, gain=gain,
+                      noise_sigma=sigma, washout=washout)
+        if t.has("actions"):   # a vector agent: several actions, each with its own dither, demodulated from one J
+            for key in ("drives", "kappa", "u0", "z0", "xi0", "u_min", "u_max"):
+                if t.has(key):
+                    raise t.err(key, "goes into each entry of actions = [...] for an agent with several actions")
+            acts = t.raw("actions")
+            if not isinstance(acts, list) or not acts or not all(isinstance(x, dict) for x in acts):
+                raise t.err("actions", "must be a list of tables, one per action: [{ drives = ..., kappa = ... }]")
+            a_default = t.number("a", math.nan) if t.has("a") else math.nan
+            for j, act in enumerate(acts):
+                at = _Table(file, t.field(f"actions[{j}]"), act)
+                agents.append(_action(at, f"{name}.{j + 1}", name, j, common, a_default, refs, claim, esc))
+                at.done()
+        else:
+            agents.append(_action(t, name, "", 0, common, math.nan, refs, claim, esc))
         t.done()
-        agents.append(Agent(name, algorithm, kind, tuple(drives), measures, a, gamma, epsilon, kappa, gain,
-                            u0, z0, xi0, sigma))
     agents_t.done()
     if system is not None:  # every input connector of the SSD must be fed by something
         for comp in system.components.values():
@@ -703,12 +731,28 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
     if len(set(kappas)) != len(kappas):
         raise agents_t.err(None, "the ESC agents need distinct kappa (dither frequencies)")
 
+    names = {a.name for a in agents}
+    for t, src in agent_sources:
+        chan = src.instance[len("agents."):]
+        if chan not in names:
+            raise t.err("from", f"no agent (or agent action) '{chan}' (agents: {', '.join(a.name for a in agents)})")
+
     nash = None
     if top.has("nash"):
         nt = top.table("nash")
         values = []
         for a in agents:
-            values.append(nt.number(a.name) if nt.has(a.name) else math.nan)
+            if a.group:          # a vector agent: name = [v1, v2, ...]
+                if nt.has(a.group):
+                    vec = nt.raw(a.group)
+                    if (not isinstance(vec, list) or len(vec) != sum(b.group == a.group for b in agents)
+                            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vec)):
+                        raise nt.err(a.group, "must be a list of numbers, one per action of the agent")
+                    values.append(float(vec[a.component]))
+                else:
+                    values.append(math.nan)
+            else:
+                values.append(nt.number(a.name) if nt.has(a.name) else math.nan)
         nt.done()
         if all(math.isnan(v) for v in values):
             raise nt.err(None, "names no agent")
@@ -719,8 +763,42 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
     return Scenario(file=file, text=text, title=title, start_time=start_time, step=step, stop_time=stop_time,
                     n_steps=n_steps, seed=seed, scheme=scheme, integrator=integrator, max_discard_retries=retries,
                     record=Record(Path(rpath) if rpath else None, every), analysis_window=window,
-                    fmus=tuple(instances), connections=tuple(connections), agents=tuple(agents), nash=nash,
+                    tolerance=tolerance, spread=spread, fmus=tuple(instances), connections=tuple(connections), agents=tuple(agents), nash=nash,
                     order=order)
+
+
+def _action(t: "_Table", name: str, group: str, component: int, common: dict, a_default: float, refs, claim,
+            esc: bool) -> Agent:
+    """One action of an agent (all of a scalar agent): what it drives, its dither and its start."""
+    d = t.raw("drives")
+    d_list = [d] if isinstance(d, str) else d
+    if not isinstance(d_list, list) or not d_list:
+        raise t.err("drives", "must be an FMU input 'instance.variable' or a list of them (all get this action)")
+    drives = []
+    for item in d_list:
+        for r in refs(t, "drives", item, "input"):
+            claim(t, "drives", r, f"agent '{group or name}'")
+            drives.append(r)
+    if esc:
+        a = t.number("a", positive=True) if (t.has("a") or math.isnan(a_default)) else a_default
+    else:
+        a = t.number("a", 0.0, nonneg=True)
+        if a != 0.0:
+            raise t.err("a", "the gradient algorithm applies no dither; leave a out")
+    kappa = t.number("kappa", positive=True) if esc else t.number("kappa", 0.0, nonneg=True)
+    if not esc and kappa != 0.0:
+        raise t.err("kappa", "the gradient algorithm has no oscillator; leave kappa out")
+    u_min = t.number("u_min", -math.inf) if t.has("u_min") else -math.inf
+    u_max = t.number("u_max", math.inf) if t.has("u_max") else math.inf
+    if u_min >= u_max:
+        raise t.err("u_max", f"must be above u_min ({u_min:g}), got {u_max:g}")
+    u0 = t.number("u0", 0.0)
+    if not u_min <= u0 <= u_max:
+        raise t.err("u0", f"must lie within [u_min, u_max] = [{u_min:g}, {u_max:g}], got {u0:g}")
+    z0 = t.number("z0", u0)
+    xi0 = t.number("xi0", 0.0)
+    return Agent(name=name, drives=tuple(drives), a=a, kappa=kappa, u0=u0, z0=z0, xi0=xi0, u_min=u_min, u_max=u_max,
+                 group=group, component=component, **common)
 
 
 def stepping_order(instances: list[FmuInstance], connections: list[Connection], scheme: str,
@@ -739,12 +817,15 @@ def stepping_order(instances: list[FmuInstance], connections: list[Connection], 
     n = len(instances)
     index = {f.name: i for i, f in enumerate(instances)}
     if scheme == "jacobi":
-        return tuple(range(n)), [dataclasses.replace(c, delayed=True) for c in connections]
+        return tuple(range(n)), [dataclasses.replace(c, delayed=c.src.causality != "agent") for c in connections]
     if scheme == "gauss-seidel":
         return tuple(range(n)), [dataclasses.replace(c, delayed=False) for c in connections]
     out, edges = [], {i: set() for i in range(n)}
     live: dict[tuple[int, int], list[Connection]] = {}
     for c in connections:
+        if c.src.causality == "agent":     # an agent's action exists before any FMU steps
+            out.append(dataclasses.replace(c, delayed=False))
+            continue
         ft = feedthrough.get(c.src.instance, {}).get(c.src.name, True)
         out.append(dataclasses.replace(c, delayed=not ft))
         a, b = index[c.src.instance], index[c.dst.instance]
