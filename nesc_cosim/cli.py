@@ -1,7 +1,8 @@
 """``nesc-cosim``: headless runs of scenarios, checks, and the plant library.
 
 Exit codes: 0 done; 1 the run failed (an FMU fault, a crash); 2 bad input (a
-scenario, an FMU, a build); 130 interrupted. Bad input is one line on stderr,
+scenario, an FMU, a build); 3 the run did not converge to the NE (only with
+``run --require-convergence``); 130 interrupted. Bad input is one line on stderr,
 never a traceback.
 """
 
@@ -14,7 +15,7 @@ from pathlib import Path
 from . import fmu_build
 from .scenario import ScenarioError, load, parse_set
 
-EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 1, 2, 130
+EXIT_FAILED, EXIT_BAD_INPUT, EXIT_NOT_CONVERGED, EXIT_INTERRUPTED = 1, 2, 3, 130
 
 
 def _fail(message: str, code: int) -> int:
@@ -43,18 +44,18 @@ def cmd_run(args) -> int:
 
     sc = load(args.scenario, _sets(args))
     out = Path(args.out) if args.out else default_output(sc)
-    sc, ne_note = with_nash(sc)
     if args.in_process:
         from .master import Ensemble, Trace, n_rows
 
+        sc, ne_note = with_nash(sc)
         ens = Ensemble([sc], engine=args.engine)
         try:
             trace = Trace(n_rows(sc), 1, len(sc.agents))
             result = ens.run(trace)
         finally:
             ens.close()
-    else:
-        result, trace = supervise.run(sc, progress=not args.no_progress, engine=args.engine)
+    else:   # the NE solver (when needed) and the run, in a supervised child process
+        result, trace, sc, ne_note = supervise.run(sc, progress=not args.no_progress, engine=args.engine)
     summ = summary.summarize(sc, trace, result)
     recording.write(out, sc, trace, summ)
     print(summ.table())
@@ -67,6 +68,8 @@ def cmd_run(args) -> int:
     if result.status == "interrupted":
         print(f"nesc-cosim: {result.message}; recorded up to there in {out}", file=sys.stderr)
         return EXIT_INTERRUPTED
+    if args.require_convergence and summ.verdict != summary.CONVERGED:
+        return _fail(f"{args.scenario}: {summ.verdict} ({summ.verdict_reason})", EXIT_NOT_CONVERGED)
     return 0
 
 
@@ -86,13 +89,12 @@ def with_nash(sc):
 
 
 def cmd_nash(args) -> int:
-    from . import nash
+    from . import supervise
 
     sc = load(args.scenario, _sets(args))
-    try:
-        sol = nash.solve(sc)
-    except nash.NashError as exc:
-        return _fail(f"{args.scenario}: {exc}", EXIT_FAILED)
+    sol, note, _ = supervise.solve(sc)     # in a child process: an FMU that crashes is a message
+    if sol is None:
+        return _fail(f"{args.scenario}: {note}", EXIT_FAILED)
     print(sol.describe(sc.agent_names))
     if sc.nash is not None:
         known = [v for v in sc.nash]
@@ -250,6 +252,8 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--engine", choices=("auto", "compiled", "plain"), default="auto",
                    help="compiled C stepper (auto: when gcc is there) or the plain numpy path")
+    r.add_argument("--require-convergence", action="store_true",
+                   help="exit with code 3 unless the verdict is 'converged' (for CI gates)")
     r.add_argument("--in-process", action="store_true",
                    help="run in this process (faster start; an FMU that crashes takes the CLI down with it)")
     r.set_defaults(func=cmd_run)

@@ -1,15 +1,24 @@
 """A full-information Nash-equilibrium solver for the plants of any scenario.
 
-It treats the scenario's FMUs as static maps from the agents' actions to their
-measurements, estimates the pseudogradient F(u) = (dJ_i/du_i)_i by central
-differences of the cost outputs (a payoff counts negated; an agent that
-measures a gradient contributes that measurement itself), and solves F(u) = 0
-with scipy.optimize.root. At the solution it checks monotonicity: the symmetric
-part of the finite-difference Jacobian of F must be positive semidefinite.
+It evaluates the **steady-state** map from the agents' actions to their
+measurements: fresh instances of the scenario's FMUs (never the run's), the
+actions held, stepped until every measured output settles (a geometric estimate
+of the remaining change below a tolerance, at most ``max_settle_time`` of
+simulated time); a static plant settles in as many steps as its connections are
+long, a plant with dynamics in its settling time, which is reported. From it,
+the pseudogradient F(u) = (dJ_i/du_i)_i by central differences (a payoff counts
+negated; an agent that measures a gradient contributes that measurement).
 
-The FMUs must be static (outputs a function of the inputs), as the paper's
-plants are; each evaluation steps the instances once more at the same inputs,
-repeated along connections until the outputs settle.
+Without bounds it solves F(u) = 0; with bounds (``u_min``/``u_max``) the
+box-constrained NE, the variational inequality, through its natural map
+u - proj(u - F(u)) = 0. Success is judged by the residual, not by the root
+finder's flag. At the solution it checks monotonicity: the symmetric part of
+the finite-difference Jacobian of F must be positive semidefinite. The paper's
+analysis is unconstrained; bounds are ours.
+
+``nesc-cosim run`` and ``nesc-cosim nash`` call it in the supervised child
+process (supervise.py), so that an FMU that crashes while being solved is a
+message, not the end of the CLI; ``header`` is the breadcrumb it leaves there.
 """
 
 from __future__ import annotations
@@ -23,73 +32,137 @@ from . import plant
 from .plant import FMUError
 from .scenario import Scenario
 
+SOLVING = 1   # header[3] while the solver runs (supervise.crash_message reads it)
+
 
 class NashError(Exception):
-    """The solver could not find a Nash equilibrium; the message says why."""
+    """The solver could not find a Nash equilibrium; the message (one line) says why."""
 
 
 @dataclass
 class NashSolution:
     u: np.ndarray                 # per agent, in agent order
-    residual: float               # ||F(u)||
+    residual: float               # ||F(u)||, or of the natural map with bounds
     monotone: bool
     min_sym_eig: float            # smallest eigenvalue of the symmetric part of dF/du
     evaluations: int
     message: str
+    settle_time: float = 0.0      # the longest time the outputs took to settle, s
+    bounded: bool = False
 
     def describe(self, names: list[str]) -> str:
         vals = ", ".join(f"{n} = {v:.6g}" for n, v in zip(names, self.u))
         mono = ("monotone at the solution" if self.monotone else
                 f"NOT monotone at the solution (smallest eigenvalue of the symmetric part of dF/du: "
                 f"{self.min_sym_eig:.3g})")
-        return f"NE solved from the FMUs: {vals} (|F| = {self.residual:.2g}; {mono})"
+        settle = f"; steady state after at most {self.settle_time:.3g} s" if self.settle_time > 0 else ""
+        kind = "box-constrained NE" if self.bounded else "NE"
+        return f"{kind} solved from the FMUs: {vals} (|F| = {self.residual:.2g}; {mono}{settle})"
 
 
-class StaticEvaluator:
-    """The scenario's FMUs, one instance each, evaluated at given actions."""
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
 
-    def __init__(self, sc: Scenario):
-        self.sc = sc
+
+class SteadyStateEvaluator:
+    """Fresh instances of the scenario's FMUs, evaluated at held actions until their outputs settle."""
+
+    def __init__(self, sc: Scenario, *, header=None, settle_tol: float = 1e-12,
+                 max_settle_time: float | None = None):
+        self.sc, self.header = sc, header
         self.instances: list[tuple] = []
         self.t = sc.start_time
         self.calls = 0
+        self.settle_tol = settle_tol
+        self.max_steps = max(2, int(round((max_settle_time if max_settle_time is not None
+                                           else sc.stop_time - sc.start_time) / sc.step)))
+        self.longest = 0      # steps the slowest evaluation needed
+        self.dynamic = False  # whether any output took longer than the connections need
         try:
-            for f in sc.fmus:
+            for i, f in enumerate(sc.fmus):
+                self._crumb(3 * i)
                 inst = plant.open_slave(f.path, f"{f.name}#nash", kind=f.kind, substeps=f.substeps)
                 self.instances.append((f, inst))
-                inst.initialize(sc.start_time, sc.stop_time, f.parameters, f.inputs)
+                inst.initialize(sc.start_time, None, f.parameters, f.inputs)
         except BaseException:
             self.close()
             raise
+        self.index = {f.name: i for i, f in enumerate(sc.fmus)}
         self.by_name = {f.name: inst for f, inst in self.instances}
+        self.order = list(sc.order) if sc.order else list(range(len(self.instances)))
         # along connections, outputs need up to one pass per FMU to reach every input
         self.passes = len(sc.fmus) + 1 if sc.connections else 1
 
+    def _crumb(self, code: int) -> None:
+        if self.header is not None:
+            self.header[3] = SOLVING
+            self.header[2] = code
+
     def _set(self, ref, value: float) -> None:
+        self._crumb(3 * self.index[ref.instance])
         self.by_name[ref.instance].set([ref.vr], [value], self.t)
 
     def _get(self, ref) -> float:
+        self._crumb(3 * self.index[ref.instance] + 2)
         return self.by_name[ref.instance].get([ref.vr], self.t)[0]
 
+    def _step_all(self, u: np.ndarray) -> None:
+        sc = self.sc
+        for c in sc.connections:
+            if c.src.causality == "agent":
+                j = sc.agent_names.index(c.src.instance[len("agents."):])
+                self._set(c.dst, float(u[j]))
+            else:
+                self._set(c.dst, self._get(c.src))
+        for i in self.order:
+            self._crumb(3 * i + 1)
+            self.instances[i][1].step(self.t, sc.step)
+        self.t += sc.step
+
     def measure(self, u: np.ndarray) -> np.ndarray:
-        """Every agent's measurement at actions u (no dither, no noise)."""
+        """Every agent's steady-state measurement at actions u (no dither, no noise)."""
         self.calls += 1
         sc = self.sc
+        u = np.asarray(u, float)
         for a, value in zip(sc.agents, u):
             for r in a.drives:
                 self._set(r, float(value))
-        for _ in range(self.passes):
-            for c in sc.connections:
-                self._set(c.dst, self._get(c.src))
-            for i in sc.order or range(len(self.instances)):
-                self.instances[i][1].step(self.t, sc.step)
-            self.t += sc.step
-        return np.array([self._get(a.measures) for a in sc.agents])
+        prev, last_delta, settled = None, None, 0
+        for k in range(1, self.max_steps + 1):
+            self._step_all(u)
+            y = np.array([self._get(a.measures) for a in sc.agents])
+            if prev is not None and k >= self.passes:
+                delta = float(np.max(np.abs(y - prev) / (1.0 + np.abs(y))))
+                if delta == 0.0:
+                    remaining = 0.0
+                elif last_delta and delta < last_delta:
+                    rho = delta / last_delta
+                    remaining = delta * rho / (1.0 - rho)
+                else:
+                    remaining = np.inf
+                settled = settled + 1 if remaining <= self.settle_tol else 0
+                last_delta = delta
+                if settled >= 3:
+                    self.longest = max(self.longest, k)
+                    if k > self.passes + 3:
+                        self.dynamic = True
+                    return y
+            prev = y
+        raise NashError(f"the measured outputs did not settle within {self.max_steps * sc.step:g} s of simulated "
+                        f"time at u = {np.array2string(u, precision=4)} (no steady state there; raise "
+                        "solver.max_settle_time if the plant is slow)")
+
+    @property
+    def settle_time(self) -> float:
+        return self.longest * self.sc.step if self.dynamic else 0.0
 
     def close(self) -> None:
         for _, inst in self.instances:
             inst.free()
         self.instances = []
+
+
+StaticEvaluator = SteadyStateEvaluator
 
 
 def pseudogradient(ev: StaticEvaluator, u: np.ndarray, rel_step: float = 1e-5) -> np.ndarray:
@@ -111,22 +184,43 @@ def pseudogradient(ev: StaticEvaluator, u: np.ndarray, rel_step: float = 1e-5) -
     return F
 
 
-def solve(sc: Scenario, u0: np.ndarray | None = None, *, tol: float = 1e-10) -> NashSolution:
-    """Solve F(u) = 0 for the scenario's agents; raises NashError when it cannot."""
-    ev = StaticEvaluator(sc)
+def solve(sc: Scenario, u0: np.ndarray | None = None, *, tol: float = 1e-10, header=None) -> NashSolution:
+    """Solve for the scenario's NE (box-constrained with bounds); raises NashError when it cannot."""
+    lo = np.array([a.u_min for a in sc.agents])
+    hi = np.array([a.u_max for a in sc.agents])
+    bounded = bool(np.isfinite(lo).any() or np.isfinite(hi).any())
+    try:
+        ev = SteadyStateEvaluator(sc, header=header, max_settle_time=sc.solver_settle_time)
+    except FMUError as exc:
+        raise NashError(f"an FMU failed while the solver set it up: {_one_line(exc)}") from None
     try:
         x0 = np.array([a.u0 for a in sc.agents], float) if u0 is None else np.asarray(u0, float)
+        x0 = np.clip(x0, lo, hi)
+
+        def residual_map(u: np.ndarray) -> np.ndarray:
+            F = pseudogradient(ev, u, rel_step)
+            return u - np.clip(u - F, lo, hi) if bounded else F
+
+        rel_step = 1e-5
         try:
-            sol = root(lambda u: pseudogradient(ev, u), x0, method="hybr", tol=tol)
+            ev.measure(x0)                     # settles the plants once and tells whether they are dynamic
+            if ev.dynamic:
+                rel_step = 1e-4                # settled values carry ~1e-12 relative error: larger differences
+            sol = root(residual_map, x0, method="hybr", tol=tol)
+            u = sol.x
+            if bounded:
+                u = np.clip(u, lo, hi)
+            G = residual_map(u)
+            F = pseudogradient(ev, u, rel_step)
+            scale = max(1.0, float(np.linalg.norm(residual_map(x0))))
         except FMUError as exc:
-            raise NashError(f"an FMU failed while the solver evaluated it: {exc}") from None
-        u = sol.x
-        F = pseudogradient(ev, u)
-        residual = float(np.linalg.norm(F))
-        scale = max(1.0, float(np.linalg.norm(pseudogradient(ev, x0))))
-        if not sol.success or not np.all(np.isfinite(u)) or residual > 1e-6 * scale:
-            raise NashError(f"the root solve of the pseudogradient did not converge ({sol.message.strip()}; "
-                            f"|F| = {residual:.3g} at u = {np.array2string(u, precision=4)})")
+            raise NashError(f"an FMU failed while the solver evaluated it: {_one_line(exc)}") from None
+        residual = float(np.linalg.norm(G))
+        # judged by the residual, not by the root finder's flag
+        if not np.all(np.isfinite(u)) or not residual <= 1e-6 * scale:
+            raise NashError(f"the root solve of the {'natural map' if bounded else 'pseudogradient'} did not "
+                            f"converge (|F| = {residual:.3g} at u = {np.array2string(u, precision=4)}; the root "
+                            f"finder said: {_one_line(sol.message)})")
         # monotonicity at the solution: the symmetric part of dF/du
         n = len(u)
         Jf = np.empty((n, n))
@@ -135,11 +229,14 @@ def solve(sc: Scenario, u0: np.ndarray | None = None, *, tol: float = 1e-10) -> 
             up, dn = u.copy(), u.copy()
             up[j] += d
             dn[j] -= d
-            Jf[:, j] = (pseudogradient(ev, up) - pseudogradient(ev, dn)) / (2 * d)
+            Jf[:, j] = (pseudogradient(ev, up, rel_step) - pseudogradient(ev, dn, rel_step)) / (2 * d)
         sym = (Jf + Jf.T) / 2
         min_eig = float(np.linalg.eigvalsh(sym).min())
         monotone = min_eig >= -1e-6 * max(1.0, float(np.abs(sym).max()))
+        del F
         return NashSolution(u=u, residual=residual, monotone=monotone, min_sym_eig=min_eig, evaluations=ev.calls,
-                            message=sol.message.strip())
+                            message=_one_line(sol.message), settle_time=ev.settle_time, bounded=bounded)
     finally:
         ev.close()
+        if header is not None:
+            header[3] = 0

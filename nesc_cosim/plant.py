@@ -293,7 +293,9 @@ class Fmi2Slave(Slave):
     def initialize(self, start_time: float, stop_time: float, parameters, inputs=()) -> None:
         lib, c, name = self.lib, self.c, self.name
         setup = lib.bind("fmi2SetupExperiment", [c_void_p, c_int, c_double, c_double, c_int, c_double])
-        _check(setup(c, 0, 0.0, start_time, 1, stop_time), name, "fmi2SetupExperiment", start_time)
+        defined = stop_time is not None   # the NE solver steps past any stop time: it sets none
+        _check(setup(c, 0, 0.0, start_time, int(defined), stop_time if defined else 0.0), name, "fmi2SetupExperiment",
+               start_time)
         self._set_values(parameters, "parameter", start_time)
         self._set_values(inputs, "input", start_time)
         _check(lib.bind("fmi2EnterInitializationMode", [c_void_p])(c), name, "fmi2EnterInitializationMode",
@@ -374,7 +376,9 @@ class Fmi3Slave(Slave):
         Fmi2Slave._set_values(self, parameters, "parameter", start_time)
         Fmi2Slave._set_values(self, inputs, "input", start_time)
         enter = lib.bind("fmi3EnterInitializationMode", [c_void_p, c_bool, c_double, c_double, c_bool, c_double])
-        _check(enter(inst, False, 0.0, start_time, True, stop_time), name, "fmi3EnterInitializationMode", start_time)
+        defined = stop_time is not None
+        _check(enter(inst, False, 0.0, start_time, defined, stop_time if defined else 0.0), name,
+               "fmi3EnterInitializationMode", start_time)
         _check(lib.bind("fmi3ExitInitializationMode", [c_void_p])(inst), name, "fmi3ExitInitializationMode",
                start_time)
         self._after_init(start_time)

@@ -129,6 +129,7 @@ class Scenario:
     agents: tuple[Agent, ...]
     nash: tuple[float, ...] | None   # per agent, in agent order, where known
     order: tuple[int, ...] = ()      # the order in which the FMU instances are stepped (indexes into fmus)
+    solver_settle_time: float | None = None   # the NE solver's longest wait for outputs to settle (default: run length)
 
     @property
     def agent_names(self) -> list[str]:
@@ -464,6 +465,9 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
     title = top.string("title", file.stem)
     top.raw("description", "")
     top.raw("sweep", {})  # read and checked by sweep.spec_from
+    solver_t = top.table("solver", {})
+    settle = solver_t.number("max_settle_time", positive=True) if solver_t.has("max_settle_time") else None
+    solver_t.done()
 
     run = top.table("run", {})
     start_time = run.number("start_time", 0.0)
@@ -495,7 +499,7 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
     if window < step * 2 - 1e-12:
         raise analysis.err("window", f"must cover at least two steps ({2 * step:g} s), got {window:g}")
     tolerance = analysis.number("tolerance", 0.01, positive=True)
-    spread = analysis.number("spread", tolerance, positive=True)
+    spread = analysis.number("spread", 2 * tolerance, positive=True)
     analysis.done()
 
     # FMU instances: from [system] (an SSP) and from [fmus]
@@ -764,7 +768,7 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
                     n_steps=n_steps, seed=seed, scheme=scheme, integrator=integrator, max_discard_retries=retries,
                     record=Record(Path(rpath) if rpath else None, every), analysis_window=window,
                     tolerance=tolerance, spread=spread, fmus=tuple(instances), connections=tuple(connections), agents=tuple(agents), nash=nash,
-                    order=order)
+                    order=order, solver_settle_time=settle)
 
 
 def _action(t: "_Table", name: str, group: str, component: int, common: dict, a_default: float, refs, claim,

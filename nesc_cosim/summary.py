@@ -30,6 +30,9 @@ class AgentSummary:
     nash: float       # nan where unknown
 
 
+CONVERGED, NOT_CONVERGED, NO_NE = "converged", "not converged", "no NE known"
+
+
 @dataclass
 class Summary:
     title: str
@@ -37,6 +40,8 @@ class Summary:
     message: str
     time: float
     agents: list[AgentSummary]
+    verdict: str               # converged | not converged | no NE known
+    verdict_reason: str        # the numbers behind it, one line
     ne_error: float            # ||u(T) - u*|| over the agents with a known NE; nan where none
     ne_error_mean: float       # ||mean_window(u) - u*||
     time_to_1pct: float | None # first recorded time after which ||u - u*|| <= 1 % ||u*|| for good
@@ -54,7 +59,8 @@ class Summary:
 
     def notes(self) -> list[str]:
         """The lines under the table: status, NE error, time to 1 %."""
-        lines = [f"status: {self.status} at t = {self.time:g} s" + (f" ({self.message})" if self.message else "")]
+        lines = [f"status: {self.status} at t = {self.time:g} s" + (f" ({self.message})" if self.message else ""),
+                 f"verdict: {self.verdict} ({self.verdict_reason})"]
         if not math.isnan(self.ne_error):
             ttc = ("not reached" if self.time_to_1pct is None
                    else f"{self.time_to_1pct:g} s (recorded every {self.resolution:g} s)")
@@ -112,7 +118,31 @@ def summarize(sc: Scenario, trace: Trace, result: Result, member: int = 0) -> Su
             ttc = float(t[0])
         elif outside[-1] + 1 < len(t):
             ttc = float(t[outside[-1] + 1])
+    verdict, reason = judge(sc, result.status, u[win], mean_u, ne)
     return Summary(title=sc.title, status=result.status, message=result.message, time=result.time, agents=agents,
+                   verdict=verdict, verdict_reason=reason,
                    ne_error=final_err, ne_error_mean=float(ne_error(sc, mean_u)), time_to_1pct=ttc,
                    resolution=sc.record.every * sc.step,
                    window=min(sc.analysis_window, sc.stop_time - sc.start_time))
+
+
+def judge(sc: Scenario, status: str, u_window: np.ndarray, mean_u: np.ndarray, ne: np.ndarray) -> tuple[str, str]:
+    """converged: the window mean within tolerance of the NE and the window's spread of u below the
+    spread bound (both relative to max(|u*|, 1)); else not converged, with the distance; or no NE known."""
+    known = ~np.isnan(ne)
+    if sc.nash is None or not known.any():
+        return NO_NE, "the scenario gives no [nash] and the solver found none"
+    scale = max(float(np.linalg.norm(ne[known])), 1.0)
+    if status != "ok" or not len(u_window):
+        return NOT_CONVERGED, f"the run did not finish ({status})"
+    dist = float(np.linalg.norm(mean_u[known] - ne[known]))
+    dev = u_window[:, known] - mean_u[known]
+    spread = float(np.sqrt((dev ** 2).sum(axis=1).mean()))     # RMS distance from the window mean
+    tol, sp = sc.tolerance * scale, sc.spread * scale
+    numbers = (f"|mean - u*| = {dist:.3g} against {tol:.3g}, spread {spread:.3g} against {sp:.3g}, over the last "
+               f"{min(sc.analysis_window, sc.stop_time - sc.start_time):g} s")
+    if not (np.isfinite(dist) and np.isfinite(spread)):
+        return NOT_CONVERGED, "the actions are not finite"
+    if dist <= tol and spread <= sp:
+        return CONVERGED, numbers
+    return NOT_CONVERGED, numbers

@@ -21,22 +21,42 @@ from .scenario import Scenario
 PHASE_INIT = -2  # breadcrumb while the FMUs are instantiated and initialised
 
 
-def _child(sc: Scenario, trace: Trace, conn, engine: str) -> None:
-    """The forked child: ``trace`` views the parent's shared mapping (inherited, not copied)."""
+def _solve(sc: Scenario, trace: Trace):
+    """(the NE as a tuple or None, a line about it, the solution or None), in this (child) process."""
+    from . import nash
+
+    try:
+        sol = nash.solve(sc, header=trace.header)
+    except nash.NashError as exc:
+        return None, f"NE: not known, and the solver found none: {exc}", None
+    return tuple(float(v) for v in sol.u), sol.describe(sc.agent_names), sol
+
+
+def _child(sc: Scenario, trace: Trace, conn, engine: str, mode: str) -> None:
+    """The forked child: ``trace`` views the parent's shared mapping (inherited, not copied).
+    mode "run": solve for the NE first when the scenario gives none, then simulate;
+    mode "nash": only solve."""
+    import dataclasses
     import faulthandler
 
     faulthandler.disable()  # a crashing FMU is reported by the parent, not dumped here
-    trace.header[2] = PHASE_INIT
     ens = None
     try:
+        ne, note, sol = sc.nash, "", None
         try:
-            ens = Ensemble([sc], engine=engine)
+            if mode == "nash" or sc.nash is None:
+                ne, note, sol = _solve(sc, trace)
+            if mode == "nash":
+                conn.send((None, ne, note, sol))
+                return
+            trace.header[2] = PHASE_INIT
+            ens = Ensemble([dataclasses.replace(sc, nash=ne)], engine=engine)
             result = ens.run(trace)
         except KeyboardInterrupt:
             result = Result("interrupted", "interrupted by the user while loading the FMUs")
         except Exception as exc:  # noqa: BLE001 - report every failure to the parent as a message
             result = Result("failed", str(exc) if str(exc) else repr(exc))
-        conn.send(result)
+        conn.send((result, ne, note, None))
     finally:
         if ens is not None:
             ens.close()
@@ -47,6 +67,11 @@ def crash_message(sc: Scenario, trace: Trace, exitcode: int | None) -> str:
            else f"exited with code {exitcode}")
     step, crumb = int(trace.header[1]), int(trace.header[2])
     t = sc.start_time + step * sc.step
+    if int(trace.header[3]) == 1 and crumb >= 0:     # nash.SOLVING: the solver's own instances, scenario order
+        f = sc.fmus[crumb // 3]
+        fn = function_names(f.fmi, f.kind)[crumb % 3]
+        return (f"FMU instance '{f.name}': the process {how} in {fn} while the NE solver evaluated the plants "
+                "(before the run started)")
     if crumb == PHASE_INIT:
         return f"the simulation process {how} while instantiating and initialising the FMUs"
     if crumb < 0:
@@ -56,8 +81,24 @@ def crash_message(sc: Scenario, trace: Trace, exitcode: int | None) -> str:
     return f"FMU instance '{f.name}': the simulation process {how} in {fn} at t = {t:g} s"
 
 
-def run(sc: Scenario, *, progress: bool = True, engine: str = "auto") -> tuple[Result, Trace]:
-    """Run one scenario (K = 1) in a child process; returns its result and trace."""
+def run(sc: Scenario, *, progress: bool = True, engine: str = "auto") -> tuple[Result, Trace, Scenario, str]:
+    """Run one scenario (K = 1) in a child process, which first solves for the NE when the scenario
+    gives none; returns the result, the trace, the scenario with its NE, and a line about the NE."""
+    import dataclasses
+
+    result, trace, ne, note = _supervised(sc, progress, engine, "run")
+    return result, trace, (dataclasses.replace(sc, nash=ne) if ne is not None else sc), note
+
+
+def solve(sc: Scenario):
+    """The NE solver in a child process: (solution or None, why not, whether the process died)."""
+    got, _, _, note = _supervised(sc, False, "auto", "nash")
+    if isinstance(got, Result):
+        return None, got.message, True
+    return got, note, False
+
+
+def _supervised(sc: Scenario, progress: bool, engine: str, mode: str):
     rows, n = n_rows(sc), len(sc.agents)
     size = Trace.nbytes(rows, 1, n)
     shm = shared_memory.SharedMemory(create=True, size=size)
@@ -66,14 +107,17 @@ def run(sc: Scenario, *, progress: bool = True, engine: str = "auto") -> tuple[R
         shared.header[:] = 0
         ctx = mp.get_context("fork")
         recv, send = ctx.Pipe(duplex=False)
-        proc = ctx.Process(target=_child, args=(sc, shared, send, engine), daemon=True)
+        proc = ctx.Process(target=_child, args=(sc, shared, send, engine, mode), daemon=True)
         proc.start()
         send.close()
-        result = _wait(sc, proc, recv, shared, progress)
+        got = _wait(sc, proc, recv, shared, progress)
         local = Trace(rows, 1, n)
         local.buf[:] = shared.buf
         del shared
-        return result, local
+        if isinstance(got, Result):          # the child died: no NE came back
+            return got, local, sc.nash, ""
+        result, ne, note, sol = got
+        return (sol if mode == "nash" else result), local, ne, note
     finally:
         shm.close()
         shm.unlink()

@@ -416,6 +416,7 @@ class PointSummary:
     point: dict
     members: int
     failed: int
+    verdicts: dict              # verdict -> members
     mean: float
     std: float
     counts: np.ndarray
@@ -433,9 +434,13 @@ class SweepResult:
 
     def table(self) -> str:
         q = self.spec.quantity
-        rows = [("grid point", "members", "failed", f"mean {q}", f"std {q}", "bins")]
+        from .summary import CONVERGED, NO_NE, NOT_CONVERGED
+
+        rows = [("grid point", "members", "failed", CONVERGED, NOT_CONVERGED, NO_NE, f"mean {q}", f"std {q}", "bins")]
         for p in self.points:
-            rows.append((p.label, str(p.members), str(p.failed), f"{p.mean:.6g}", f"{p.std:.4g}", str(len(p.counts))))
+            v = p.verdicts
+            rows.append((p.label, str(p.members), str(p.failed), str(v.get(CONVERGED, 0)), str(v.get(NOT_CONVERGED, 0)),
+                         str(v.get(NO_NE, 0)), f"{p.mean:.6g}", f"{p.std:.4g}", str(len(p.counts))))
         from .summary import format_table
 
         return format_table(rows)
@@ -452,6 +457,21 @@ def histogram(x: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray]:
     return counts, edges
 
 
+def _point_scenario(spec: SweepSpec, g: int):
+    """The first member of grid point g, with its NE: the scenario's [nash], or the solver's (in a
+    supervised child process) for that point's plants; the verdicts are judged against it."""
+    import dataclasses
+
+    sc = member_scenarios(spec, (g * spec.runs,))[0]
+    if sc.nash is None:
+        from . import supervise
+
+        sol, _, _ = supervise.solve(sc)
+        if sol is not None:
+            sc = dataclasses.replace(sc, nash=tuple(float(v) for v in sol.u))
+    return sc
+
+
 def aggregate(spec: SweepSpec, out: Path) -> SweepResult:
     done = _load_done(out / "chunks")
     missing = [i for i in range(spec.n_members) if i not in done]
@@ -464,27 +484,34 @@ def aggregate(spec: SweepSpec, out: Path) -> SweepResult:
     points = spec.points
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["index", *keys, "seed", "status", *[f"{c}_{a}" for a in names for c in ("final", "mean", "std")],
-                "message"])
+    w.writerow(["index", *keys, "seed", "status", "verdict",
+                *[f"{c}_{a}" for a in names for c in ("final", "mean", "std")], "message"])
     summaries = []
+    from .summary import judge
+
     for g, point in enumerate(points):
         idx = range(g * spec.runs, (g + 1) * spec.runs)
-        qs, failed = [], 0
+        qs, failed, verdicts = [], 0, {}
+        judged = _point_scenario(spec, g)
+        ne = np.array(judged.nash) if judged.nash is not None else np.full(len(names), np.nan)
         for i in idx:
             d = done[i]
             ok = str(d["status"]) == "ok"
             failed += not ok
             s = d["samples"]                       # (samples, agents)
             mean, std = s.mean(axis=0), s.std(axis=0)
+            verdict, _ = judge(judged, str(d["status"]), s, mean, ne)
+            verdicts[verdict] = verdicts.get(verdict, 0) + 1
             cells = []
             for j in range(len(names)):
                 cells += [repr(float(d["final"][j])), repr(float(mean[j])), repr(float(std[j]))]
-            w.writerow([i, *[point[k] for k in keys], int(d["seed"]), str(d["status"]), *cells, str(d["message"])])
+            w.writerow([i, *[point[k] for k in keys], int(d["seed"]), str(d["status"]), verdict, *cells,
+                        str(d["message"])])
             if ok:
                 qs.append(s[:, qj])
         q = np.array(qs) if qs else np.zeros((0, 0))
         counts, edges = histogram(q.ravel(), spec.bin_width)
-        summaries.append(PointSummary(point_label(point), point, spec.runs, failed,
+        summaries.append(PointSummary(point_label(point), point, spec.runs, failed, verdicts,
                                       float(q.mean()) if q.size else math.nan,
                                       float(q.std()) if q.size else math.nan, counts, edges, q))
     (out / "members.csv").write_text(buf.getvalue())

@@ -51,7 +51,11 @@ def test_small_noise_sweep_locally(local_result):
     assert [p.failed for p in res.points] == [0, 0]
     lines = (res.out / "members.csv").read_text().splitlines()
     assert len(lines) == 1 + 16
-    assert lines[0].startswith("index,noise.sigma,seed,status,final_producer1")
+    assert lines[0].startswith("index,noise.sigma,seed,status,verdict,final_producer1")
+    # every member judged against the scenario's NE, and counted per grid point
+    assert all(line.split(",")[4] == "converged" for line in lines[1:])
+    assert [p.verdicts for p in res.points] == [{"converged": 8}, {"converged": 8}]
+    assert "converged  not converged  no NE known" in res.table()
     assert (res.out / "histograms.png").stat().st_size > 10_000
     # std(lambda) grows with sigma, about in proportion
     low, high = res.points
