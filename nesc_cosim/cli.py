@@ -104,10 +104,27 @@ def cmd_nash(args) -> int:
 
 
 def cmd_check(args) -> int:
+    from . import advice
+
     sc = load(args.scenario, _sets(args))
     print(f"{args.scenario}: ok: {len(sc.fmus)} FMU instances, {len(sc.agents)} agents, "
           f"{len(sc.connections)} connections, {sc.n_steps} steps of {sc.step:g} s, "
           f"recording every {sc.record.every} steps")
+    for w in advice.static(sc).warnings:   # the rules that need no FMU; nesc-cosim tune probes the plants
+        print(f"warning: {w}")
+    return 0
+
+
+def cmd_tune(args) -> int:
+    from . import advice, supervise
+
+    sc = load(args.scenario, _sets(args))
+    probes, note, error = supervise.tune(sc)   # the plants are probed in a child process
+    if probes is None:
+        return _fail(f"{args.scenario}: {error}", EXIT_FAILED)
+    if note:
+        print(note)
+    print(advice.with_probes(sc, probes).text())
     return 0
 
 
@@ -262,6 +279,11 @@ def parser() -> argparse.ArgumentParser:
     c.add_argument("--set", action="append", metavar="FIELD.PATH=VALUE")
     c.add_argument("--stop-time", type=float)
     c.set_defaults(func=cmd_check)
+    tn = sub.add_parser("tune", help="probe the plants and warn, with numbers, where the settings violate "
+                                     "the theory's assumptions; propose values that satisfy them")
+    tn.add_argument("scenario")
+    tn.add_argument("--set", action="append", metavar="FIELD.PATH=VALUE")
+    tn.set_defaults(func=cmd_tune, stop_time=None)
     s = sub.add_parser("sweep", help="Monte Carlo sweep of a scenario over seeds and a grid of values")
     s.add_argument("scenario")
     s.add_argument("--runs", type=int, help="members per grid point (default: [sweep] runs, or 10)")

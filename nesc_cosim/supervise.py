@@ -49,6 +49,12 @@ def _child(sc: Scenario, trace: Trace, conn, engine: str, mode: str) -> None:
             if mode == "nash":
                 conn.send((None, ne, note, sol))
                 return
+            if mode == "tune":
+                from . import advice
+
+                probes = advice.probe(dataclasses.replace(sc, nash=ne), header=trace.header)
+                conn.send((None, ne, note, probes))
+                return
             trace.header[2] = PHASE_INIT
             ens = Ensemble([dataclasses.replace(sc, nash=ne)], engine=engine)
             result = ens.run(trace)
@@ -98,6 +104,14 @@ def solve(sc: Scenario):
     return got, note, False
 
 
+def tune(sc: Scenario):
+    """Probe the plants for tuning advice in a child process: (probes or None, NE line, error or "")."""
+    got, _, ne, note = _supervised(sc, False, "auto", "tune")
+    if isinstance(got, Result):
+        return None, note, got.message
+    return got, note, ""
+
+
 def _supervised(sc: Scenario, progress: bool, engine: str, mode: str):
     rows, n = n_rows(sc), len(sc.agents)
     size = Trace.nbytes(rows, 1, n)
@@ -117,7 +131,7 @@ def _supervised(sc: Scenario, progress: bool, engine: str, mode: str):
         if isinstance(got, Result):          # the child died: no NE came back
             return got, local, sc.nash, ""
         result, ne, note, sol = got
-        return (sol if mode == "nash" else result), local, ne, note
+        return (sol if mode in ("nash", "tune") else result), local, ne, note
     finally:
         shm.close()
         shm.unlink()

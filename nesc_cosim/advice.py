@@ -1,0 +1,262 @@
+"""Tuning advice: where a scenario's settings violate what the theory needs, with numbers,
+and values that satisfy it.
+
+The rules, and where they come from:
+
+- **Time-scale separation, dither against plant** (the averaging argument behind every
+  ESC, Krstić and Wang 2000; the paper's plants are static maps): the plant must be
+  quasi-static at the dither frequency. A plant that settles in T_s seconds (about 4 time
+  constants tau) passes the dither attenuated by 1/sqrt(1 + (omega tau)^2) and delayed by
+  atan(omega tau); the gradient estimate shrinks accordingly and turns for omega tau > 1.
+  Rule: omega tau <= 0.3 (gain >= 0.96, phase <= 17 degrees). Proposed: kappa <= 0.3 / (2 pi tau).
+- **The leak of a large cost** (the averaging argument, first harmonic): demodulation turns
+  the cost's constant part J0 into (2/a) J0 cos(omega t); the filter xi passes
+  ~(2/a) J0 gamma / omega of it, and u, integrating xi at the rate epsilon gamma, ripples
+  at the dither frequency with amplitude ~2 |J0| epsilon gamma^2 / (a omega^2). When that
+  reaches the dither amplitude a, the applied dither cancels: |J0| ~ a^2 omega^2 /
+  (2 gamma^2 epsilon) is where a run stalls. Rule: the ripple at most 10 % of a. Proposed:
+  gamma <= sqrt(0.1 a^2 omega^2 / (2 epsilon |J0|)), or a washout filter (washout = kappa / 5),
+  the classic remedy, which removes J0 before the demodulation.
+- **Distinct dither frequencies** (the paper's Assumption on the frequencies; Frihauf, Krstić
+  and Başar 2012, Assumption 1): omega_i != omega_j, omega_i != 2 omega_j, omega_i != omega_j
+  + omega_k, and 2 omega_i != omega_j + omega_k; near-equal frequencies average out only over
+  their beat period 1 / |kappa_i - kappa_j|, which must be short against the controller's
+  time scale 1 / (gamma epsilon). Rule: every such relation off by at least 2 %, and the beat
+  period at most a tenth of 1 / (gamma epsilon). Proposed: frequencies spread in
+  non-harmonic ratios.
+- **Small epsilon and gamma** (the paper's singular-perturbation argument: u and z slower
+  than the filter xi, the filter slower than the dither): gamma <= 0.2 omega and epsilon <=
+  0.5 (measured here: with the paper's epsilon = 1 the bilinear game does not converge).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .scenario import Agent, Scenario
+
+NEAR = 0.02          # relative closeness that counts as a harmonic relation
+NEAR_EQUAL = 0.1     # frequencies this close are checked for their beat period
+RIPPLE = 0.1         # the leak rule: ripple at most this fraction of a
+OMEGA_TAU = 0.3      # the plant rule
+
+
+@dataclass
+class Probe:
+    """What probing the plants found for one ESC agent."""
+    name: str
+    J0: float                   # the measurement at u0 (and, where larger, at the NE)
+    slope: float                # dJ/du at u0
+    settle: float               # time for the measurement to settle after a step of the action, s
+    tau: float                  # the equivalent first-order time constant, s (0: static)
+
+
+@dataclass
+class Advice:
+    warnings: list[str] = field(default_factory=list)
+    proposals: dict[str, float] = field(default_factory=dict)     # field path -> value
+    probes: list[Probe] = field(default_factory=list)
+
+    def text(self) -> str:
+        lines = []
+        if self.probes:
+            from .summary import format_table
+
+            rows = [("agent", "J (largest of u0, u*)", "dJ/du at u0", "settling time s", "time constant s")]
+            rows += [(p.name, f"{p.J0:.4g}", f"{p.slope:.4g}", f"{p.settle:.3g}", f"{p.tau:.3g}") for p in self.probes]
+            lines.append(format_table(rows))
+        if self.warnings:
+            lines += ["", *[f"warning: {w}" for w in self.warnings]]
+        else:
+            lines += ["", "no warnings: the settings satisfy the rules (see nesc_cosim/advice.py for their sources)"]
+        if self.proposals:
+            lines += ["", "proposed (as --set arguments):",
+                      "  " + " ".join(f"--set {k}={v:.4g}" for k, v in self.proposals.items())]
+        return "\n".join(lines)
+
+
+def _esc(sc: Scenario) -> list[Agent]:
+    return [a for a in sc.agents if a.algorithm != "gradient"]
+
+
+def _field(a: Agent, key: str) -> str | None:
+    """The --set path of an agent's setting (None for an action's own kappa: a list entry)."""
+    if a.group:
+        return None if key == "kappa" else f"agents.{a.group}.{key}"
+    return f"agents.{a.name}.{key}"
+
+
+def _propose(adv: "Advice", a: Agent, key: str, value: float) -> None:
+    path = _field(a, key)
+    if path is not None:
+        adv.proposals[path] = value
+
+
+def static(sc: Scenario) -> Advice:
+    """The rules that need no FMU: frequencies, epsilon, gamma."""
+    adv = Advice()
+    esc = _esc(sc)
+    for a in esc:
+        w = 2 * math.pi * a.kappa
+        if a.epsilon > 0.5:
+            adv.warnings.append(f"agent '{a.name}': epsilon = {a.epsilon:g} is not small (the theory needs u and z "
+                                "slower than the filter xi; measured: epsilon = 1 keeps the bilinear game from "
+                                "converging): use epsilon <= 0.5, e.g. 0.2")
+            _propose(adv, a, "epsilon", 0.2)
+        if a.gamma > 0.2 * w:
+            adv.warnings.append(f"agent '{a.name}': gamma = {a.gamma:g} is not small against the dither's "
+                                f"omega = {w:.3g} rad/s (the filter xi must be slower than the dither): use "
+                                f"gamma <= {0.2 * w:.3g}")
+            _propose(adv, a, "gamma", 0.2 * w)
+    rel = _frequency_relations(esc)
+    for text in rel:
+        adv.warnings.append(text)
+    if rel:
+        for a, k in zip(esc, spread_frequencies(esc)):
+            if abs(k - a.kappa) > 1e-12:
+                _propose(adv, a, "kappa", k)
+    return adv
+
+
+def _close(x: float, y: float) -> bool:
+    return abs(x - y) <= NEAR * max(abs(x), abs(y))
+
+
+def _frequency_relations(esc: list[Agent]) -> list[str]:
+    out = []
+    for i, a in enumerate(esc):
+        for j, b in enumerate(esc):
+            if j <= i:
+                continue
+            ka, kb = a.kappa, b.kappa
+            if abs(ka - kb) <= NEAR_EQUAL * max(ka, kb):
+                beat = 1.0 / abs(ka - kb) if ka != kb else math.inf
+                slow = 1.0 / min(a.gamma * a.epsilon, b.gamma * b.epsilon)
+                if beat > 0.1 * slow:
+                    out.append(f"agents '{a.name}' and '{b.name}': kappa {ka:g} and {kb:g} Hz are "
+                               f"{abs(ka - kb) / max(ka, kb) * 100:.2g} % apart: their beat period "
+                               f"{beat:.3g} s is not short against the controllers' time scale 1/(gamma epsilon) "
+                               f"= {slow:.3g} s, so their gradient estimates mix")
+            for p, q, name in ((a, b, "twice"), (b, a, "twice")):
+                if _close(p.kappa, 2 * q.kappa):
+                    out.append(f"agents '{p.name}' and '{q.name}': kappa {p.kappa:g} Hz is {name} {q.kappa:g} Hz "
+                               "(a harmonic: the second harmonic of one dither demodulates into the other's estimate)")
+    for i, a in enumerate(esc):
+        for j, b in enumerate(esc):
+            for k, c in enumerate(esc):
+                if len({i, j, k}) == 3 and j < k and _close(a.kappa, b.kappa + c.kappa):
+                    out.append(f"agents '{a.name}', '{b.name}', '{c.name}': kappa {a.kappa:g} = {b.kappa:g} + "
+                               f"{c.kappa:g} Hz (a sum relation: the product of two dithers demodulates into the third)")
+    return out
+
+
+def spread_frequencies(esc: list[Agent]) -> list[float]:
+    """Frequencies as high as the agents' highest, in ratios that satisfy every relation above."""
+    top = max(a.kappa for a in esc)
+    ratios = [1.0, 0.71, 0.53, 0.37, 0.29, 0.23, 0.19, 0.155, 0.13, 0.11, 0.095, 0.083]
+    out = []
+    r = 0
+    while len(out) < len(esc):
+        k = top * (ratios[r] if r < len(ratios) else ratios[-1] * 0.87 ** (r - len(ratios) + 1))
+        trial = out + [k]
+        ok = all(abs(x - y) > NEAR_EQUAL * max(x, y) and not _close(x, 2 * y) and not _close(y, 2 * x)
+                 for i, x in enumerate(trial) for y in trial[i + 1:])
+        ok = ok and all(not _close(x, y + z) for x in trial for y in trial for z in trial
+                        if len({x, y, z}) == 3)
+        if ok:
+            out.append(k)
+        r += 1
+    order = sorted(range(len(esc)), key=lambda i: -esc[i].kappa)
+    result = [0.0] * len(esc)
+    for rank, i in enumerate(order):
+        result[i] = out[rank]
+    return result
+
+
+def probe(sc: Scenario, header=None) -> list[Probe]:
+    """Probe the plants (fresh instances, as the NE solver does): the measurement and its slope
+    at u0 (and at the NE, where known), and the settling time after a step of each action."""
+    from .nash import SteadyStateEvaluator, pseudogradient
+
+    ev = SteadyStateEvaluator(sc, header=header)
+    try:
+        u0 = np.array([a.u0 for a in sc.agents], float)
+        y0 = ev.measure(u0)
+        F0 = pseudogradient(ev, u0)
+        yne = ev.measure(np.array(sc.nash)) if sc.nash is not None and not any(np.isnan(sc.nash)) else y0
+        out = []
+        for j, a in enumerate(sc.agents):
+            if a.algorithm == "gradient":
+                continue
+            settle, tau = _step_response(ev, u0, j, max(a.a, 1e-3))
+            out.append(Probe(a.name, float(max(abs(y0[j]), abs(yne[j]))), float(F0[j] if a.kind == "cost" else -F0[j]),
+                             settle, tau))
+        return out
+    finally:
+        ev.close()
+
+
+def _step_response(ev, u0: np.ndarray, j: int, du: float) -> tuple[float, float]:
+    """(settling time to 2 %, equivalent time constant) of agent j's measurement after a step du."""
+    sc = ev.sc
+    base = ev.measure(u0)[j]
+    u = u0.copy()
+    u[j] += du
+    for a, value in zip(sc.agents, u):
+        for r in a.drives:
+            ev._set(r, float(value))
+    ys = []
+    for _ in range(ev.max_steps):
+        ev._step_all(u)
+        ys.append(ev._get(sc.agents[j].measures))
+        if len(ys) > ev.passes + 3 and abs(ys[-1] - ys[-2]) <= 1e-12 * (1 + abs(ys[-1])) \
+                and abs(ys[-2] - ys[-3]) <= 1e-12 * (1 + abs(ys[-1])):
+            break
+    ys = np.array(ys)
+    final = ys[-1]
+    change = final - base
+    if abs(change) < 1e-300:
+        return 0.0, 0.0
+    err = np.abs(ys - final) / abs(change)
+    outside = np.nonzero(err > 0.02)[0]
+    steps = int(outside[-1]) + 1 if outside.size else 0
+    steps = max(0, steps - (ev.passes - 1))          # the connections' passes are not the plant's dynamics
+    settle = steps * sc.step
+    return settle, settle / 4.0                       # 2 % of a first-order lag: about 4 time constants
+
+
+def with_probes(sc: Scenario, probes: list[Probe]) -> Advice:
+    adv = static(sc)
+    adv.probes = probes
+    by_name = {p.name: p for p in probes}
+    for a in _esc(sc):
+        p = by_name.get(a.name)
+        if p is None:
+            continue
+        w = 2 * math.pi * a.kappa
+        gamma = adv.proposals.get(_field(a, "gamma") or "", a.gamma)
+        eps = adv.proposals.get(_field(a, "epsilon") or "", a.epsilon)
+        if p.tau > 0 and w * p.tau > OMEGA_TAU:
+            k_new = OMEGA_TAU / (2 * math.pi * p.tau)
+            gain = 1 / math.sqrt(1 + (w * p.tau) ** 2)
+            adv.warnings.append(f"agent '{a.name}': its measurement settles in {p.settle:.3g} s (time constant "
+                                f"~{p.tau:.3g} s), slow against the dither (kappa = {a.kappa:g} Hz: omega tau = "
+                                f"{w * p.tau:.2g}, the plant passes {gain:.2g} of the dither with a phase lag of "
+                                f"{math.degrees(math.atan(w * p.tau)):.0f} degrees): use kappa <= {k_new:.3g} Hz")
+            _propose(adv, a, "kappa", k_new)
+            w = 2 * math.pi * k_new
+        if a.washout == 0.0 and p.J0 > 0:
+            ripple = 2 * p.J0 * eps * gamma ** 2 / (a.a * w ** 2)
+            if ripple > RIPPLE * a.a:
+                stall = a.a ** 2 * w ** 2 / (2 * gamma ** 2 * eps)
+                g_new = math.sqrt(RIPPLE * a.a ** 2 * w ** 2 / (2 * eps * p.J0))
+                adv.warnings.append(f"agent '{a.name}': the cost's size leaks through the filter: |J| up to "
+                                    f"{p.J0:.4g} makes u ripple at the dither frequency by ~{ripple:.3g} against the "
+                                    f"dither amplitude a = {a.a:g} (the run stalls where |J| ~ a^2 omega^2 / (2 "
+                                    f"gamma^2 epsilon) = {stall:.4g}): use gamma <= {g_new:.3g}, or a washout filter "
+                                    f"(washout = {a.kappa / 5:.3g})")
+                _propose(adv, a, "gamma", g_new)
+    return adv

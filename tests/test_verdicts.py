@@ -1,0 +1,248 @@
+"""Honest answers on plants of one's own: the NE solver on steady states and under
+bounds, run supervised; a verdict on every run; tuning advice that names the
+violated rule with numbers and proposes settings that work; vector agents;
+agents' own actions as sources; the washout filter."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+
+from nesc_cosim import fastpath, master, nash, recording, scenario
+from conftest import ROOT, SCENARIOS
+
+FIRM = """
+[agents.f{i}]
+algorithm = "nesc"
+drives = "m.q_{i}"
+measures = "m.profit_{i}"
+kind = "payoff"
+a = {a}
+gamma = {gamma}
+epsilon = 0.2
+kappa = {kappa}
+u0 = {u0}
+{extra}
+"""
+KAPPAS = (0.71, 0.53, 0.37)
+
+
+def cournot(tmp_path, c=(10.0, 16.0, 22.0), a=0.5, gamma=0.2, u0=1.0, extra="", stop=1500.0, name="c"):
+    text = (f'title = "three-firm Cournot"\n[run]\nstep = 0.01\nstop_time = {stop}\n[fmus.m]\nfmu = "Cournot"\n'
+            f"parameters = {{ alpha = 100.0, beta = 1.0, c_1 = {c[0]}, c_2 = {c[1]}, c_3 = {c[2]} }}\n")
+    text += "".join(FIRM.format(i=i + 1, a=a, gamma=gamma, kappa=KAPPAS[i], u0=u0, extra=extra) for i in range(3))
+    path = tmp_path / f"{name}.toml"
+    path.write_text(text)
+    return path
+
+
+def q_star(c, alpha=100.0):
+    return np.array([(alpha - 4 * ci + sum(c)) / 4 for ci in c])
+
+
+# ---------------------------------------------------------------- the solver --
+
+@pytest.mark.parametrize("extra", ["", 'kind = "me"'])
+def test_solver_finds_the_steady_state_ne_of_a_lag_plant(tmp_path, extra):
+    """u* = Pref + lambda / 2 for a generator whose output lags its set-point (tau = 2 s)."""
+    text = (SCENARIOS / "lag_generator_me.toml").read_text()
+    text = text.replace("tau = 0.2", "tau = 2.0").replace('kind = "me"', extra).replace("[nash]\ngen = 4.0", "")
+    path = tmp_path / "lag.toml"
+    path.write_text(text)
+    sc = scenario.load(path)
+    sol = nash.solve(sc)
+    assert sol.u[0] == pytest.approx(3.0 + 2.0 / 2, abs=1e-6)
+    assert 20.0 < sol.settle_time < 100.0        # ~ 30 time constants to settle to 1e-12
+    assert "steady state after at most" in sol.describe(sc.agent_names)
+
+
+def test_solver_gives_the_box_constrained_ne_with_bounds(tmp_path):
+    c = (10.0, 16.0, 60.0)                      # firm 3's unconstrained optimum is negative
+    free = scenario.load(cournot(tmp_path, c=c, u0=10.0, name="free"))
+    np.testing.assert_allclose(nash.solve(free).u, q_star(c), atol=1e-6)
+    assert q_star(c)[2] < 0
+    bounded = scenario.load(cournot(tmp_path, c=c, u0=10.0, extra="u_min = 0.0", name="bounded"))
+    sol = nash.solve(bounded)
+    # firm 3 out of the market; the other two play the duopoly: q_i = (alpha - 3 c_i + c_1 + c_2) / 3
+    np.testing.assert_allclose(sol.u, [(100 - 30 + 26) / 3, (100 - 48 + 26) / 3, 0.0], atol=1e-6)
+    assert sol.bounded and "box-constrained NE" in sol.describe(bounded.agent_names)
+    # the run keeps every applied action inside the bounds
+    sc = scenario.load(cournot(tmp_path, c=c, u0=10.0, a=2.0, gamma=0.1, extra="u_min = 0.0", stop=200.0, name="b2"))
+    _, trace = master.simulate(sc)
+    applied = trace.column("applied")[:-1]         # the last row holds the final state only
+    assert applied.min() >= 0.0 and trace.column("u").min() >= 0.0
+    assert (applied[:, 0, 2] == 0.0).sum() > 100     # firm 3's dither is cut at the bound
+
+
+def test_the_readme_ssp_command_solves_its_ne(cli):
+    r = cli("nash", str(SCENARIOS / "fixed_demand_ssp.toml"), "--set", "system.parameter_set=high_demand.ssv")
+    assert r.returncode == 0, r.stderr
+    assert "regulator = 76.6667" in r.stdout and "\n" not in r.stdout.strip()
+
+
+def test_an_fmu_that_aborts_while_solved_is_one_message_and_a_recording(cli, tmp_path):
+    text = (ROOT / "tests" / "data" / "fault_injector.toml").read_text().replace("[nash]\nagent = 1.0", "")
+    path = tmp_path / "abort.toml"
+    path.write_text(text)
+    out = tmp_path / "abort.rrd"
+    sets = ["--set", "fmus.plant.parameters.mode=4.0", "--set", "fmus.plant.parameters.t_fault=0.0"]
+    r = cli("run", str(path), "--out", str(out), "--no-progress", *sets)
+    assert r.returncode == 1
+    assert "Traceback" not in r.stderr
+    line = [x for x in r.stderr.splitlines() if x.startswith("nesc-cosim: error:")]
+    assert len(line) == 1
+    assert ("FMU instance 'plant': the process was killed by signal SIGABRT in fmi2DoStep while the NE solver "
+            "evaluated the plants") in line[0]
+    rec = recording.read(out)
+    assert "/summary" in rec and "/fault" in rec
+    r = cli("nash", str(path), *sets)
+    assert r.returncode == 1 and "while the NE solver evaluated the plants" in r.stderr
+
+
+# ---------------------------------------------------------------- verdicts --
+
+def test_verdicts_and_the_exit_code_that_gates_on_them(cli, tmp_path):
+    out = str(tmp_path / "v.rrd")
+    r = cli("run", str(SCENARIOS / "bilinear_frihauf.toml"), "--stop-time", "1000", "--no-progress", "--out", out,
+            "--require-convergence")
+    assert r.returncode == 3
+    assert "verdict: not converged (|mean - u*| = " in r.stdout
+    assert "not converged" in r.stderr
+    r = cli("run", str(SCENARIOS / "bilinear_nesc.toml"), "--no-progress", "--out", out, "--require-convergence")
+    assert r.returncode == 0, r.stderr
+    assert "verdict: converged (" in r.stdout
+    # a plant with no root: no NE known, said as such
+    path = tmp_path / "gain.toml"
+    path.write_text('[run]\nstep = 0.01\nstop_time = 5.0\n[fmus.g]\nfmu = "Gain"\nparameters = { k = 2.0 }\n'
+                    '[agents.a]\nalgorithm = "nesc"\ndrives = "g.x"\nmeasures = "g.y"\na = 0.1\ngamma = 0.1\n'
+                    'kappa = 0.5\n')
+    r = cli("run", str(path), "--no-progress", "--out", out)
+    assert r.returncode == 0 and "verdict: no NE known" in r.stdout
+
+
+def test_a_badly_tuned_cournot_market_is_not_converged_and_the_advice_fixes_it(cli, tmp_path):
+    """The README example's settings (a = 0.5, gamma = 0.2) on three firms with profits in the
+    hundreds stall far from q* = (27, 21, 15): the run says so, tune names the leak, and the
+    settings it proposes converge."""
+    path = cournot(tmp_path)
+    out = str(tmp_path / "c.rrd")
+    r = cli("run", str(path), "--no-progress", "--out", out)
+    assert r.returncode == 0
+    assert "verdict: not converged" in r.stdout
+    finals = [float(line.split()[1]) for line in r.stdout.splitlines() if re.match(r"f\d ", line)]
+    assert max(finals) < 5.0                     # stalled near (3.8, 2.3, 1.2)
+    r = cli("tune", str(path))
+    assert r.returncode == 0, r.stderr
+    assert "the cost's size leaks through the filter: |J| up to 729" in r.stdout
+    assert "(the run stalls where |J| ~ a^2 omega^2 / (2 gamma^2 epsilon) = 311)" in r.stdout
+    proposed = r.stdout.split("proposed (as --set arguments):")[1].split()
+    assert proposed[0] == "--set" and all(p.startswith("agents.f") for p in proposed[1::2])
+    r = cli("run", str(path), "--no-progress", "--out", out, "--require-convergence", *proposed)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "verdict: converged" in r.stdout
+
+
+def test_the_washout_filter_removes_the_leak(tmp_path):
+    """The README example's settings again, with a high-pass filter on each measured profit."""
+    import dataclasses
+
+    from nesc_cosim import summary
+
+    path = cournot(tmp_path, extra="washout = 0.1")
+    sc = dataclasses.replace(scenario.load(path), nash=tuple(q_star((10.0, 16.0, 22.0))))
+    result, trace = master.simulate(sc)
+    s = summary.summarize(sc, trace, result)
+    assert s.verdict == "converged", s.verdict_reason
+    plain = dataclasses.replace(scenario.load(cournot(tmp_path, name="plain")), nash=sc.nash)
+    r0, t0 = master.simulate(plain)
+    assert summary.summarize(plain, t0, r0).verdict == "not converged"
+    if fastpath.available():
+        short = scenario.load(path, [("run.stop_time", 100.0)])
+        (_, tp), (_, tc) = master.simulate(short, engine="plain"), master.simulate(short, engine="compiled")
+        assert np.array_equal(tp.data[: tp.rows], tc.data[: tc.rows], equal_nan=True)
+
+
+def test_tune_warns_when_the_dither_is_fast_for_the_plant(cli, tmp_path):
+    text = (SCENARIOS / "lag_generator_me.toml").read_text().replace("tau = 0.2", "tau = 2.0")
+    text = text.replace("kappa = 0.5", "kappa = 1.0").replace('kind = "me"', "")
+    path = tmp_path / "lag.toml"
+    path.write_text(text)
+    r = cli("tune", str(path))
+    assert r.returncode == 0, r.stderr
+    assert "slow against the dither (kappa = 1 Hz: omega tau = 12" in r.stdout
+    assert "--set agents.gen.kappa=0.02" in r.stdout
+
+
+def test_check_warns_about_the_papers_near_equal_frequencies(cli):
+    r = cli("check", str(SCENARIOS / "fixed_demand.toml"))
+    assert r.returncode == 0
+    assert "kappa 0.1778 and 0.1824 Hz are 2.5 % apart: their beat period 217 s" in r.stdout
+    r = cli("check", str(SCENARIOS / "fixed_demand.toml"), "--set", "agents.producer2.kappa=0.3556")
+    assert "is twice 0.1778 Hz" in r.stdout and "0.3556 = 0.1778 + 0.1824 Hz" in r.stdout
+
+
+# ---------------------------------------------------------------- agents --
+
+VECTOR = """
+title = "one agent, two actions, one cost"
+[run]
+step = 0.01
+stop_time = {stop}
+[fmus.bowl]
+fmu = "Bowl"
+[agents.me]
+algorithm = "nesc"
+measures = "bowl.J"
+a = 0.2
+gamma = 0.5
+epsilon = 0.2
+actions = [ {{ drives = "bowl.x", kappa = 0.71 }}, {{ drives = "bowl.y", kappa = 0.43, u0 = 0.5 }} ]
+[nash]
+me = [1.0, -2.0]
+"""
+
+
+def test_a_two_dimensional_agent_reaches_its_optimum_on_both_engines(tmp_path):
+    path = tmp_path / "vec.toml"
+    path.write_text(VECTOR.format(stop=400.0))
+    sc = scenario.load(path)
+    assert sc.agent_names == ["me.1", "me.2"] and sc.nash == (1.0, -2.0)
+    assert [a.u0 for a in sc.agents] == [0.0, 0.5]
+    result, trace = master.simulate(sc)
+    np.testing.assert_allclose(result.final["u"][0], [1.0, -2.0], atol=0.02)
+    sol = nash.solve(sc)
+    np.testing.assert_allclose(sol.u, [1.0, -2.0], atol=1e-6)
+    if fastpath.available():
+        short = scenario.load(path, [("run.stop_time", 50.0), ("noise.sigma", 0.5)])
+        (_, tp), (_, tc) = master.simulate(short, engine="plain"), master.simulate(short, engine="compiled")
+        assert np.array_equal(tp.data[: tp.rows], tc.data[: tc.rows], equal_nan=True)
+        # one measurement, one noise sample: both actions see the same noisy cost
+        assert np.array_equal(tp.column("measured")[:, 0, 0], tp.column("measured")[:, 0, 1], equal_nan=True)
+
+
+def test_vector_syntax_is_not_fan_out(tmp_path, cli):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(VECTOR.format(stop=10.0).replace('measures = "bowl.J"', 'measures = "bowl.J"\nkappa = 0.3'))
+    r = cli("check", str(bad))
+    assert r.returncode == 2 and "agents.me.kappa: goes into each entry of actions = [...]" in r.stderr
+
+
+def test_the_regulator_reading_nominal_supply_removes_the_price_offset():
+    """Measured over 2000-3000 s: dithered reading -0.015 below 130/3, nominal reading within 0.002."""
+    means = {}
+    for name in ("fixed_demand.toml", "fixed_demand_nominal.toml"):
+        sc = scenario.load(SCENARIOS / name, [("run.stop_time", 3000.0)])
+        _, trace = master.simulate(sc)
+        t = trace.t[: trace.rows]
+        lam = trace.column("u")[:, 0, 3]
+        means[name] = float(lam[t >= 2000.0].mean()) - 130 / 3
+    assert means["fixed_demand.toml"] < -0.01
+    assert abs(means["fixed_demand_nominal.toml"]) < 0.002
+    sc = scenario.load(SCENARIOS / "fixed_demand_nominal.toml")
+    assert [str(c.src) for c in sc.connections] == [f"agents.producer{i}.u" for i in (1, 2, 3)]
+    if fastpath.available():
+        short = scenario.load(SCENARIOS / "fixed_demand_nominal.toml", [("run.stop_time", 100.0)])
+        (_, tp), (_, tc) = master.simulate(short, engine="plain"), master.simulate(short, engine="compiled")
+        assert np.array_equal(tp.data[: tp.rows], tc.data[: tc.rows], equal_nan=True)
