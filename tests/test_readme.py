@@ -48,6 +48,8 @@ COMMANDS = {
     "nesc-cosim sweep scenarios/fixed_demand_noise.toml --scheduler tcp://127.0.0.1:8786": None,
     "python -m benchmarks --quick": "",
     "nesc-cosim fmus info LagGenerator --fmi 3": "",
+    "nesc-cosim run examples/cournot/oligopoly_untuned.toml": "",
+    "nesc-cosim tune examples/cournot/oligopoly_untuned.toml": "",
     "nesc-cosim run scenarios/lag_generator_me.toml": "",
     "nesc-cosim run scenarios/cournot_split.toml": "",
     "nesc-cosim run scenarios/cournot_split.toml --set run.scheme=jacobi": "",
@@ -124,6 +126,8 @@ def test_readme_command_runs(cmd, workdir):
         assert any(k.startswith("/u/") for k in rec) and "/summary" in rec
     if "cournot.toml" in short and "run" in short:
         assert "NE error" in r.stdout
+    if "oligopoly_untuned" in short:
+        assert ("verdict: not converged" in r.stdout) if " run " in short else ("leaks through the filter" in r.stdout)
     if short.startswith("python -m benchmarks"):
         assert "1. one run" in r.stdout and "2. the noise study" in r.stdout and "3. growth" in r.stdout
         assert "4. FMU kinds" in r.stdout
