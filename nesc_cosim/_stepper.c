@@ -9,6 +9,7 @@
 #include <stddef.h>
 #include <stdint.h>
 #include <string.h>
+#include <time.h>
 
 typedef int (*set_real_t)(void *, const unsigned *, size_t, const double *);
 typedef int (*do_step_t)(void *, double, double, int);
@@ -49,7 +50,7 @@ typedef struct {
     const double *noise;   /* (steps of this call) x K x n, or NULL */
     int64_t every;
     double *trace_t, *trace_data; /* rows, rows x K x n x 5 */
-    int64_t *header;       /* [0] rows written, [1] current step, [2] breadcrumb */
+    int64_t *header;       /* [0] rows written, [1] current step, [2] breadcrumb, [4] rows drained, [5] capacity */
     int64_t next_sample, sample_steps, js;
     double *sample_u;      /* samples x K x n */
     int64_t *failed;       /* K: member has failed */
@@ -177,11 +178,16 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
         } else {
             for (i = 0; i < KN; i++) { double d = x->coef[i] * x->Y[i]; F[i] = d * x->mc[i]; }
         }
-        /* 4. trace and samples */
+        /* 4. trace and samples; a ring trace waits until its consumer has taken the row it reuses */
         if (k % x->every == 0) {
-            int64_t r = x->header[0];
-            double *row = x->trace_data + r * KN * 5;
-            x->trace_t[r] = t;
+            int64_t r = x->header[0], cap = x->header[5];
+            double *row;
+            while (r - __atomic_load_n(&x->header[4], __ATOMIC_ACQUIRE) >= cap) {
+                struct timespec pause = {0, 1000000};
+                nanosleep(&pause, NULL);
+            }
+            row = x->trace_data + (r % cap) * KN * 5;
+            x->trace_t[r % cap] = t;
             for (m = 0; m < K; m++)
                 for (a = 0; a < n; a++) {
                     i = m * n + a;
@@ -191,7 +197,7 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
                     row[i * 5 + 3] = x->SIG[m * W + a];
                     row[i * 5 + 4] = x->Y[i];
                 }
-            x->header[0] = r + 1;
+            __atomic_store_n(&x->header[0], r + 1, __ATOMIC_RELEASE);
         }
         if (k == x->next_sample) {
             double *s = x->sample_u + x->js * KN;

@@ -44,6 +44,10 @@ def cmd_run(args) -> int:
 
     sc = load(args.scenario, _sets(args))
     out = Path(args.out) if args.out else default_output(sc)
+    try:
+        recording.check_output(out)          # before anything runs
+    except recording.RecordingError as exc:
+        return _fail(f"{args.scenario}: {exc}", EXIT_BAD_INPUT)
     if args.in_process:
         from .master import Ensemble, Trace, n_rows
 
@@ -54,23 +58,59 @@ def cmd_run(args) -> int:
             result = ens.run(trace)
         finally:
             ens.close()
-    else:   # the NE solver (when needed) and the run, in a supervised child process
-        result, trace, sc, ne_note = supervise.run(sc, progress=not args.no_progress, engine=args.engine)
-    summ = summary.summarize(sc, trace, result)
-    recording.write(out, sc, trace, summ)
+        summ = summary.summarize(sc, trace, result)
+        writer = recording.Writer(out, sc)
+        writer.add(trace.t[: trace.rows], trace.data[: trace.rows])
+    else:   # the NE solver (when needed) and the run in a supervised child; rows streamed to the recording
+        state: dict = {}
+
+        def on_start(sc_ne, note) -> None:
+            state["sc"], state["note"] = sc_ne, note
+            state["writer"], state["acc"] = recording.Writer(out, sc_ne), summary.Accumulator(sc_ne)
+
+        def on_rows(t, data) -> None:
+            if "writer" not in state:
+                on_start(sc, "")
+            state["writer"].add(t, data)
+            state["acc"].add(t, data[:, 0, :, 0])
+
+        result, sc, ne_note = supervise.run(sc, progress=not args.no_progress, engine=args.engine,
+                                            on_start=on_start, on_rows=on_rows)
+        if "writer" not in state:            # the child died before the run began
+            on_start(sc, ne_note)
+        writer = state["writer"]
+        sc, ne_note = state["sc"], state["note"] or ne_note
+        summ = state["acc"].finish(result)
+    try:
+        out = writer.finish(summ)
+    except recording.RecordingError as exc:
+        print(summ.table())
+        return _fail(f"{args.scenario}: {exc}", EXIT_FAILED)
     print(summ.table())
     if ne_note:
         print(ne_note)
     print(f"recording: {out}")
+    if writer.stopped:
+        return _fail(f"{args.scenario}: the recording {out} is incomplete: {writer.stopped}", EXIT_FAILED)
     if result.status == "failed":
         return _fail(f"{args.scenario}: {result.message} (recorded up to t = {result.time:g} s in {out})",
                      EXIT_FAILED)
     if result.status == "interrupted":
+        if supervise._forwarding.signalled:
+            print(f"nesc-cosim: stopped by signal {signal_name(supervise._forwarding.signalled)}; "
+                  f"recorded up to t = {result.time:g} s in {out}", file=sys.stderr)
+            return 128 + supervise._forwarding.signalled
         print(f"nesc-cosim: {result.message}; recorded up to there in {out}", file=sys.stderr)
         return EXIT_INTERRUPTED
     if args.require_convergence and summ.verdict != summary.CONVERGED:
         return _fail(f"{args.scenario}: {summ.verdict} ({summ.verdict_reason})", EXIT_NOT_CONVERGED)
     return 0
+
+
+def signal_name(signum: int) -> str:
+    import signal
+
+    return signal.Signals(signum).name
 
 
 def with_nash(sc):

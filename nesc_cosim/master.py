@@ -31,7 +31,8 @@ from .scenario import Scenario
 
 FIELDS = ("u", "z", "xi", "applied", "measured")
 NOISE_BLOCK = 4096
-HEADER = 8  # int64 words before the trace arrays: rows, step, crumb, ...
+HEADER = 8  # int64 words before the trace arrays: rows written, step, crumb, phase, rows drained, capacity
+H_ROWS, H_STEP, H_CRUMB, H_PHASE, H_DRAINED, H_CAP = range(6)
 
 
 def n_rows(sc: Scenario) -> int:
@@ -40,16 +41,30 @@ def n_rows(sc: Scenario) -> int:
 
 class Trace:
     """The recorded rows of a run, in one buffer (shared memory when supervised):
-    a header (rows written, current step, breadcrumb), the time column and the
-    data (rows, K, agents, FIELDS)."""
+    a header (rows written, current step, breadcrumb, phase, rows drained,
+    capacity), the time column and the data (capacity, K, agents, FIELDS).
 
-    def __init__(self, rows: int, K: int, n: int, buffer=None):
-        self.shape = (rows, K, n, len(FIELDS))
-        size = self.nbytes(rows, K, n)
+    With a capacity below the run's rows the buffer is a ring: row r lives at
+    r % capacity, a consumer (the supervising parent, which streams the rows to
+    the recording) marks the rows it has taken in header[H_DRAINED], and the
+    engines wait before overwriting a row not yet taken. So a run's memory does
+    not grow with its length."""
+
+    def __init__(self, rows: int, K: int, n: int, buffer=None, capacity: int | None = None):
+        cap = rows if capacity is None else max(2, min(rows, capacity))
+        self.shape = (cap, K, n, len(FIELDS))
+        size = self.nbytes(cap, K, n)
         self.buf = np.zeros(size, np.uint8) if buffer is None else np.frombuffer(buffer, np.uint8, size)
         self.header = self.buf[: HEADER * 8].view(np.int64)
-        self.t = self.buf[HEADER * 8: HEADER * 8 + rows * 8].view(np.float64)
-        self.data = self.buf[HEADER * 8 + rows * 8:].view(np.float64).reshape(self.shape)
+        self.t = self.buf[HEADER * 8: HEADER * 8 + cap * 8].view(np.float64)
+        self.data = self.buf[HEADER * 8 + cap * 8:].view(np.float64).reshape(self.shape)
+        self.capacity, self.total = cap, rows
+        self.ring = cap < rows
+        self.reset()
+
+    def reset(self) -> None:
+        self.header[:] = 0
+        self.header[H_CAP] = self.capacity
 
     @staticmethod
     def nbytes(rows: int, K: int, n: int) -> int:
@@ -57,11 +72,24 @@ class Trace:
 
     @property
     def rows(self) -> int:
-        return int(self.header[0])
+        return int(self.header[H_ROWS])
 
     def column(self, name: str) -> np.ndarray:
-        """(rows written, K, agents) of one field."""
+        """(rows written, K, agents) of one field (a whole trace, not a ring)."""
+        assert not self.ring, "a ring trace is read with take()"
         return self.data[: self.rows, :, :, FIELDS.index(name)]
+
+    def take(self, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
+        """Copies of rows a .. b-1 (times, data), wherever they sit in the ring."""
+        idx = np.arange(a, b) % self.capacity
+        return self.t[idx].copy(), self.data[idx].copy()
+
+    def wait_for_room(self, r: int) -> None:
+        """Block the writer until row r may be written (ring mode: the consumer has taken r - capacity)."""
+        import time
+
+        while r - int(self.header[H_DRAINED]) >= self.capacity:
+            time.sleep(0.001)
 
 
 class Samples:
@@ -255,10 +283,13 @@ class Ensemble:
         Za, Ua, XIa = cur[0], cur[1], cur[2]
         if status == "ok":
             r = trace.rows
-            trace.t[r] = t
+            if trace.ring:
+                trace.wait_for_room(r)
+            trace.t[r % trace.capacity] = t
             D = trace.data
-            D[r, :, :, 0], D[r, :, :, 1], D[r, :, :, 2] = Ua, Za, XIa
-            D[r, :, :, 3:] = np.nan
+            r_at = r % trace.capacity
+            D[r_at, :, :, 0], D[r_at, :, :, 1], D[r_at, :, :, 2] = Ua, Za, XIa
+            D[r_at, :, :, 3:] = np.nan
             trace.header[0] = r + 1
             if samples.next == sc.n_steps:
                 samples.u[samples.js] = Ua
@@ -271,6 +302,7 @@ class Ensemble:
         t0, h, N = sc.start_time, sc.step, sc.n_steps
         every = sc.record.every
         hdr, tcol, D = trace.header, trace.t, trace.data
+        ring, cap = trace.ring, trace.capacity
         SIG, groups, meas_idx = self.SIG, self.groups, self.meas_idx
         held_src, held_dst = self.held_src, self.held_dst
         held = len(held_src) > 0
@@ -359,8 +391,10 @@ class Ensemble:
                     mul(coef, Y, out=tmp)
                 mul(tmp, mc, out=Fa)
                 if k % every == 0:
-                    tcol[r] = t
-                    Dr = D[r]
+                    if ring:
+                        trace.wait_for_room(r)
+                    tcol[r % cap] = t
+                    Dr = D[r % cap]
                     Dr[:, :, 0] = Ua
                     Dr[:, :, 1] = Za
                     Dr[:, :, 2] = XIa

@@ -57,50 +57,199 @@ def _blueprint(sc: Scenario, phase: bool):
     return rrb.Blueprint(rrb.Horizontal(rrb.Grid(*views), docs, column_shares=[3, 1.2]), collapse_panels=True)
 
 
-def write(path: str | Path, sc: Scenario, trace: Trace, summary: Summary, member: int = 0) -> Path:
-    """Write one member of a run to ``path`` (parent folders are created)."""
-    import rerun as rr
+class RecordingError(Exception):
+    """The recording could not be written (the disk is full, the path is not writable)."""
+
+
+def check_output(path: str | Path) -> Path:
+    """Where a recording may go; raises RecordingError with the reason before anything runs."""
+    import os
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    phase = len(sc.agents) == 2
-    rec = rr.RecordingStream(APP_ID, recording_id=uuid.uuid4())
-    rec.save(str(path), default_blueprint=_blueprint(sc, phase))
+    if path.is_dir():
+        raise RecordingError(f"--out {path} is a folder; name a file (e.g. {path / 'run.rrd'})")
+    if path.exists():
+        if not path.is_file():
+            raise RecordingError(f"--out {path} is not a regular file")
+        with open(path, "rb") as fh:
+            magic = fh.read(4)
+        if magic not in (b"RRF2", b""):
+            raise RecordingError(f"--out {path} exists and is not a rerun recording; refusing to overwrite it")
+    parent = path.parent if str(path.parent) else Path(".")
     try:
-        rows = trace.rows
-        t = trace.t[:rows].copy()
-        times = [rr.TimeColumn("sim_time", duration=t)]
-        for fi, f in enumerate(FIELDS):
-            for j, a in enumerate(sc.agents):
-                col = trace.data[:rows, member, j, fi].copy()
-                ok = ~np.isnan(col)
-                rec.log(f"/{f}/{a.name}", rr.SeriesLines(colors=[PALETTE[j % len(PALETTE)]], names=[a.name]),
-                        static=True)
-                rec.send_columns(f"/{f}/{a.name}", indexes=[rr.TimeColumn("sim_time", duration=t[ok].copy())],
-                                 columns=rr.Scalars.columns(scalars=col[ok].copy()))
-        u = trace.data[:rows, member, :, FIELDS.index("u")]
-        if sc.nash is not None:
-            rec.send_columns("/ne_error", indexes=times, columns=rr.Scalars.columns(scalars=ne_error(sc, u).copy()))
-        if phase and rows:
-            uv = np.ascontiguousarray(u[:, :2]).copy()
-            rec.log("/phase/trajectory", rr.LineStrips2D([uv], colors=[(90, 140, 230)]), static=True)
-            rec.log("/phase/start", rr.Points2D([uv[0]], colors=[(40, 200, 60)], radii=[0.06], labels=["u(0)"]),
-                    static=True)
-            if sc.nash is not None and not any(np.isnan(sc.nash[:2])):
-                rec.log("/phase/nash", rr.Points2D([list(sc.nash[:2])], colors=[(150, 60, 200)], radii=[0.08],
-                                                   labels=["u*"]), static=True)
-            rec.send_columns("/phase/now", indexes=[rr.TimeColumn("sim_time", duration=t.copy())],
-                             columns=rr.Points2D.columns(positions=uv.copy()))
-        rec.log("/scenario", rr.TextDocument(scenario_document(sc), media_type=rr.MediaType.MARKDOWN),
-                static=True)
-        rec.log("/summary", rr.TextDocument(summary.markdown(), media_type=rr.MediaType.MARKDOWN), static=True)
-        if summary.status != "ok":
-            rec.log("/fault", rr.TextDocument(f"{summary.status} at t = {summary.time:g} s: {summary.message}"),
-                    static=True)
-    finally:
-        rec.flush()
-        rec.disconnect()
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RecordingError(f"--out {path}: cannot create its folder ({exc.strerror})") from None
+    if not os.access(parent, os.W_OK):
+        raise RecordingError(f"--out {path}: the folder {parent} is not writable")
     return path
+
+
+def _room(path: Path) -> float:
+    """Bytes that may still be written to ``path``: free disk space, and the file-size limit."""
+    import os
+    import resource
+    import shutil
+
+    free = float(shutil.disk_usage(path.parent if str(path.parent) else ".").free)
+    soft, _ = resource.getrlimit(resource.RLIMIT_FSIZE)
+    if soft != resource.RLIM_INFINITY:
+        size = path.stat().st_size if path.exists() else 0
+        free = min(free, float(soft - size))
+    return free
+
+
+class Writer:
+    """A recording written as the run goes: rows are sent as they come and flushed to
+    ``<path>.<pid>.partial`` at least every ``flush_every`` seconds of wall time; ``finish``
+    adds the summary and renames the file into place (a reader never sees half a file,
+    concurrent writers never interleave). Before each flush it checks the room left on the
+    disk (and under the process's file-size limit): when the next rows would not fit it
+    closes the file properly (valid, with what it holds) and says so in ``stopped``."""
+
+    MARGIN = 256 * 1024          # kept free for the summary documents and the file's footer
+
+    def __init__(self, path: str | Path, sc: Scenario, member: int = 0, *, flush_every: float = 2.0):
+        import os
+        import time
+
+        import rerun as rr
+
+        self.rr, self.sc, self.member = rr, sc, member
+        self.path = Path(path)
+        self.partial = self.path.with_name(f"{self.path.name}.{os.getpid()}.partial")
+        self.flush_every, self.last_flush = flush_every, time.monotonic()
+        self.phase = len(sc.agents) == 2
+        self.rows = 0
+        self.segments = 0
+        self.last_uv = None
+        self.stopped = ""            # why the recording stopped early, if it did
+        self.bytes_per_row = 0.0
+        self.unflushed = 0
+        try:
+            self.rec = rr.RecordingStream(APP_ID, recording_id=uuid.uuid4())
+            self.rec.save(str(self.partial), default_blueprint=_blueprint(sc, self.phase))
+            for j, a in enumerate(sc.agents):
+                for f in FIELDS:
+                    self.rec.log(f"/{f}/{a.name}", rr.SeriesLines(colors=[PALETTE[j % len(PALETTE)]],
+                                                                  names=[a.name]), static=True)
+            self.rec.log("/scenario", rr.TextDocument(scenario_document(sc), media_type=rr.MediaType.MARKDOWN),
+                         static=True)
+            if self.phase and sc.nash is not None and not any(np.isnan(sc.nash[:2])):
+                self.rec.log("/phase/nash", rr.Points2D([list(sc.nash[:2])], colors=[(150, 60, 200)], radii=[0.08],
+                                                       labels=["u*"]), static=True)
+        except Exception as exc:  # noqa: BLE001 - the writer's own errors, worded once
+            raise RecordingError(f"cannot write the recording {self.path}: {exc}") from None
+
+    def add(self, t: np.ndarray, data: np.ndarray) -> None:
+        """Rows: times (r,) and data (r, K, agents, FIELDS); copies are sent (rerun keeps references)."""
+        import time
+
+        if self.stopped or not len(t):
+            return
+        rr, m = self.rr, self.member
+        try:
+            self._ensure_room(len(t))
+            if self.stopped:
+                return
+            for fi, f in enumerate(FIELDS):
+                for j, a in enumerate(self.sc.agents):
+                    col = data[:, m, j, fi]
+                    ok = ~np.isnan(col)
+                    if ok.any():
+                        self.rec.send_columns(f"/{f}/{a.name}", indexes=[rr.TimeColumn("sim_time", duration=t[ok].copy())],
+                                              columns=rr.Scalars.columns(scalars=col[ok].copy()))
+            u = data[:, m, :, FIELDS.index("u")]
+            if self.sc.nash is not None:
+                self.rec.send_columns("/ne_error", indexes=[rr.TimeColumn("sim_time", duration=t.copy())],
+                                      columns=rr.Scalars.columns(scalars=ne_error(self.sc, u).copy()))
+            if self.phase:
+                uv = np.ascontiguousarray(u[:, :2]).copy()
+                if self.last_uv is None:
+                    self.rec.log("/phase/start", rr.Points2D([uv[0]], colors=[(40, 200, 60)], radii=[0.06],
+                                                             labels=["u(0)"]), static=True)
+                strip = uv if self.last_uv is None else np.vstack([self.last_uv, uv])
+                self.rec.log(f"/phase/trajectory/{self.segments:05d}",
+                             rr.LineStrips2D([strip], colors=[(90, 140, 230)]), static=True)
+                self.segments += 1
+                self.last_uv = uv[-1:].copy()
+                self.rec.send_columns("/phase/now", indexes=[rr.TimeColumn("sim_time", duration=t.copy())],
+                                      columns=rr.Points2D.columns(positions=uv.copy()))
+            self.rows += len(t)
+            self.unflushed += len(t)
+            if time.monotonic() - self.last_flush >= self.flush_every:
+                self.flush()
+        except RecordingError:
+            raise
+        except Exception as exc:  # noqa: BLE001
+            self._stop(f"writing the recording failed: {exc}")
+
+    def _ensure_room(self, rows: int) -> None:
+        """Stop (cleanly) before rows that would not fit on the disk."""
+        need = self.MARGIN + 2.0 * rows * max(self.bytes_per_row, 8.0 * len(self.sc.agents) * (len(FIELDS) + 2) * 2)
+        room = _room(self.partial)
+        if room < need:
+            self._stop(f"the disk is full: {room / 1e6:.3g} MB left for {self.path.name}, about "
+                       f"{need / 1e6:.3g} MB needed for the next rows; the recording stopped after {self.rows} rows")
+
+    def flush(self) -> None:
+        import time
+
+        if self.stopped:
+            return
+        self.rec.flush()
+        self.last_flush = time.monotonic()
+        size = self.partial.stat().st_size if self.partial.exists() else 0
+        if self.rows:
+            self.bytes_per_row = max(self.bytes_per_row, size / self.rows)
+        self.unflushed = 0
+
+    def _stop(self, why: str) -> None:
+        if not self.stopped:
+            self.stopped = why
+            try:
+                self.rec.log("/fault", self.rr.TextDocument(f"recording stopped: {why}"), static=True)
+                self.rec.flush()
+            except Exception:  # noqa: BLE001 - the file keeps what was flushed
+                pass
+
+    def finish(self, summary: Summary) -> Path:
+        """The summary documents, the file closed and renamed into place; returns the final path."""
+        import os
+
+        rr = self.rr
+        try:
+            if not self.stopped or _room(self.partial) > 64 * 1024:
+                self.rec.log("/summary", rr.TextDocument(summary.markdown(), media_type=rr.MediaType.MARKDOWN),
+                             static=True)
+                if summary.status != "ok" and not self.stopped:
+                    self.rec.log("/fault", rr.TextDocument(f"{summary.status} at t = {summary.time:g} s: "
+                                                           f"{summary.message}"), static=True)
+            self.rec.flush()
+        except Exception as exc:  # noqa: BLE001
+            self.stopped = self.stopped or f"writing the recording failed: {exc}"
+        finally:
+            try:
+                self.rec.disconnect()
+            except Exception:  # noqa: BLE001
+                pass
+        try:
+            os.replace(self.partial, self.path)
+        except OSError as exc:
+            raise RecordingError(f"cannot put the recording in place at {self.path} ({exc.strerror}); it is "
+                                 f"in {self.partial}") from None
+        return self.path
+
+
+def write(path: str | Path, sc: Scenario, trace: Trace, summary: Summary, member: int = 0) -> Path:
+    """Write one member of a whole trace to ``path`` (parent folders are created)."""
+    w = Writer(check_output(path), sc, member)
+    rows = trace.rows
+    w.add(trace.t[:rows], trace.data[:rows])
+    w.finish(summary)
+    if w.stopped:
+        raise RecordingError(f"the recording {path} is incomplete: {w.stopped}")
+    return Path(path)
 
 
 def read(path: str | Path) -> dict[str, object]:

@@ -88,42 +88,82 @@ def ne_error(sc: Scenario, u: np.ndarray) -> np.ndarray:
     return np.linalg.norm(u[..., known] - ne[known], axis=-1)
 
 
+class Accumulator:
+    """The summary of one member, fed rows as they come (a supervised run streams them): it keeps
+    only the rows of the analysis window and what the time to 1 % needs, so its memory does not
+    grow with the run."""
+
+    def __init__(self, sc: Scenario, member: int = 0):
+        self.sc, self.member = sc, member
+        n = len(sc.agents)
+        self.ne = np.array(sc.nash) if sc.nash is not None else np.full(n, np.nan)
+        self.known = ~np.isnan(self.ne)
+        self.tol = 0.01 * max(float(np.linalg.norm(self.ne[self.known])), 1e-12) if self.known.any() else math.inf
+        dt = sc.record.every * sc.step
+        self.keep = int(min(sc.analysis_window, sc.stop_time - sc.start_time) / dt) + 3
+        self.t_parts: list[np.ndarray] = []
+        self.u_parts: list[np.ndarray] = []
+        self.kept = 0
+        self.first_t: float | None = None
+        self.ttc: float | None = None
+        self.pending = False        # the last row seen was outside the 1 % band
+        self.rows = 0
+
+    def add(self, t: np.ndarray, u: np.ndarray) -> None:
+        """Rows of times t (r,) and actions u (r, agents)."""
+        if not len(t):
+            return
+        if self.first_t is None:
+            self.first_t = float(t[0])
+        self.rows += len(t)
+        if self.sc.nash is not None:   # the time to 1 %: the first row of the last stretch inside the band
+            err = ne_error(self.sc, u)
+            outside = np.nonzero(err > self.tol)[0]
+            if outside.size:
+                last = int(outside[-1])
+                self.ttc = float(t[last + 1]) if last + 1 < len(t) else None
+                self.pending = last + 1 == len(t)
+            elif self.ttc is None:
+                self.ttc = float(t[0])
+                self.pending = False
+        self.t_parts.append(np.asarray(t, float).copy())
+        self.u_parts.append(np.asarray(u, float).copy())
+        self.kept += len(t)
+        while self.kept - len(self.t_parts[0]) >= self.keep:
+            self.kept -= len(self.t_parts.pop(0))
+            self.u_parts.pop(0)
+
+    def finish(self, result: Result) -> "Summary":
+        sc = self.sc
+        n = len(sc.agents)
+        t = np.concatenate(self.t_parts) if self.t_parts else np.zeros(0)
+        u = np.concatenate(self.u_parts) if self.u_parts else np.zeros((0, n))
+        win = t >= t[-1] - sc.analysis_window - 1e-9 if len(t) else np.zeros(0, bool)
+        if result.final:
+            final_u = result.final["u"][self.member]
+        else:  # the process died: the last recorded row is the last state known
+            final_u = u[-1] if len(u) else np.full(n, np.nan)
+        agents = []
+        with np.errstate(all="ignore"):
+            for j, a in enumerate(sc.agents):
+                seg = u[win, j]
+                agents.append(AgentSummary(a.name, float(final_u[j]), float(seg.mean()) if seg.size else math.nan,
+                                           float(seg.std()) if seg.size else math.nan, float(self.ne[j])))
+        mean_u = np.array([a.mean for a in agents])
+        ttc = self.ttc if sc.nash is not None and self.rows and not self.pending else None
+        verdict, reason = judge(sc, result.status, u[win], mean_u, self.ne)
+        return Summary(title=sc.title, status=result.status, message=result.message, time=result.time,
+                       agents=agents, verdict=verdict, verdict_reason=reason,
+                       ne_error=float(ne_error(sc, final_u)), ne_error_mean=float(ne_error(sc, mean_u)),
+                       time_to_1pct=ttc, resolution=sc.record.every * sc.step,
+                       window=min(sc.analysis_window, sc.stop_time - sc.start_time))
+
+
 def summarize(sc: Scenario, trace: Trace, result: Result, member: int = 0) -> Summary:
-    t = trace.t[: trace.rows]
-    u = trace.column("u")[:, member, :]
-    if len(t):
-        win = t >= t[-1] - sc.analysis_window - 1e-9
-    else:
-        win = np.zeros(0, bool)
-    if result.final:
-        final_u = result.final["u"][member]
-    else:  # the process died: the last recorded row is the last state known
-        final_u = u[-1] if len(u) else np.full(len(sc.agents), np.nan)
-    agents = []
-    ne = np.array(sc.nash) if sc.nash is not None else np.full(len(sc.agents), np.nan)
-    for j, a in enumerate(sc.agents):
-        seg = u[win, j]
-        agents.append(AgentSummary(a.name, float(final_u[j]),
-                                   float(seg.mean()) if seg.size else math.nan,
-                                   float(seg.std()) if seg.size else math.nan, float(ne[j])))
-    err_t = ne_error(sc, u)
-    final_err = float(ne_error(sc, final_u))
-    mean_u = np.array([a.mean for a in agents])
-    ttc = None
-    if sc.nash is not None and len(t):
-        known = ~np.isnan(ne)
-        tol = 0.01 * max(float(np.linalg.norm(ne[known])), 1e-12)
-        outside = np.nonzero(err_t > tol)[0]
-        if not outside.size:
-            ttc = float(t[0])
-        elif outside[-1] + 1 < len(t):
-            ttc = float(t[outside[-1] + 1])
-    verdict, reason = judge(sc, result.status, u[win], mean_u, ne)
-    return Summary(title=sc.title, status=result.status, message=result.message, time=result.time, agents=agents,
-                   verdict=verdict, verdict_reason=reason,
-                   ne_error=final_err, ne_error_mean=float(ne_error(sc, mean_u)), time_to_1pct=ttc,
-                   resolution=sc.record.every * sc.step,
-                   window=min(sc.analysis_window, sc.stop_time - sc.start_time))
+    """The summary of a whole trace (in-process runs, sweeps' member recordings, tests)."""
+    acc = Accumulator(sc, member)
+    acc.add(trace.t[: trace.rows], trace.column("u")[:, member, :])
+    return acc.finish(result)
 
 
 def judge(sc: Scenario, status: str, u_window: np.ndarray, mean_u: np.ndarray, ne: np.ndarray) -> tuple[str, str]:

@@ -1,15 +1,24 @@
 """Run a scenario in a supervised child process.
 
 An FMU that calls abort() or crashes takes its host process down; so the
-simulation runs in a forked child, and the trace lives in shared memory that
-the parent owns. Whatever happens to the child, the parent still holds every
-row recorded up to that moment, plus a breadcrumb (the step and the FMI call in
-progress) that names the instance, the function and the time of a crash.
+simulation (and the NE solver, and the tuning probes) runs in a forked child,
+and the trace lives in shared memory that the parent owns: a ring of rows that
+the parent drains as they come and hands on (to the recording, streamed to
+disk, and to the summary), so that memory does not grow with the run. Whatever
+happens to the child, the parent still holds every row recorded up to that
+moment, plus a breadcrumb (the step and the FMI call in progress) that names
+the instance, the function and the time of a crash.
+
+The child dies with its parent (PR_SET_PDEATHSIG): a killed CLI never leaves a
+simulation running. SIGTERM and SIGHUP on the parent are passed on to the child
+as an interruption; the parent then keeps the rows and ends with exit 143.
 """
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing as mp
+import os
 import signal
 import time as _time
 from multiprocessing import shared_memory
@@ -19,6 +28,17 @@ from .plant import function_names
 from .scenario import Scenario
 
 PHASE_INIT = -2  # breadcrumb while the FMUs are instantiated and initialised
+RING_BYTES = 8 << 20   # the shared ring of trace rows: about this size, whatever the run's length
+
+
+def _die_with_parent(parent: int) -> None:
+    """Linux: the kernel sends SIGKILL to this process when its parent ends."""
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)   # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):   # pragma: no cover - not Linux
+        pass
+    if os.getppid() != parent:          # the parent died before the call above
+        os._exit(1)
 
 
 def _solve(sc: Scenario, trace: Trace):
@@ -32,7 +52,7 @@ def _solve(sc: Scenario, trace: Trace):
     return tuple(float(v) for v in sol.u), sol.describe(sc.agent_names), sol
 
 
-def _child(sc: Scenario, trace: Trace, conn, engine: str, mode: str) -> None:
+def _child(sc: Scenario, trace: Trace, conn, engine: str, mode: str, parent: int) -> None:
     """The forked child: ``trace`` views the parent's shared mapping (inherited, not copied).
     mode "run": solve for the NE first when the scenario gives none, then simulate;
     mode "nash": only solve."""
@@ -40,6 +60,8 @@ def _child(sc: Scenario, trace: Trace, conn, engine: str, mode: str) -> None:
     import faulthandler
 
     faulthandler.disable()  # a crashing FMU is reported by the parent, not dumped here
+    _die_with_parent(parent)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)   # the parent's SIGTERM: a clean interruption
     ens = None
     try:
         ne, note, sol = sc.nash, "", None
@@ -55,6 +77,7 @@ def _child(sc: Scenario, trace: Trace, conn, engine: str, mode: str) -> None:
                 probes = advice.probe(dataclasses.replace(sc, nash=ne), header=trace.header)
                 conn.send((None, ne, note, probes))
                 return
+            conn.send(("start", ne, note))      # the parent opens its recording with the NE known
             trace.header[2] = PHASE_INIT
             ens = Ensemble([dataclasses.replace(sc, nash=ne)], engine=engine)
             result = ens.run(trace)
@@ -87,18 +110,39 @@ def crash_message(sc: Scenario, trace: Trace, exitcode: int | None) -> str:
     return f"FMU instance '{f.name}': the simulation process {how} in {fn} at t = {t:g} s"
 
 
-def run(sc: Scenario, *, progress: bool = True, engine: str = "auto") -> tuple[Result, Trace, Scenario, str]:
+def run(sc: Scenario, *, progress: bool = True, engine: str = "auto", on_start=None, on_rows=None,
+        capacity: int | None = None) -> tuple[Result, Scenario, str]:
     """Run one scenario (K = 1) in a child process, which first solves for the NE when the scenario
-    gives none; returns the result, the trace, the scenario with its NE, and a line about the NE."""
+    gives none. ``on_start(sc_with_ne, note)`` is called once the NE is known, ``on_rows(t, data)``
+    with the rows as they come. Returns the result, the scenario with its NE, and a line about it."""
     import dataclasses
 
-    result, trace, ne, note = _supervised(sc, progress, engine, "run")
-    return result, trace, (dataclasses.replace(sc, nash=ne) if ne is not None else sc), note
+    result, ne, note = _supervised(sc, progress, engine, "run", on_start, on_rows, capacity)
+    return result, (dataclasses.replace(sc, nash=ne) if ne is not None else sc), note
+
+
+def run_whole(sc: Scenario, *, progress: bool = True, engine: str = "auto") -> tuple[Result, Trace, Scenario, str]:
+    """As run(), keeping the whole trace (tests and figures: short runs)."""
+    rows = []
+
+    def keep(t, data):
+        rows.append((t, data))
+
+    result, sc2, note = run(sc, progress=progress, engine=engine, on_rows=keep)
+    total = sum(len(t) for t, _ in rows)
+    trace = Trace(max(total, 1), 1, len(sc.agents))
+    a = 0
+    for t, data in rows:
+        trace.t[a: a + len(t)] = t
+        trace.data[a: a + len(t)] = data
+        a += len(t)
+    trace.header[0] = total
+    return result, trace, sc2, note
 
 
 def solve(sc: Scenario):
     """The NE solver in a child process: (solution or None, why not, whether the process died)."""
-    got, _, _, note = _supervised(sc, False, "auto", "nash")
+    got, _, note = _supervised(sc, False, "auto", "nash")
     if isinstance(got, Result):
         return None, got.message, True
     return got, note, False
@@ -106,38 +150,81 @@ def solve(sc: Scenario):
 
 def tune(sc: Scenario):
     """Probe the plants for tuning advice in a child process: (probes or None, NE line, error or "")."""
-    got, _, ne, note = _supervised(sc, False, "auto", "tune")
+    got, ne, note = _supervised(sc, False, "auto", "tune")
     if isinstance(got, Result):
         return None, note, got.message
     return got, note, ""
 
 
-def _supervised(sc: Scenario, progress: bool, engine: str, mode: str):
+def _supervised(sc: Scenario, progress: bool, engine: str, mode: str, on_start=None, on_rows=None,
+                capacity: int | None = None):
     rows, n = n_rows(sc), len(sc.agents)
-    size = Trace.nbytes(rows, 1, n)
-    shm = shared_memory.SharedMemory(create=True, size=size)
+    cap = min(rows, capacity or max(1024, RING_BYTES // (8 * (1 + n * 5))))
+    shm = shared_memory.SharedMemory(create=True, size=Trace.nbytes(cap, 1, n))
     try:
-        shared = Trace(rows, 1, n, shm.buf)
-        shared.header[:] = 0
+        shared = Trace(rows, 1, n, shm.buf, capacity=cap)
         ctx = mp.get_context("fork")
         recv, send = ctx.Pipe(duplex=False)
-        proc = ctx.Process(target=_child, args=(sc, shared, send, engine, mode), daemon=True)
-        proc.start()
-        send.close()
-        got = _wait(sc, proc, recv, shared, progress)
-        local = Trace(rows, 1, n)
-        local.buf[:] = shared.buf
+        proc = ctx.Process(target=_child, args=(sc, shared, send, engine, mode, os.getpid()), daemon=True)
+        with _forwarding(proc):
+            proc.start()
+            send.close()
+            got = _wait(sc, proc, recv, shared, progress, on_start, on_rows)
         del shared
         if isinstance(got, Result):          # the child died: no NE came back
-            return got, local, sc.nash, ""
+            return got, sc.nash, ""
         result, ne, note, sol = got
-        return (sol if mode in ("nash", "tune") else result), local, ne, note
+        return (sol if mode in ("nash", "tune") else result), ne, note
     finally:
         shm.close()
         shm.unlink()
 
 
-def _wait(sc: Scenario, proc, recv, trace: Trace, progress: bool) -> Result:
+class _forwarding:
+    """SIGTERM and SIGHUP on the parent: the child is interrupted (as by Ctrl-C) and the
+    parent finishes what it holds; ``signalled`` tells which signal came."""
+
+    signalled = 0
+
+    def __init__(self, proc):
+        self.proc, self.old = proc, {}
+
+    def _handler(self, signum, frame):  # noqa: ANN001 - a signal handler
+        _forwarding.signalled = signum
+        if self.proc.pid:
+            try:
+                os.kill(self.proc.pid, signal.SIGINT)
+            except ProcessLookupError:
+                pass
+
+    def __enter__(self):
+        for sig in (signal.SIGTERM, signal.SIGHUP):
+            try:
+                self.old[sig] = signal.signal(sig, self._handler)
+            except ValueError:   # not the main thread: leave the signals alone
+                pass
+        return self
+
+    def __exit__(self, *exc):
+        for sig, h in self.old.items():
+            signal.signal(sig, h)
+        return False
+
+
+def _drain(trace: Trace, on_rows) -> None:
+    """Hand on the rows the child has written since the last call, and free their places."""
+    w = int(trace.header[0])
+    a = int(trace.header[4])
+    while a < w:
+        b = min(w, a + trace.capacity)
+        t, data = trace.take(a, b)
+        if on_rows is not None:
+            on_rows(t, data)
+        a = b
+        trace.header[4] = a
+
+
+def _wait(sc: Scenario, proc, recv, trace: Trace, progress: bool, on_start=None, on_rows=None):
     bar = None
     if progress:
         import sys
@@ -151,12 +238,27 @@ def _wait(sc: Scenario, proc, recv, trace: Trace, progress: bool) -> Result:
     try:
         while result is None:
             try:
+                _drain(trace, on_rows)
                 if recv.poll(0.1):
-                    result = recv.recv()
+                    msg = recv.recv()
+                    if isinstance(msg, tuple) and msg and msg[0] == "start":
+                        if on_start is not None:
+                            import dataclasses
+
+                            on_start(dataclasses.replace(sc, nash=msg[1]) if msg[1] is not None else sc, msg[2])
+                        continue
+                    result = msg
                     break
                 if not proc.is_alive():
-                    if recv.poll(0.05):
-                        result = recv.recv()
+                    while result is None and recv.poll(0.05):
+                        msg = recv.recv()
+                        if isinstance(msg, tuple) and msg and msg[0] == "start":
+                            if on_start is not None:
+                                import dataclasses
+
+                                on_start(dataclasses.replace(sc, nash=msg[1]) if msg[1] is not None else sc, msg[2])
+                        else:
+                            result = msg
                     break
                 if bar is not None:
                     bar.n = round(int(trace.header[1]) * sc.step, 9)
@@ -171,6 +273,7 @@ def _wait(sc: Scenario, proc, recv, trace: Trace, progress: bool) -> Result:
             if interrupted_at and _time.monotonic() - interrupted_at > 10 and proc.is_alive():
                 proc.kill()
         proc.join(timeout=10)
+        _drain(trace, on_rows)
     finally:
         if bar is not None:
             bar.close()
