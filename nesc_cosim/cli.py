@@ -363,6 +363,11 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    import signal
+
+    # past a file-size limit a write fails (EFBIG) instead of killing the process: the recording
+    # is then closed cleanly and the run reported
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     args = parser().parse_args(argv)
     try:
         return args.func(args)

@@ -107,7 +107,7 @@ class Writer:
     disk (and under the process's file-size limit): when the next rows would not fit it
     closes the file properly (valid, with what it holds) and says so in ``stopped``."""
 
-    MARGIN = 256 * 1024          # kept free for the summary documents and the file's footer
+    MARGIN = 64 * 1024           # kept free for the summary documents and the file's footer
 
     def __init__(self, path: str | Path, sc: Scenario, member: int = 0, *, flush_every: float = 2.0):
         import os
@@ -126,6 +126,7 @@ class Writer:
         self.stopped = ""            # why the recording stopped early, if it did
         self.bytes_per_row = 0.0
         self.unflushed = 0
+        self._full_message = ""
         try:
             self.rec = rr.RecordingStream(APP_ID, recording_id=uuid.uuid4())
             self.rec.save(str(self.partial), default_blueprint=_blueprint(sc, self.phase))
@@ -149,8 +150,11 @@ class Writer:
             return
         rr, m = self.rr, self.member
         try:
-            self._ensure_room(len(t))
-            if self.stopped:
+            fit = self._rows_that_fit(len(t))
+            if fit < len(t):                   # what fits goes in, then the file is closed cleanly
+                if fit:
+                    self.add(t[:fit], data[:fit])
+                self._stop(self._full_message)
                 return
             for fi, f in enumerate(FIELDS):
                 for j, a in enumerate(self.sc.agents):
@@ -184,13 +188,17 @@ class Writer:
         except Exception as exc:  # noqa: BLE001
             self._stop(f"writing the recording failed: {exc}")
 
-    def _ensure_room(self, rows: int) -> None:
-        """Stop (cleanly) before rows that would not fit on the disk."""
-        need = self.MARGIN + 2.0 * rows * max(self.bytes_per_row, 8.0 * len(self.sc.agents) * (len(FIELDS) + 2) * 2)
-        room = _room(self.partial)
-        if room < need:
-            self._stop(f"the disk is full: {room / 1e6:.3g} MB left for {self.path.name}, about "
-                       f"{need / 1e6:.3g} MB needed for the next rows; the recording stopped after {self.rows} rows")
+    def _rows_that_fit(self, rows: int) -> int:
+        """How many of the next rows fit on the disk (twice their expected size, and the margin)."""
+        n = len(self.sc.agents)
+        per_row = max(self.bytes_per_row, 16.0 * (len(FIELDS) * n + 3))
+        per_call = 600.0 * (len(FIELDS) * n + 3)          # a chunk's own overhead per entity
+        room = _room(self.partial) - self.MARGIN - 2.0 * self.unflushed * per_row
+        fit = int((room / 2.0 - per_call) / per_row)
+        if fit < rows:
+            self._full_message = (f"the disk is full: {max(room, 0) / 1e6:.3g} MB left for {self.path.name}; the "
+                                  f"recording stopped after {self.rows + max(fit, 0)} rows")
+        return max(0, min(rows, fit))
 
     def flush(self) -> None:
         import time

@@ -158,9 +158,19 @@ def tune(sc: Scenario):
 
 def _supervised(sc: Scenario, progress: bool, engine: str, mode: str, on_start=None, on_rows=None,
                 capacity: int | None = None):
+    import resource
+
     rows, n = n_rows(sc), len(sc.agents)
-    cap = min(rows, capacity or max(1024, RING_BYTES // (8 * (1 + n * 5))))
-    shm = shared_memory.SharedMemory(create=True, size=Trace.nbytes(cap, 1, n))
+    ring = RING_BYTES
+    soft, _ = resource.getrlimit(resource.RLIMIT_FSIZE)   # a shared block counts against the file-size limit
+    if soft != resource.RLIM_INFINITY:
+        ring = min(ring, soft // 8)
+    cap = min(rows, capacity or max(64, ring // (8 * (1 + n * 5))))
+    try:
+        shm = shared_memory.SharedMemory(create=True, size=Trace.nbytes(cap, 1, n))
+    except OSError as exc:
+        return Result("failed", f"cannot create the shared trace of the run ({exc.strerror}; /dev/shm full?)"), \
+            sc.nash, ""
     try:
         shared = Trace(rows, 1, n, shm.buf, capacity=cap)
         ctx = mp.get_context("fork")

@@ -1,0 +1,155 @@
+"""Nothing lost: real processes killed, a real file-size limit, concurrent writers,
+signals; what a run computed survives up to the last flush, and every message is
+one line with a non-zero exit."""
+
+from __future__ import annotations
+
+import os
+import resource
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rerun.chunk import RrdReader
+
+from nesc_cosim import recording
+from conftest import ROOT, SCENARIOS
+
+LONG = ["--set", "record.every=1", "--stop-time", "3000", "--engine", "plain"]   # 300 000 rows over ~ 8 s
+
+
+def start(args: list[str], **kw) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "nesc_cosim", *args], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True, **kw)
+
+
+def wait_for(cond, timeout: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not cond():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.1)
+
+
+def partials(out: Path) -> list[Path]:
+    return sorted(out.parent.glob(out.name + ".*.partial"))
+
+
+def rows_in(path: Path) -> int:
+    n = 0
+    for chunk in RrdReader(str(path)).stream():
+        if chunk.entity_path == "/u/player1":
+            n += chunk.num_rows
+    return n
+
+
+def test_kill_9_of_the_process_group_leaves_a_readable_prefix(tmp_path):
+    out = tmp_path / "run.rrd"
+    p = start(["run", str(SCENARIOS / "bilinear_nesc.toml"), "--out", str(out), "--no-progress", *LONG])
+    try:
+        wait_for(lambda: partials(out) and partials(out)[0].stat().st_size > 200_000)
+        time.sleep(0.5)
+    finally:
+        os.killpg(p.pid, signal.SIGKILL)
+        p.wait()
+    assert not out.exists()                       # the final name appears only when the file is whole
+    (part,) = partials(out)
+    with pytest.warns(Warning):                   # rerun warns that the footer is missing
+        n = rows_in(part)
+    assert n > 1000
+    assert n < 300_000
+
+
+def test_sigterm_keeps_the_recording_and_exits_143(tmp_path):
+    out = tmp_path / "run.rrd"
+    p = start(["run", str(SCENARIOS / "bilinear_nesc.toml"), "--out", str(out), "--no-progress", *LONG])
+    wait_for(lambda: partials(out) and partials(out)[0].stat().st_size > 100_000)
+    p.send_signal(signal.SIGTERM)                 # the parent only, as `kill PID` does
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 143, err
+    assert "stopped by signal SIGTERM; recorded up to t = " in err
+    rec = recording.read(out)                     # whole, with its footer and summary
+    t, _ = rec["/u/player1"]
+    assert 10 < t.max() < 3000
+    assert "/summary" in rec
+
+
+def test_the_child_dies_with_its_parent(tmp_path):
+    out = tmp_path / "run.rrd"
+    p = start(["run", str(SCENARIOS / "bilinear_nesc.toml"), "--out", str(out), "--no-progress", *LONG])
+    wait_for(lambda: partials(out))
+
+    def children() -> list[int]:
+        r = subprocess.run(["ps", "-o", "pid=", "--ppid", str(p.pid)], capture_output=True, text=True)
+        return [int(x) for x in r.stdout.split()]
+
+    wait_for(lambda: children())
+    kids = children()
+    os.kill(p.pid, signal.SIGKILL)                # the parent alone
+    p.wait()
+
+    def alive(pid: int) -> bool:
+        try:
+            with open(f"/proc/{pid}/stat") as fh:
+                return fh.read().split()[2] != "Z"
+        except FileNotFoundError:
+            return False
+
+    wait_for(lambda: not any(alive(k) for k in kids), timeout=10)
+
+
+def test_a_full_disk_gives_one_message_a_summary_and_a_valid_file(tmp_path):
+    out = tmp_path / "run.rrd"
+
+    def limit():                                  # as if the disk held 400 kB
+        resource.setrlimit(resource.RLIMIT_FSIZE, (400_000, 400_000))
+
+    r = subprocess.run([sys.executable, "-m", "nesc_cosim", "run", str(SCENARIOS / "bilinear_nesc.toml"), "--out",
+                        str(out), "--no-progress", "--set", "record.every=1", "--stop-time", "300"],
+                       cwd=ROOT, capture_output=True, text=True, preexec_fn=limit, timeout=300)
+    assert r.returncode == 1, r.stderr
+    assert "Traceback" not in r.stderr
+    lines = [x for x in r.stderr.splitlines() if x.startswith("nesc-cosim: error:")]
+    assert len(lines) == 1 and "the recording" in lines[0] and "is incomplete: the disk is full" in lines[0]
+    assert "verdict:" in r.stdout                 # the summary is still printed
+    assert out.stat().st_size <= 400_000
+    rec = RrdReader(str(out))
+    rec.store()                                   # a complete file: footer and manifest (raises otherwise)
+    n = rows_in(out)
+    assert 100 < n < 30_000
+
+
+def test_concurrent_writers_give_complete_files(tmp_path):
+    out = tmp_path / "same.rrd"
+    procs = [start(["run", str(SCENARIOS / "quadratic_nesc.toml"), "--out", str(out), "--no-progress",
+                    "--stop-time", "200", "--set", f"run.seed={k}"]) for k in range(4)]
+    for p in procs:
+        _, err = p.communicate(timeout=120)
+        assert p.returncode == 0, err
+    RrdReader(str(out)).store()                   # whole, whichever finished last
+    assert not partials(out)
+    rec = recording.read(out)
+    t, u = rec["/u/player1"]
+    assert t.max() == pytest.approx(200.0) and np.isfinite(u).all()
+
+
+@pytest.mark.parametrize("what", ["folder", "precious", "under a file"])
+def test_a_bad_out_is_refused_before_the_run(cli, tmp_path, what):
+    if what == "folder":
+        out = tmp_path
+    elif what == "precious":
+        out = tmp_path / "precious.txt"
+        out.write_text("do not lose me")
+    else:                                          # its folder cannot be made: a file is in the way
+        (tmp_path / "afile").write_text("x")
+        out = tmp_path / "afile" / "run.rrd"
+    t0 = time.monotonic()
+    r = cli("run", str(SCENARIOS / "fixed_demand.toml"), "--out", str(out), "--no-progress")
+    assert r.returncode == 2, r.stderr
+    assert time.monotonic() - t0 < 30                # refused before the run, not after it
+    assert len(r.stderr.strip().splitlines()) == 1 and f"--out {out}" in r.stderr
+    if what == "precious":
+        assert out.read_text() == "do not lose me"
