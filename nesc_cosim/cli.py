@@ -275,10 +275,16 @@ def cmd_sweep(args) -> int:
     else:
         executor = sweep.LocalExecutor(args.workers)
     try:
-        result = sweep.run(spec, out, executor, progress=not args.no_progress, fresh=args.fresh)
+        result = sweep.run(spec, out, executor, progress=not args.no_progress, fresh=args.fresh,
+                           retry_failed=args.retry_failed)
+    except sweep.SweepIncomplete as exc:
+        return _fail(f"{args.scenario}: {exc}", EXIT_FAILED)
     finally:
         if hasattr(executor, "close"):
-            executor.close()
+            try:
+                executor.close()
+            except Exception:  # noqa: BLE001 - a client whose scheduler is gone may fail to close
+                pass
     print(result.table())
     print(f"{spec.n_members} members ({result.resumed} resumed) on {executor.name} in {result.wall:.1f} s; "
           f"results in {out}/ (members.csv, histograms.csv, histograms.png, summary.rrd)")
@@ -339,6 +345,7 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--stop-time", type=float)
     s.add_argument("--record-members", action="store_true", help="also write a recording per member (large)")
     s.add_argument("--fresh", action="store_true", help="discard results of an earlier run of this sweep")
+    s.add_argument("--retry-failed", action="store_true", help="run again the members whose FMUs failed")
     s.add_argument("--no-progress", action="store_true")
     s.set_defaults(func=cmd_sweep)
     nsh = sub.add_parser("nash", help="solve the Nash equilibrium of a scenario's plants (full information)")

@@ -108,6 +108,10 @@ def spec_from(file: str | Path, *, sets: list | None = None, runs: int | None = 
             raise scn.ScenarioError(path, f"sweep.{name}", f"must be {'>= 0' if name == 'seed' else '>= 1'}, got {value}")
     sample_every = t.number("sample_every", 1.0, positive=True)
     window = _pick(window, t.number("window", base.analysis_window, positive=True))
+    length = base.stop_time - base.start_time
+    if not (isinstance(window, (int, float)) and math.isfinite(window) and sample_every <= window <= length + 1e-9):
+        raise scn.ScenarioError(path, "sweep.window", f"must lie between sample_every ({sample_every:g} s) and the "
+                                                      f"run's length ({length:g} s), got {window!r}")
     bin_width = t.number("bin_width", 0.05, positive=True)
     grid_t = t.table("grid", {})
     grid_items: list[tuple[str, tuple]] = []
@@ -215,6 +219,49 @@ class WorkerDied(Exception):
     """The process running a task ended without a result."""
 
 
+class InfrastructureError(Exception):
+    """The executor could not run a task (a lost scheduler or worker connection, a cancelled
+    future, a timeout): never a member's result; the task is tried again, or left to a resume."""
+
+
+class SweepIncomplete(Exception):
+    """Some members were not run because the infrastructure was gone; a resume runs them."""
+
+
+_DIGESTS: dict[tuple, bytes] = {}
+
+
+def _file_digest(path: Path) -> bytes:
+    st = Path(path).stat()
+    key = (str(path), st.st_mtime_ns, st.st_size)
+    if key not in _DIGESTS:
+        _DIGESTS[key] = hashlib.sha256(Path(path).read_bytes()).digest()
+    return _DIGESTS[key]
+
+
+def content_key(spec: "SweepSpec", idx: tuple[int, ...]) -> str:
+    """What produced a chunk's results besides the spec: the scenario file's text and the content
+    of every FMU its members run (a library plant's FMU is keyed on its sources). A stored chunk
+    whose key differs is run again."""
+    h = hashlib.sha256(Path(spec.scenario).read_bytes())
+    for f in member_scenarios(spec, idx[:1])[0].fmus:
+        h.update(_file_digest(f.path))
+    return h.hexdigest()[:16]
+
+
+def _infrastructure(exc: BaseException) -> bool:
+    """A failure of the machinery, not of the member: lost connections, cancellations, timeouts."""
+    import asyncio
+    import concurrent.futures
+
+    if isinstance(exc, (concurrent.futures.CancelledError, asyncio.CancelledError, TimeoutError, OSError,
+                        ConnectionError, EOFError)):
+        return True
+    name = type(exc).__name__
+    return name in ("FutureCancelledError", "CommClosedError", "CancelledError", "TimeoutError") or \
+        "connection" in str(exc).lower() and "lost" in str(exc).lower()
+
+
 # ------------------------------------------------------------ executors --
 
 def _entry(conn, fn, args) -> None:
@@ -293,18 +340,30 @@ class DaskExecutor:
         from distributed.scheduler import KilledWorker
 
         futures = {}
-        for task in tasks:
-            fut = self.client.submit(fn, *task, pure=False, key=f"nesc-{task[0].key()}-{task[1]}-{task[2][0]}-"
-                                                                  f"{len(task[2])}-{_time.time_ns()}")
-            futures[fut] = task
-        for fut in as_completed(futures):
-            task = futures[fut]
-            try:
-                yield task, fut.result()
-            except KilledWorker as exc:
-                yield task, WorkerDied(f"the Dask workers running it died ({exc})")
-            except Exception as exc:  # noqa: BLE001
-                yield task, RuntimeError(f"{type(exc).__name__}: {exc}")
+        try:
+            for task in tasks:
+                fut = self.client.submit(fn, *task, pure=False, key=f"nesc-{task[0].key()}-{task[1]}-{task[2][0]}-"
+                                                                      f"{len(task[2])}-{_time.time_ns()}")
+                futures[fut] = task
+        except Exception as exc:  # noqa: BLE001 - the client is gone (scheduler lost): nothing more runs
+            for task in tasks[len(futures):]:
+                yield task, InfrastructureError(f"{type(exc).__name__}: {exc}")
+        left = dict(futures)
+        try:
+            for fut in as_completed(futures):
+                task = left.pop(fut)
+                try:
+                    yield task, fut.result()
+                except KilledWorker as exc:
+                    yield task, WorkerDied(f"the Dask workers running it died ({exc})")
+                except Exception as exc:  # noqa: BLE001
+                    if _infrastructure(exc):
+                        yield task, InfrastructureError(f"{type(exc).__name__}: {exc}")
+                    else:
+                        yield task, RuntimeError(f"{type(exc).__name__}: {exc}")
+        except Exception as exc:  # noqa: BLE001 - the client itself gave up: every task left is not run
+            for task in left.values():
+                yield task, InfrastructureError(f"{type(exc).__name__}: {exc}")
 
     def close(self) -> None:
         self.client.close()
@@ -319,13 +378,26 @@ def _save(path: Path, data: dict) -> None:
     os.replace(tmp, path)
 
 
-def _load_done(folder: Path) -> dict[int, dict]:
+def _load_done(folder: Path, valid=None) -> dict[int, dict]:
+    """The stored members. A damaged chunk file (truncated, unreadable) and one whose content key
+    ``valid(cid, content)`` rejects are removed, so that their members run again."""
+    import zipfile
+
     done: dict[int, dict] = {}
     for f in sorted(folder.glob("*.npz")):
-        with np.load(f, allow_pickle=False) as z:
-            d = {k: z[k] for k in z.files}
-        for j, i in enumerate(d["index"]):
-            done[int(i)] = {k: (v[j] if k not in ("t", "cid") else v) for k, v in d.items()}
+        try:
+            with np.load(f, allow_pickle=False) as z:
+                d = {k: z[k] for k in z.files}
+            idx = [int(i) for i in d["index"]]
+            ok = valid is None or valid(int(d["cid"]), str(d["content"]) if "content" in d else "", d)
+        except (zipfile.BadZipFile, OSError, ValueError, KeyError, EOFError):
+            ok = False
+            idx = []
+        if not ok:
+            f.unlink(missing_ok=True)
+            continue
+        for j, i in enumerate(idx):
+            done[i] = {k: (v[j] if k not in ("t", "cid", "content") else v) for k, v in d.items()}
     return done
 
 
@@ -335,7 +407,8 @@ def matches(spec: SweepSpec, out: Path) -> bool:
     return meta.is_file() and json.loads(meta.read_text()).get("key") == spec.key()
 
 
-def run(spec: SweepSpec, out: Path, executor, *, progress: bool = True, fresh: bool = False) -> "SweepResult":
+def run(spec: SweepSpec, out: Path, executor, *, progress: bool = True, fresh: bool = False,
+        retry_failed: bool = False) -> "SweepResult":
     out = Path(out)
     chunk_dir = out / "chunks"
     meta = out / "sweep.json"
@@ -351,9 +424,16 @@ def run(spec: SweepSpec, out: Path, executor, *, progress: bool = True, fresh: b
     meta.write_text(json.dumps({"key": spec.key(), "format": FORMAT, "scenario": spec.scenario,
                                 "grid": [[k, list(v)] for k, v in spec.grid], "runs": spec.runs, "seed": spec.seed,
                                 "chunk": spec.chunk}, indent=1))
-    done = _load_done(chunk_dir)
     all_chunks = chunks(spec)
     chunk_len = {cid: len(idx) for cid, idx in all_chunks}
+    keys = {cid: content_key(spec, idx) for cid, idx in all_chunks}
+
+    def valid(cid: int, content: str, d: dict) -> bool:
+        if keys.get(cid) != content:
+            return False                  # made by another scenario text or FMU: run again
+        return not (retry_failed and any(str(x) == "failed" for x in d["status"]))
+
+    done = _load_done(chunk_dir, valid)
     tasks = [(spec, cid, idx) for cid, idx in all_chunks if not all(i in done for i in idx)]
     resumed = len(done)
     bar = None
@@ -366,11 +446,20 @@ def run(spec: SweepSpec, out: Path, executor, *, progress: bool = True, fresh: b
                    mininterval=0.5 if sys.stderr.isatty() else 30.0)
     t_start = _time.monotonic()
     attempts: dict[tuple, int] = {}
+    not_run: dict[tuple, str] = {}
     try:
         while tasks:
             retry: list[tuple] = []
             for task, value in executor.run(run_task, tasks):
                 _, cid, idx = task
+                if isinstance(value, InfrastructureError):
+                    n = attempts.get((cid, idx, "infra"), 0) + 1
+                    attempts[(cid, idx, "infra")] = n
+                    if n <= 2:
+                        retry.append(task)                       # the machinery failed, not the member
+                    else:
+                        not_run[(cid, idx)] = str(value)
+                    continue
                 if isinstance(value, Exception):
                     n = attempts.get((cid, idx), 0) + 1
                     attempts[(cid, idx)] = n
@@ -383,13 +472,18 @@ def run(spec: SweepSpec, out: Path, executor, *, progress: bool = True, fresh: b
                 if not isinstance(value, Exception):
                     whole = len(idx) == chunk_len[cid]
                     name = f"c{cid:05d}" + ("" if whole else f"_m{idx[0]:05d}")
-                    _save(chunk_dir / f"{name}.npz", value)
+                    _save(chunk_dir / f"{name}.npz", {**value, "content": np.array(keys[cid])})
                     if bar is not None:
                         bar.update(len(idx))
             tasks = retry
     finally:
         if bar is not None:
             bar.close()
+    if not_run:
+        members = sum(len(idx) for _, idx in not_run)
+        first = next(iter(not_run.values()))
+        raise SweepIncomplete(f"{members} members not run (the executor failed: {first}); the results so far are "
+                              f"kept in {chunk_dir}: run the same command again to resume")
     result = aggregate(spec, out)
     result.wall = _time.monotonic() - t_start
     result.resumed = resumed

@@ -207,3 +207,100 @@ def test_unreachable_scheduler_is_one_clear_message(cli, tmp_path):
     assert r.returncode == 2, r.stderr
     assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert "cannot reach the Dask scheduler tcp://127.0.0.1:9" in r.stderr
+
+
+# ---------------------------------------------------------------- nothing lost --
+
+def _port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_a_killed_scheduler_then_a_resume_gives_the_uninterrupted_sweep(cli, tmp_path):
+    """Infrastructure failures are never stored as member results: the members the dead
+    scheduler did not finish are 'not run', and a resume completes the sweep bit for bit."""
+    import subprocess
+    import sys
+
+    args = ["sweep", str(NOISE), "--runs", "20", "--chunk", "1", "--stop-time", "3000", "--no-progress"]
+    ref = cli(*args, "--out", str(tmp_path / "ref"), "--workers", "2")
+    assert ref.returncode == 0, ref.stderr
+    port = _port()
+    bin_ = os.path.dirname(sys.executable)
+    sched = subprocess.Popen([f"{bin_}/dask", "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                              "--dashboard-address", "127.0.0.1:0"], stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL, start_new_session=True)
+    worker = subprocess.Popen([f"{bin_}/dask", "worker", f"tcp://127.0.0.1:{port}", "--nworkers", "1",
+                               "--nthreads", "1", "--dashboard-address", "127.0.0.1:0"], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL, start_new_session=True)
+    out = tmp_path / "dask"
+    try:
+        time.sleep(4)
+        p = subprocess.Popen([sys.executable, "-m", "nesc_cosim", *args, "--out", str(out), "--scheduler",
+                              f"tcp://127.0.0.1:{port}"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True)
+        deadline = time.monotonic() + 120
+        while len(list((out / "chunks").glob("*.npz"))) < 5:
+            assert time.monotonic() < deadline and p.poll() is None
+            time.sleep(0.2)
+        os.killpg(sched.pid, signal.SIGKILL)
+        _, err = p.communicate(timeout=180)
+    finally:
+        for proc in (sched, worker):
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+    assert p.returncode == 1, err
+    assert "members not run" in err and "run the same command again to resume" in err
+    assert "Traceback" not in err
+    stored = sweep._load_done(out / "chunks")
+    assert stored and all(str(d["status"]) == "ok" for d in stored.values())   # no infrastructure 'failures'
+    again = cli(*args, "--out", str(out), "--workers", "2")
+    assert again.returncode == 0, again.stderr
+    assert (out / "members.csv").read_bytes() == (tmp_path / "ref" / "members.csv").read_bytes()
+
+
+def test_a_changed_fmu_reruns_its_members_and_a_damaged_chunk_reruns(tmp_path, monkeypatch):
+    import shutil
+
+    lib = tmp_path / "lib"
+    shutil.copytree(ROOT / "fmus", lib)
+    monkeypatch.setenv("NESC_COSIM_FMUS", str(lib))
+    scen = tmp_path / "bilinear.toml"
+    scen.write_text((SCENARIOS / "bilinear_nesc.toml").read_text())
+    spec = sweep.spec_from(scen, runs=2, chunk=1, sets=[("run.stop_time", 100.0)], window=50.0, out=str(tmp_path))
+    out = tmp_path / "out"
+    first = sweep.run(spec, out, sweep.LocalExecutor(2), progress=False)
+    before = (out / "members.csv").read_bytes()
+    assert sweep.run(spec, out, sweep.LocalExecutor(2), progress=False).resumed == 2
+    # a damaged chunk file is detected and run again, to the same result
+    victim = sorted((out / "chunks").glob("*.npz"))[0]
+    victim.write_bytes(victim.read_bytes()[:100])
+    again = sweep.run(spec, out, sweep.LocalExecutor(2), progress=False)
+    assert again.resumed == 1 and (out / "members.csv").read_bytes() == before
+    # the plant's equations change: every member that ran it runs again
+    model = lib / "BilinearGame" / "model.c"
+    model.write_text(model.read_text().replace("V(J1) =", "V(J1) = 1.5 *"))
+    changed = sweep.run(spec, out, sweep.LocalExecutor(2), progress=False)
+    assert changed.resumed == 0
+    assert (out / "members.csv").read_bytes() != before
+    assert first.points[0].members == changed.points[0].members == 2
+
+
+def test_retry_failed_runs_fmu_faults_again(tmp_path):
+    spec = sweep.spec_from(FAULT, runs=2, chunk=2, grid=[("fmus.plant.parameters.mode", (0.0, 1.0))],
+                           quantity="agent", out=str(tmp_path))
+    sweep.run(spec, tmp_path, sweep.LocalExecutor(2), progress=False)
+    assert sweep.run(spec, tmp_path, sweep.LocalExecutor(2), progress=False).resumed == 4
+    again = sweep.run(spec, tmp_path, sweep.LocalExecutor(2), progress=False, retry_failed=True)
+    assert again.resumed == 2                         # the failed chunk ran again (and failed again: same FMU)
+    assert [p.failed for p in again.points] == [0, 2]
+
+
+def test_a_bad_window_is_one_line(cli, tmp_path):
+    r = cli("sweep", str(NOISE), "--window", "-1", "--out", str(tmp_path / "w"))
+    assert r.returncode == 2 and "sweep.window: must lie between" in r.stderr and "Traceback" not in r.stderr
