@@ -12,7 +12,10 @@ Speed as ratios against baselines measured in the same run (never a timed test):
 4. kinds: the fixed-demand market built as FMI 3.0 co-simulation FMUs against the same
    market as FMI 2.0 (target: within 20 %), and a model-exchange plant (LagGenerator, RK4)
    against a hand-written C loop making the same FMI calls (benchmarks/me_loop.c, the limit):
-   the cost per evaluation of the right-hand side.
+   the cost per evaluation of the right-hand side;
+5. memory and streaming: the peak RSS of a supervised run (recording on) 100x longer than
+   another (target: within 1.2x), and the steps/s of a supervised run streaming its rows to a
+   recording against the same run whose rows are dropped (target: streaming costs < 10 %).
 """
 
 from __future__ import annotations
@@ -221,13 +224,77 @@ def kinds(quick: bool) -> str:
             "against the C limit\n" + table(rows) + "\n\n" + table(rows2))
 
 
+def _peak_rss(args: list[str]) -> float:
+    """MB: the peak resident set of the largest process of a CLI run (measured in a fresh process)."""
+    import json
+    import subprocess
+    import sys
+
+    code = ("import json, resource, subprocess, sys; r = subprocess.run(sys.argv[1:], capture_output=True); "
+            "print(json.dumps([r.returncode, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss]))")
+    out = subprocess.run([sys.executable, "-c", code, sys.executable, "-m", "nesc_cosim", *args], capture_output=True,
+                         text=True, check=True)
+    rc, kb = json.loads(out.stdout.strip().splitlines()[-1])
+    assert rc == 0, args
+    return kb / 1024
+
+
+def memory(quick: bool) -> str:
+    from nesc_cosim import recording, scenario, summary, supervise
+
+    base_T = 300.0 if quick else 3000.0
+    rows = [("run (quadratic_nesc, recording every 10 steps)", "steps", "peak RSS MB", "ratio")]
+    with tempfile.TemporaryDirectory() as tmp:
+        rss = {}
+        for T in (base_T, 100 * base_T):
+            args = ["run", str(SCENARIOS / "quadratic_nesc.toml"), "--stop-time", str(T), "--set", "record.every=10",
+                    "--no-progress", "--out", str(Path(tmp) / f"r{int(T)}.rrd")]
+            rss[T] = _peak_rss(args)
+        r0 = rss[base_T]
+        for T, mb in rss.items():
+            rows.append((f"{T:g} s", int(T / 0.01), f"{mb:.1f}", f"{mb / r0:.2f}"))
+        # streaming: the same supervised run, its rows written to a recording or dropped
+        rows2 = [("supervised run of fixed_demand", "rows", "steps/s dropped (median of 3)",
+                  "steps/s streamed (median of 3)", "ratio")]
+        for every in (None, 10):
+            sets = [("run.stop_time", 3000.0 if quick else 30000.0)] + ([("record.every", every)] if every else [])
+            sc = scenario.load(SCENARIOS / "fixed_demand.toml", sets)
+            rates = {"dropped": [], "streamed": []}
+            for _ in range(3):
+                for mode in ("dropped", "streamed"):
+                    state = {}
+
+                    def on_start(sc_ne, note, state=state, mode=mode):
+                        if mode == "streamed":
+                            state["w"] = recording.Writer(Path(tmp) / "s.rrd", sc_ne)
+                            state["a"] = summary.Accumulator(sc_ne)
+
+                    def on_rows(t, data, state=state):
+                        if "w" in state:
+                            state["w"].add(t, data)
+                            state["a"].add(t, data[:, 0, :, 0])
+
+                    t0 = time.perf_counter()
+                    res, _, _ = supervise.run(sc, progress=False, on_start=on_start, on_rows=on_rows)
+                    if "w" in state:
+                        state["w"].finish(state["a"].finish(res))
+                    rates[mode].append(sc.n_steps / (time.perf_counter() - t0))
+            med = {k: sorted(v)[1] for k, v in rates.items()}
+            label = "default decimation (record.max_rows = 10000)" if every is None else f"a row every {every} steps"
+            rows2.append((label, f"{(sc.n_steps - 1) // sc.record.every + 2:,}", f"{med['dropped']:,.0f}",
+                          f"{med['streamed']:,.0f}", f"{med['streamed'] / med['dropped']:.2f}"))
+    return ("5. memory and streaming (targets: peak RSS of the 100x longer run within 1.2x; streaming >= 0.9x)\n"
+            + table(rows) + "\n\n" + table(rows2))
+
+
 def main() -> None:
     p = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="smaller sizes (about a minute)")
-    p.add_argument("--only", default="single,study,growth,kinds")
+    p.add_argument("--only", default="single,study,growth,kinds,memory")
     args = p.parse_args()
     for name in args.only.split(","):
-        print({"single": single, "study": study, "growth": growth, "kinds": kinds}[name](args.quick), flush=True)
+        print({"single": single, "study": study, "growth": growth, "kinds": kinds, "memory": memory}[name](args.quick),
+              flush=True)
         print(flush=True)
 
 

@@ -48,6 +48,7 @@ def cmd_run(args) -> int:
         recording.check_output(out)          # before anything runs
     except recording.RecordingError as exc:
         return _fail(f"{args.scenario}: {exc}", EXIT_BAD_INPUT)
+    check_sizes(sc, out, args.in_process)
     if args.in_process:
         from .master import Ensemble, Trace, n_rows
 
@@ -143,10 +144,38 @@ def cmd_nash(args) -> int:
     return 0
 
 
+def check_sizes(sc, out: Path | None, in_process: bool = False) -> None:
+    """The recording's size against the free disk, and (runs in this process, which keep the whole
+    trace) the trace's size against the machine's memory: a clear exit-2 message before running."""
+    import os
+    import shutil
+
+    from .master import FIELDS, n_rows
+
+    rows, n = n_rows(sc), len(sc.agents)
+    disk = rows * (len(FIELDS) * n + 3) * 16.0          # what a recorded row costs, measured: ~16 B a value
+    folder = (out.parent if out is not None else Path("runs"))
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    free = shutil.disk_usage(folder).free
+    if disk > free:
+        raise ScenarioError(sc.file, "record", f"the recording would take about {disk / 1e9:.3g} GB ({rows:,} rows) "
+                                               f"and {folder} has {free / 1e9:.3g} GB free: set record.every or "
+                                               "record.max_rows")
+    if in_process:
+        mem = rows * n * len(FIELDS) * 8.0
+        avail = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+        if mem > 0.5 * avail:
+            raise ScenarioError(sc.file, "record", f"--in-process keeps the whole trace ({mem / 1e9:.3g} GB) in memory "
+                                                   f"and {avail / 1e9:.3g} GB are available: run supervised (without "
+                                                   "--in-process) or set record.every")
+
+
 def cmd_check(args) -> int:
     from . import advice
 
     sc = load(args.scenario, _sets(args))
+    check_sizes(sc, sc.record.path)
     print(f"{args.scenario}: ok: {len(sc.fmus)} FMU instances, {len(sc.agents)} agents, "
           f"{len(sc.connections)} connections, {sc.n_steps} steps of {sc.step:g} s, "
           f"recording every {sc.record.every} steps")

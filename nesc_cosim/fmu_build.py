@@ -371,7 +371,13 @@ def build_fmu(name: str, build: dict[str, int] | None = None, *, force: bool = F
     table, target, sources, key = fmu_path(name, build, fmi_version)
     if target.is_file() and not force:
         return target
-    target.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        if not os.access(target.parent, os.W_OK):
+            raise PermissionError(13, "not writable")
+    except OSError as exc:
+        raise BuildError(f"cannot build FMU '{name}': the FMU cache {target.parent} is not writable "
+                         f"({exc.strerror}); set NESC_COSIM_CACHE to a writable folder") from None
     lock_path = target.with_suffix(".lock")
     with open(lock_path, "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # one builder at a time for this key; others wait, then reuse

@@ -332,6 +332,8 @@ class Ensemble:
         next_sample, sample_steps, sample_u, js = samples.next, samples.steps, samples.u, samples.js
         k, t = 0, t0
         status, message = "ok", ""
+        errstate = np.errstate(all="ignore")   # a diverging controller is reported as such, not warned about
+        errstate.__enter__()
         try:
             for k in range(N):
                 t = t0 + k * h
@@ -431,6 +433,8 @@ class Ensemble:
             status, message = "failed", str(exc)
         except KeyboardInterrupt:
             status, message = "interrupted", f"interrupted by the user at t = {t:g} s"
+        finally:
+            errstate.__exit__(None, None, None)
         if cur:                        # keep the current state first
             self.X.reverse()
         samples.next, samples.js = next_sample, js
@@ -452,20 +456,35 @@ class Ensemble:
     def _status_text(st: int, retries: int) -> str:
         return plant.status_text(st, retries)
 
-    def _fault(self, member: int, name: str, function: str, t: float, detail: str) -> None:
-        err = FMUError(name, function, t, detail)
+    def _fault(self, member: int, name: str, function: str, t: float, detail: str, err=None) -> None:
+        err = err or FMUError(name, function, t, detail)
         if self.strict:
             raise err
         if self.failed[member] is None:   # a member's first fault is its message (as in _stepper.c)
             self.failed[member] = str(err)
             self._dirty = True
 
+    def _applied_ok(self, m: int) -> bool:
+        """Whether member m's applied actions are plausible numbers (a diverging controller's are not)."""
+        with np.errstate(all="ignore"):
+            a = self.SIG[m, : self.n]
+            return bool(np.isfinite(a).all() and (np.abs(a) < 1e100).all())
+
     def _nonfinite_fault(self, m: int, c: int, value: float, t: float, applied_ok: bool) -> None:
         """Member m's output in SIG column c was not finite after the step at t."""
         colname = self.col_names[c]
         inst = colname.split(".", 1)[0]
-        detail = (f"gave a non-finite output {colname} = {value!r}"
-                  + ("" if applied_ok else " (the applied actions were not finite: a controller diverged)"))
+        if not applied_ok:      # the cause is a controller, not the FMU: name the agent and its state
+            j = int(np.argmax(~np.isfinite(self.SIG[m, : self.n])))
+            a = self.sc.agents[j]
+            who = f"agent '{a.name}'" + ("" if self.K == 1 else f" of member {m}")
+            err = FMUError(inst, "fmi2DoStep", t, "")
+            err.args = (f"{who}: its controller diverged (the applied action u + a mu = {float(self.SIG[m, j]):.4g}) "
+                        f"at t = {t:g} s, so {colname} = {value!r}; a smaller gamma or epsilon, or "
+                        "nesc-cosim tune, may help",)
+            self._fault(m, inst, "", t, "", err=err)
+            return
+        detail = f"gave a non-finite output {colname} = {value!r}"
         self._fault(m, inst if self.K == 1 else f"{inst}[{m}]", "fmi2DoStep", t, detail)
 
     def _drop_failed(self) -> list:
@@ -483,7 +502,7 @@ class Ensemble:
     def _nonfinite(self, t: float) -> None:
         for m, j in np.argwhere(~np.isfinite(self.SIG[:, self.n:])):
             c = self.n + int(j)
-            self._nonfinite_fault(int(m), c, float(self.SIG[m, c]), t, bool(np.isfinite(self.SIG[m, : self.n]).all()))
+            self._nonfinite_fault(int(m), c, float(self.SIG[m, c]), t, self._applied_ok(int(m)))
 
     def _run_compiled(self, trace: Trace, samples: Samples):
         """The same step, compiled (nesc_cosim/_stepper.c), in slices of NOISE_BLOCK steps."""
@@ -527,7 +546,7 @@ class Ensemble:
             t = self.sc.start_time + k * self.sc.step
             if fn == 3:                # st holds the bits of the non-finite value
                 m, c = divmod(col, self.W)
-                applied_ok = bool(np.isfinite(self.SIG[m, : self.n]).all()) if self.strict else True
+                applied_ok = self._applied_ok(m) if self.strict else True
                 self._nonfinite_fault(m, c, float(np.array([st], np.int64).view(np.float64)[0]), t, applied_ok)
             else:
                 code, name, m = self._comp_list[j][:3]

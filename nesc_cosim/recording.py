@@ -108,6 +108,7 @@ class Writer:
     closes the file properly (valid, with what it holds) and says so in ``stopped``."""
 
     MARGIN = 64 * 1024           # kept free for the summary documents and the file's footer
+    FLUSH_ROWS = 20_000
 
     def __init__(self, path: str | Path, sc: Scenario, member: int = 0, *, flush_every: float = 2.0):
         import os
@@ -148,6 +149,10 @@ class Writer:
 
         if self.stopped or not len(t):
             return
+        if len(t) > self.FLUSH_ROWS:          # in slices, each flushed: rerun's buffers stay small
+            for a in range(0, len(t), self.FLUSH_ROWS):
+                self.add(t[a: a + self.FLUSH_ROWS], data[a: a + self.FLUSH_ROWS])
+            return
         rr, m = self.rr, self.member
         try:
             fit = self._rows_that_fit(len(t))
@@ -181,7 +186,8 @@ class Writer:
                                       columns=rr.Points2D.columns(positions=uv.copy()))
             self.rows += len(t)
             self.unflushed += len(t)
-            if time.monotonic() - self.last_flush >= self.flush_every:
+            # flushed every flush_every seconds, and every FLUSH_ROWS rows: what rerun buffers stays bounded
+            if time.monotonic() - self.last_flush >= self.flush_every or self.unflushed >= self.FLUSH_ROWS:
                 self.flush()
         except RecordingError:
             raise

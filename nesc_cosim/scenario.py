@@ -311,6 +311,7 @@ def _model_description(path: Path, file: Path, field: str):
 
 
 MAX_BUILD_PARAMETER = 10_000
+MAX_STEPS = 10 ** 11      # communication steps of one run: about a day of the compiled engine
 
 
 def _resolve_fmu(t: _Table, file: Path) -> tuple[Path, str]:
@@ -351,8 +352,11 @@ def _system(st: "_Table", file: Path, instance, aliases_in: dict, aliases_out: d
 
     src = st.string("ssp")
     path = Path(src) if Path(src).is_absolute() else file.parent / src
+    allow = st.raw("allow_outside", False)
+    if not isinstance(allow, bool):
+        raise st.err("allow_outside", f"must be true or false, got {allow!r}")
     try:
-        system = ssp.load(path)
+        system = ssp.load(path, allow_outside=allow)
     except ssp.SspError as exc:
         raise st.err("ssp", f"{path}: {exc}") from None
     res_t = st.table("resources", {})
@@ -475,7 +479,11 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
     stop_time = run.number("stop_time", positive=True)
     if stop_time <= start_time:
         raise run.err("stop_time", f"must be after start_time ({start_time})")
-    n_steps = int(round((stop_time - start_time) / step))
+    ratio = (stop_time - start_time) / step
+    if not math.isfinite(ratio) or ratio > MAX_STEPS:
+        raise run.err("stop_time", f"{ratio:.3g} steps of {step:g} s is more than a run may take "
+                                   f"(at most {MAX_STEPS:.0e}); shorten the run or lengthen the step")
+    n_steps = int(round(ratio))
     if n_steps < 1 or abs(n_steps * step - (stop_time - start_time)) > 1e-9 * max(1.0, stop_time):
         raise run.err("stop_time", f"must be start_time plus a whole number of steps of {step}")
     seed = run.integer("seed", 0, minimum=0)

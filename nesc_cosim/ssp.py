@@ -136,7 +136,20 @@ def _bindings(element, root: Path) -> dict[str, object]:
     return values
 
 
-def load(source: Path) -> System:
+def _inside(root: Path, src: str, what: str, allow_outside: bool) -> Path:
+    """root / src, refused when it leaves the system's folder (an absolute path, ..) unless allowed:
+    an FMU is native code that will be loaded, and an SSP should not point at files anywhere."""
+    path = root / src
+    if not allow_outside:
+        try:
+            path.resolve().relative_to(root.resolve())
+        except ValueError:
+            raise SspError(f"{what} '{src}' lies outside the system ({root}); set system.allow_outside = true "
+                           "to load it anyway") from None
+    return path
+
+
+def load(source: Path, allow_outside: bool = False) -> System:
     """Read and validate an SSP (archive or folder); FMUs are located, not loaded."""
     if not source.exists():
         raise SspError("no such SSP archive or folder")
@@ -156,7 +169,7 @@ def load(source: Path) -> System:
         kind = c.get("type", "application/x-fmu-sharedlibrary")
         if kind != "application/x-fmu-sharedlibrary":
             raise SspError(f"component '{name}' is of type {kind}; only FMUs are supported")
-        path = root / src
+        path = _inside(root, src, f"the FMU of component '{name}'", allow_outside)
         comp = Component(name, src, path if path.is_file() else None,
                          {k.get("name"): k.get("kind") for k in c.findall("ssd:Connectors/ssd:Connector", NS)})
         components[name] = comp

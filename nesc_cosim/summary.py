@@ -85,7 +85,8 @@ def ne_error(sc: Scenario, u: np.ndarray) -> np.ndarray:
         return np.full(u.shape[:-1], np.nan)
     ne = np.array(sc.nash)
     known = ~np.isnan(ne)
-    return np.linalg.norm(u[..., known] - ne[known], axis=-1)
+    with np.errstate(all="ignore"):    # a diverged run has huge actions: its error is inf, not a warning
+        return np.linalg.norm(u[..., known] - ne[known], axis=-1)
 
 
 class Accumulator:
@@ -175,9 +176,10 @@ def judge(sc: Scenario, status: str, u_window: np.ndarray, mean_u: np.ndarray, n
     scale = max(float(np.linalg.norm(ne[known])), 1.0)
     if status != "ok" or not len(u_window):
         return NOT_CONVERGED, f"the run did not finish ({status})"
-    dist = float(np.linalg.norm(mean_u[known] - ne[known]))
-    dev = u_window[:, known] - mean_u[known]
-    spread = float(np.sqrt((dev ** 2).sum(axis=1).mean()))     # RMS distance from the window mean
+    with np.errstate(all="ignore"):
+        dist = float(np.linalg.norm(mean_u[known] - ne[known]))
+        dev = u_window[:, known] - mean_u[known]
+        spread = float(np.sqrt((dev ** 2).sum(axis=1).mean()))     # RMS distance from the window mean
     tol, sp = sc.tolerance * scale, sc.spread * scale
     numbers = (f"|mean - u*| = {dist:.3g} against {tol:.3g}, spread {spread:.3g} against {sp:.3g}, over the last "
                f"{min(sc.analysis_window, sc.stop_time - sc.start_time):g} s")

@@ -28,7 +28,7 @@ from .plant import function_names
 from .scenario import Scenario
 
 PHASE_INIT = -2  # breadcrumb while the FMUs are instantiated and initialised
-RING_BYTES = 8 << 20   # the shared ring of trace rows: about this size, whatever the run's length
+RING_BYTES = 2 << 20   # the shared ring of trace rows: about this size, whatever the run's length
 
 
 def _die_with_parent(parent: int) -> None:
@@ -221,10 +221,12 @@ class _forwarding:
         return False
 
 
-def _drain(trace: Trace, on_rows) -> None:
-    """Hand on the rows the child has written since the last call, and free their places."""
+def _drain(trace: Trace, on_rows) -> int:
+    """Hand on the rows the child has written since the last call, and free their places;
+    returns how many."""
     w = int(trace.header[0])
     a = int(trace.header[4])
+    start = a
     while a < w:
         b = min(w, a + trace.capacity)
         t, data = trace.take(a, b)
@@ -232,6 +234,7 @@ def _drain(trace: Trace, on_rows) -> None:
             on_rows(t, data)
         a = b
         trace.header[4] = a
+    return a - start
 
 
 def _wait(sc: Scenario, proc, recv, trace: Trace, progress: bool, on_start=None, on_rows=None):
@@ -248,8 +251,8 @@ def _wait(sc: Scenario, proc, recv, trace: Trace, progress: bool, on_start=None,
     try:
         while result is None:
             try:
-                _drain(trace, on_rows)
-                if recv.poll(0.1):
+                busy = _drain(trace, on_rows) > 0     # rows coming: look again soon, the ring is bounded
+                if recv.poll(0.005 if busy else 0.1):
                     msg = recv.recv()
                     if isinstance(msg, tuple) and msg and msg[0] == "start":
                         if on_start is not None:

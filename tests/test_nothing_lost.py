@@ -153,3 +153,55 @@ def test_a_bad_out_is_refused_before_the_run(cli, tmp_path, what):
     assert len(r.stderr.strip().splitlines()) == 1 and f"--out {out}" in r.stderr
     if what == "precious":
         assert out.read_text() == "do not lose me"
+
+
+@pytest.mark.parametrize("sets,field,words", [
+    (["--set", "run.stop_time=1e300"], "run.stop_time", "is more than a run may take"),
+    (["--set", "run.stop_time=1e300", "--set", "run.step=1e-300"], "run.stop_time", "inf steps"),
+    (["--set", "record.every=1", "--stop-time", "3e7"], "record", "set record.every or record.max_rows"),
+    (["--set", "fmus.market.build.N=1000000"], "fmus.market.build.N", "must be at most 10000"),
+    (["--set", "analysis.window=0.001"], "analysis.window", "must cover at least two steps"),
+])
+def test_bad_numbers_are_one_line_and_exit_2(cli, sets, field, words):
+    for extra in ([], ["--no-progress", "--out", "/tmp/never.rrd"]):
+        cmd = "run" if extra else "check"
+        r = cli(cmd, str(SCENARIOS / "fixed_demand.toml"), *sets, *extra)
+        assert r.returncode == 2, (cmd, r.stderr)
+        assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+        assert f"fixed_demand.toml: {field}: " in r.stderr and words in r.stderr
+
+
+def test_a_diverging_controller_is_named_not_blamed_on_the_fmu(cli, tmp_path):
+    for engine in ("plain", "compiled"):
+        r = cli("run", str(SCENARIOS / "quadratic_nesc.toml"), "--set", "agents.player1.gamma=1e6", "--no-progress",
+                "--out", str(tmp_path / "d.rrd"), "--engine", engine)
+        assert r.returncode == 1
+        assert "agent 'player1': its controller diverged" in r.stderr
+        assert "RuntimeWarning" not in r.stderr and "Traceback" not in r.stderr
+
+
+def test_an_unwritable_cache_is_one_line(cli, tmp_path):
+    (tmp_path / "afile").write_text("x")
+    r = cli("check", str(SCENARIOS / "fixed_demand.toml"), env={"NESC_COSIM_CACHE": str(tmp_path / "afile" / "c")})
+    assert r.returncode == 2 and "the FMU cache" in r.stderr and "is not writable" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_an_ssp_cannot_point_at_fmus_outside_it(tmp_path, cli):
+    import shutil
+
+    from nesc_cosim import fmu_build
+
+    ssd = (SCENARIOS / "ssp" / "fixed_demand" / "SystemStructure.ssd").read_text()
+    folder = tmp_path / "sys"
+    shutil.copytree(SCENARIOS / "ssp" / "fixed_demand", folder)
+    outside = fmu_build.build_fmu("Producer")
+    (folder / "SystemStructure.ssd").write_text(ssd.replace('source="resources/Producer.fmu"', f'source="{outside}"'))
+    text = (SCENARIOS / "fixed_demand_ssp.toml").read_text().replace('ssp = "ssp/fixed_demand"', f'ssp = "{folder}"')
+    text = text.replace('"resources/Producer.fmu" = "Producer", ', "")
+    scen = tmp_path / "s.toml"
+    scen.write_text(text)
+    r = cli("check", str(scen))
+    assert r.returncode == 2 and "lies outside the system" in r.stderr and "system.allow_outside" in r.stderr
+    r = cli("check", str(scen), "--set", "system.allow_outside=true")
+    assert r.returncode == 0, r.stderr

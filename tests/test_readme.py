@@ -43,8 +43,8 @@ COMMANDS = {
         "nesc-cosim sweep scenarios/fixed_demand_noise.toml --runs 2 --stop-time 300 --window 100",
     "nesc-cosim sweep scenarios/fixed_demand.toml --runs 50 --grid noise.sigma=100,500 --workers 2":
         "nesc-cosim sweep scenarios/fixed_demand.toml --runs 3 --grid noise.sigma=100,500 --workers 2 --stop-time 300",
-    "dask scheduler --host 127.0.0.1 --port 8786 &": None,   # see test_dask_commands
-    "dask worker tcp://127.0.0.1:8786 --nworkers 2 --nthreads 1 &": None,
+    "dask scheduler --host 127.0.0.1 --port 8786 --dashboard-address 127.0.0.1:0 &": None,   # see test_dask_commands
+    "dask worker tcp://127.0.0.1:8786 --nworkers 2 --nthreads 1 --host 127.0.0.1 --dashboard-address 127.0.0.1:0 &": None,
     "nesc-cosim sweep scenarios/fixed_demand_noise.toml --scheduler tcp://127.0.0.1:8786": None,
     "python -m benchmarks --quick": "",
     "nesc-cosim fmus info LagGenerator --fmi 3": "",
@@ -179,12 +179,12 @@ def test_native_viewer(workdir):
 
 
 def test_dask_commands(workdir):
-    sched = subprocess.Popen(argv("dask scheduler --host 127.0.0.1 --port 8786 &"), cwd=workdir,
+    sched = subprocess.Popen(argv("dask scheduler --host 127.0.0.1 --port 8786 --dashboard-address 127.0.0.1:0 &"), cwd=workdir,
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     worker = None
     try:
         time.sleep(2)
-        worker = subprocess.Popen(argv("dask worker tcp://127.0.0.1:8786 --nworkers 2 --nthreads 1 &"), cwd=workdir,
+        worker = subprocess.Popen(argv("dask worker tcp://127.0.0.1:8786 --nworkers 2 --nthreads 1 --host 127.0.0.1 --dashboard-address 127.0.0.1:0 &"), cwd=workdir,
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         time.sleep(3)
         short = ("nesc-cosim sweep scenarios/fixed_demand_noise.toml --scheduler tcp://127.0.0.1:8786"
