@@ -12,7 +12,6 @@ import argparse
 import sys
 from pathlib import Path
 
-from . import fmu_build
 from .scenario import ScenarioError, load, parse_set
 
 EXIT_FAILED, EXIT_BAD_INPUT, EXIT_NOT_CONVERGED, EXIT_INTERRUPTED = 1, 2, 3, 130
@@ -150,7 +149,7 @@ def check_sizes(sc, out: Path | None, in_process: bool = False) -> None:
     import os
     import shutil
 
-    from .master import FIELDS, n_rows
+    from .scenario import FIELDS, n_rows
 
     rows, n = n_rows(sc), len(sc.agents)
     disk = rows * (len(FIELDS) * n + 3) * 16.0          # what a recorded row costs, measured: ~16 B a value
@@ -250,6 +249,8 @@ def fmu_info(path: Path) -> str:
 def cmd_fmus(args) -> int:
     import os
     import shutil
+
+    from . import fmu_build
 
     if args.action == "info":
         if not args.names:
@@ -409,8 +410,12 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except ScenarioError as exc:
         return _fail(str(exc), EXIT_BAD_INPUT)
-    except fmu_build.BuildError as exc:
-        return _fail(str(exc), EXIT_BAD_INPUT)
+    except Exception as exc:  # noqa: BLE001 - a build error is bad input; anything else goes on up
+        from .fmu_build import BuildError
+
+        if isinstance(exc, BuildError):
+            return _fail(str(exc), EXIT_BAD_INPUT)
+        raise
     except KeyboardInterrupt:
         return _fail("interrupted", EXIT_INTERRUPTED)
 

@@ -28,7 +28,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.linalg import expm
 
 from .scenario import Agent
 
@@ -58,6 +57,8 @@ def transition(agent: Agent, h: float, integrator: str = "exact") -> np.ndarray:
     """[Phi | Gamma] (3x4): one communication step of the agent's controller."""
     A, b = continuous(agent)
     if integrator == "exact":
+        from scipy.linalg import expm   # imported when a run builds its controllers, not by check or --help
+
         M = np.zeros((4, 4))
         M[:3, :3], M[:3, 3] = A, b
         return expm(M * h)[:3, :]
@@ -68,6 +69,16 @@ def transition(agent: Agent, h: float, integrator: str = "exact") -> np.ndarray:
     phi = I + Ah + Ah2 / 2 + Ah3 / 6 + Ah3 @ Ah / 24
     gam = h * (I + Ah / 2 + Ah2 / 6 + Ah3 / 24) @ b
     return np.column_stack([phi, gam])
+
+
+def transitions(members, h: float, integrator: str = "exact") -> np.ndarray:
+    """(K, n, 3, 4): every member's agents' transitions. The 4x4 exponentials are computed with
+    BLAS held to one thread: OpenBLAS's worker threads would otherwise spin for ~0.1 s of CPU
+    after every ensemble build (measured: 13 % of the noise study's CPU)."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return np.array([[transition(a, h, integrator) for a in m.agents] for m in members])
 
 
 def demodulation_gain(agent: Agent) -> float:

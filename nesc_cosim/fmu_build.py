@@ -22,7 +22,12 @@ import tomllib
 import uuid
 import zipfile
 from pathlib import Path
-from xml.sax.saxutils import quoteattr
+
+
+def quoteattr(text: str) -> str:
+    """An XML attribute value in double quotes (xml.sax.saxutils.quoteattr without its imports)."""
+    text = text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;").replace('"', "&quot;")
+    return '"' + text.replace("\n", "&#10;").replace("\r", "&#13;").replace("\t", "&#9;") + '"'
 
 BUILDER_VERSION = "2"
 FMI_VERSIONS = (2, 3)

@@ -27,16 +27,11 @@ import numpy as np
 
 from . import controllers, plant
 from .plant import FMUError
-from .scenario import Scenario
+from .scenario import FIELDS, Scenario, n_rows  # noqa: F401 - FIELDS and n_rows are used through master too
 
-FIELDS = ("u", "z", "xi", "applied", "measured")
 NOISE_BLOCK = 4096
 HEADER = 8  # int64 words before the trace arrays: rows written, step, crumb, phase, rows drained, capacity
 H_ROWS, H_STEP, H_CRUMB, H_PHASE, H_DRAINED, H_CAP = range(6)
-
-
-def n_rows(sc: Scenario) -> int:
-    return (sc.n_steps - 1) // sc.record.every + 2
 
 
 class Trace:
@@ -235,7 +230,7 @@ class Ensemble:
 
         # ---- controllers, as arrays over (member, agent); state X = (z, u, xi, F) x K x n
         h, integ = sc.step, sc.integrator
-        T = np.array([[controllers.transition(a, h, integ) for a in m.agents] for m in members])  # K n 3 4
+        T = controllers.transitions(members, h, integ)                                          # K n 3 4
         self.T = np.ascontiguousarray(T.transpose(2, 3, 0, 1))                                  # 3 4 K n
         init = np.array([[[a.z0, a.u0, a.xi0, 0.0] for a in m.agents] for m in members])         # K n 4
         self.X = [np.ascontiguousarray(init.transpose(2, 0, 1)), np.zeros((4, K, n))]

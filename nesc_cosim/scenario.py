@@ -16,7 +16,6 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from . import fmu_build
 
 ALGORITHMS = ("nesc", "frihauf", "frihauf-filtered", "gradient")
 KINDS = ("cost", "payoff", "gradient")
@@ -98,7 +97,13 @@ class Agent:
         return self.group or self.name
 
 
-AGENT_SIGNALS = ("u", "applied")   # what an agent offers as a connection source: agents.NAME.u
+AGENT_SIGNALS = ("u", "applied")
+FIELDS = ("u", "z", "xi", "applied", "measured")   # what a run records per agent (master.Trace)
+
+
+def n_rows(sc: "Scenario") -> int:
+    """Rows a run records: every record.every steps, and the final state."""
+    return (sc.n_steps - 1) // sc.record.every + 2   # what an agent offers as a connection source: agents.NAME.u
 
 
 @dataclasses.dataclass(frozen=True)
@@ -315,6 +320,8 @@ MAX_STEPS = 10 ** 11      # communication steps of one run: about a day of the c
 
 
 def _resolve_fmu(t: _Table, file: Path) -> tuple[Path, str]:
+    from . import fmu_build   # (imported when a scenario names FMUs: check and --help stay light)
+
     source = t.string("fmu")
     build_t = t.table("build", {})
     build = {}
@@ -538,6 +545,8 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
         if why:
             raise err(fmu_field, why)
         vars_by_name = {v.name: v for v in md.modelVariables}
+        from . import fmu_build
+
         shown = f"plant '{source}'" if path.parent == fmu_build.cache_dir() else f"FMU {path}"
         variables[name] = vars_by_name
         feedthrough[name] = _outputs_feed_through(md)

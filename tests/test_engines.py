@@ -87,3 +87,25 @@ def test_without_a_compiler_the_plain_path_runs_with_one_warning(tmp_path):
     assert r.returncode == 0, r.stderr
     warnings = [line for line in r.stderr.splitlines() if "warning" in line]
     assert len(warnings) == 1 and "compiled engine unavailable" in warnings[0] and "plain Python path" in warnings[0]
+
+
+def test_no_blas_thread_spins_after_an_ensemble_build():
+    """scipy's expm builds the controllers; OpenBLAS worker threads used to spin ~0.1 s of CPU
+    after every build (process CPU well above wall). Held to one thread, nothing runs after it."""
+    import resource
+    import time
+
+    def cpu() -> float:
+        r = resource.getrusage(resource.RUSAGE_SELF)
+        return r.ru_utime + r.ru_stime
+
+    sc = scenario.load(SCENARIOS / "fixed_demand.toml", [("run.stop_time", 10.0)])
+    master.Ensemble([sc]).close()
+    spent = []
+    for _ in range(3):
+        ens = master.Ensemble([sc] * 50)
+        ens.close()
+        c1 = cpu()
+        time.sleep(0.3)
+        spent.append(cpu() - c1)
+    assert min(spent) < 0.03, spent
