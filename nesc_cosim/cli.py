@@ -74,8 +74,11 @@ def cmd_run(args) -> int:
             state["writer"].add(t, data)
             state["acc"].add(t, data[:, 0, :, 0])
 
+        def prepare() -> None:   # rerun's import (~0.5 s) while the child loads and steps the FMUs
+            import rerun  # noqa: F401
+
         result, sc, ne_note = supervise.run(sc, progress=not args.no_progress, engine=args.engine,
-                                            on_start=on_start, on_rows=on_rows)
+                                            on_start=on_start, on_rows=on_rows, on_spawn=prepare)
         if "writer" not in state:            # the child died before the run began
             on_start(sc, ne_note)
         writer = state["writer"]

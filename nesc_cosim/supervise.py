@@ -111,13 +111,13 @@ def crash_message(sc: Scenario, trace: Trace, exitcode: int | None) -> str:
 
 
 def run(sc: Scenario, *, progress: bool = True, engine: str = "auto", on_start=None, on_rows=None,
-        capacity: int | None = None) -> tuple[Result, Scenario, str]:
+        capacity: int | None = None, on_spawn=None) -> tuple[Result, Scenario, str]:
     """Run one scenario (K = 1) in a child process, which first solves for the NE when the scenario
     gives none. ``on_start(sc_with_ne, note)`` is called once the NE is known, ``on_rows(t, data)``
     with the rows as they come. Returns the result, the scenario with its NE, and a line about it."""
     import dataclasses
 
-    result, ne, note = _supervised(sc, progress, engine, "run", on_start, on_rows, capacity)
+    result, ne, note = _supervised(sc, progress, engine, "run", on_start, on_rows, capacity, on_spawn)
     return result, (dataclasses.replace(sc, nash=ne) if ne is not None else sc), note
 
 
@@ -157,7 +157,7 @@ def tune(sc: Scenario):
 
 
 def _supervised(sc: Scenario, progress: bool, engine: str, mode: str, on_start=None, on_rows=None,
-                capacity: int | None = None):
+                capacity: int | None = None, on_spawn=None):
     import resource
 
     rows, n = n_rows(sc), len(sc.agents)
@@ -179,6 +179,8 @@ def _supervised(sc: Scenario, progress: bool, engine: str, mode: str, on_start=N
         with _forwarding(proc):
             proc.start()
             send.close()
+            if on_spawn is not None:   # the parent's own preparation overlaps the child's start
+                on_spawn()
             got = _wait(sc, proc, recv, shared, progress, on_start, on_rows)
         del shared
         if isinstance(got, Result):          # the child died: no NE came back
