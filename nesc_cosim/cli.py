@@ -47,6 +47,7 @@ def cmd_run(args) -> int:
         recording.check_output(out)          # before anything runs
     except recording.RecordingError as exc:
         return _fail(f"{args.scenario}: {exc}", EXIT_BAD_INPUT)
+    replacing = out.is_file() and out.stat().st_size > 0
     check_sizes(sc, out, args.in_process)
     if args.in_process:
         from .master import Ensemble, Trace, n_rows
@@ -92,7 +93,7 @@ def cmd_run(args) -> int:
     print(summ.table())
     if ne_note:
         print(ne_note)
-    print(f"recording: {out}")
+    print(f"recording: {out}" + (" (replaced the earlier recording there)" if replacing else ""))
     if writer.stopped:
         return _fail(f"{args.scenario}: the recording {out} is incomplete: {writer.stopped}", EXIT_FAILED)
     if result.status == "failed":

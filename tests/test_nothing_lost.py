@@ -205,3 +205,37 @@ def test_an_ssp_cannot_point_at_fmus_outside_it(tmp_path, cli):
     assert r.returncode == 2 and "lies outside the system" in r.stderr and "system.allow_outside" in r.stderr
     r = cli("check", str(scen), "--set", "system.allow_outside=true")
     assert r.returncode == 0, r.stderr
+
+
+@pytest.mark.parametrize("how", ["no binary for this platform", "a member outside the FMU"])
+def test_an_fmu_that_cannot_run_here_is_refused_by_check(cli, tmp_path, how):
+    import zipfile
+
+    from nesc_cosim import fmu_build
+
+    src = fmu_build.build_fmu("QuadraticGame")
+    dst = tmp_path / "bad.fmu"
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for item in zin.infolist():
+            name = item.filename
+            if how.startswith("no binary") and name.startswith("binaries/"):
+                name = name.replace("linux64", "win64").replace(".so", ".dll")
+            zout.writestr(name, zin.read(item.filename))
+        if how.startswith("a member"):
+            zout.writestr("/etc/evil.txt", "x")
+    text = (SCENARIOS / "quadratic_nesc.toml").read_text().replace('fmu = "QuadraticGame"', f'fmu = "{dst}"')
+    scen = tmp_path / "s.toml"
+    scen.write_text(text)
+    r = cli("check", str(scen))
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "fmus.game.fmu" in r.stderr
+    assert ("has no binary for this platform (binaries/linux64/QuadraticGame.so; it has: win64)" in r.stderr
+            if how.startswith("no binary") else "holds a file outside the FMU (/etc/evil.txt)" in r.stderr)
+
+
+def test_a_recording_at_out_is_replaced_and_said_so(cli, tmp_path):
+    out = tmp_path / "r.rrd"
+    for k in range(2):
+        r = cli("run", str(SCENARIOS / "quadratic_nesc.toml"), "--stop-time", "10", "--no-progress", "--out", str(out))
+        assert r.returncode == 0, r.stderr
+    assert f"recording: {out} (replaced the earlier recording there)" in r.stdout
