@@ -264,10 +264,13 @@ def _infrastructure(exc: BaseException) -> bool:
 
 # ------------------------------------------------------------ executors --
 
-def _entry(conn, fn, args) -> None:
+def _entry(conn, fn, args, parent: int) -> None:
     import faulthandler
 
+    from .supervise import _die_with_parent
+
     faulthandler.disable()  # a crashing FMU is reported by the parent, not dumped here
+    _die_with_parent(parent)  # a killed sweep leaves no chunk running
     try:
         conn.send(("ok", fn(*args)))
     except BaseException as exc:  # noqa: BLE001 - the parent reports it
@@ -295,7 +298,7 @@ class LocalExecutor:
                 while todo and len(running) < self.workers:
                     task = todo.pop(0)
                     recv, send = ctx.Pipe(duplex=False)
-                    p = ctx.Process(target=_entry, args=(send, fn, task), daemon=True)
+                    p = ctx.Process(target=_entry, args=(send, fn, task, os.getpid()), daemon=True)
                     p.start()
                     send.close()
                     running[recv] = (p, task)
