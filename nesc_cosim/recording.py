@@ -87,7 +87,6 @@ def check_output(path: str | Path) -> Path:
 
 def _room(path: Path) -> float:
     """Bytes that may still be written to ``path``: free disk space, and the file-size limit."""
-    import os
     import resource
     import shutil
 

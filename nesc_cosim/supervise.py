@@ -181,7 +181,7 @@ def _supervised(sc: Scenario, progress: bool, engine: str, mode: str, on_start=N
             send.close()
             if on_spawn is not None:   # the parent's own preparation overlaps the child's start
                 on_spawn()
-            got = _wait(sc, proc, recv, shared, progress, on_start, on_rows)
+            got = _wait(sc, proc, recv, shared, progress, on_start, on_rows, expect_start=mode == "run")
         del shared
         if isinstance(got, Result):          # the child died: no NE came back
             return got, sc.nash, ""
@@ -239,7 +239,11 @@ def _drain(trace: Trace, on_rows) -> int:
     return a - start
 
 
-def _wait(sc: Scenario, proc, recv, trace: Trace, progress: bool, on_start=None, on_rows=None):
+def _wait(sc: Scenario, proc, recv, trace: Trace, progress: bool, on_start=None, on_rows=None,
+          expect_start: bool = False):
+    """Wait for the child's result, handing on its rows as they come. A run's child sends its NE
+    ("start") before its first row; rows are handed on only after on_start has seen it."""
+    started = not expect_start
     bar = None
     if progress:
         import sys
@@ -253,10 +257,11 @@ def _wait(sc: Scenario, proc, recv, trace: Trace, progress: bool, on_start=None,
     try:
         while result is None:
             try:
-                busy = _drain(trace, on_rows) > 0     # rows coming: look again soon, the ring is bounded
+                busy = _drain(trace, on_rows) > 0 if started else False   # rows coming: look again soon
                 if recv.poll(0.005 if busy else 0.1):
                     msg = recv.recv()
                     if isinstance(msg, tuple) and msg and msg[0] == "start":
+                        started = True
                         if on_start is not None:
                             import dataclasses
 
@@ -268,6 +273,7 @@ def _wait(sc: Scenario, proc, recv, trace: Trace, progress: bool, on_start=None,
                     while result is None and recv.poll(0.05):
                         msg = recv.recv()
                         if isinstance(msg, tuple) and msg and msg[0] == "start":
+                            started = True
                             if on_start is not None:
                                 import dataclasses
 
@@ -288,7 +294,8 @@ def _wait(sc: Scenario, proc, recv, trace: Trace, progress: bool, on_start=None,
             if interrupted_at and _time.monotonic() - interrupted_at > 10 and proc.is_alive():
                 proc.kill()
         proc.join(timeout=10)
-        _drain(trace, on_rows)
+        if started:
+            _drain(trace, on_rows)
     finally:
         if bar is not None:
             bar.close()

@@ -13,8 +13,6 @@
 #include "model.h"
 #include "model_common.c"
 
-static const double start_values[NR > 0 ? NR : 1] = START_VALUES;
-static const int causality[NR > 0 ? NR : 1] = CAUSALITIES; /* CAUS_* from vars.h */
 
 void model_log(Model *m, ModelStatus status, const char *category, const char *fmt, ...) {
     char buf[1024];
@@ -47,7 +45,6 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                               fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
                               fmi2Boolean visible, fmi2Boolean loggingOn) {
     Model *m;
-    size_t n;
     (void)fmuResourceLocation; (void)visible;
     if (!functions || !functions->logger) return NULL;
     if (!instanceName) instanceName = MODEL_IDENTIFIER;
@@ -61,25 +58,11 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                           "wrong GUID %s, expected " MODEL_GUID, fmuGUID ? fmuGUID : "(null)");
         return NULL;
     }
-    m = (Model *)calloc(1, sizeof(Model));
-    if (!m) return NULL;
-    n = strlen(instanceName) + 1;
-    m->instance_name = (char *)malloc(n);
-    if (!m->instance_name) { free(m); return NULL; }
-    memcpy(m->instance_name, instanceName, n);
-    m->cb = functions;
-    m->me = fmuType == fmi2ModelExchange;
-    m->logging_on = loggingOn;
-    memcpy(m->r, start_values, sizeof start_values);
-    m->state = MODEL_STATE_INSTANTIATED;
+    m = model_new(instanceName, functions, NULL, fmuType == fmi2ModelExchange, loggingOn);
     return m;
 }
 
-void fmi2FreeInstance(fmi2Component c) {
-    if (!c) return;
-    free(M->instance_name);
-    free(c);
-}
+void fmi2FreeInstance(fmi2Component c) { model_free(M); }
 
 fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance,
                                fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime) {
@@ -113,10 +96,7 @@ fmi2Status fmi2Terminate(fmi2Component c) {
 
 fmi2Status fmi2Reset(fmi2Component c) {
     if (!c) return fmi2Error;
-    memcpy(M->r, start_values, sizeof start_values);
-    M->state = MODEL_STATE_INSTANTIATED;
-    M->time = 0.0;
-    M->terminate = 0;
+    model_reset(M);
     return fmi2OK;
 }
 

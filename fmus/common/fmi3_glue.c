@@ -12,8 +12,6 @@
 #include "model.h"
 #include "model_common.c"
 
-static const double start_values[NR > 0 ? NR : 1] = START_VALUES;
-static const int causality[NR > 0 ? NR : 1] = CAUSALITIES; /* CAUS_* from vars.h */
 
 void model_log(Model *m, ModelStatus status, const char *category, const char *fmt, ...) {
     char buf[1024];
@@ -42,26 +40,12 @@ fmi3Status fmi3SetDebugLogging(fmi3Instance instance, fmi3Boolean loggingOn, siz
 
 static fmi3Instance instantiate(fmi3String instanceName, fmi3String token, fmi3Boolean loggingOn,
                                 fmi3InstanceEnvironment env, fmi3LogMessageCallback logMessage, int me) {
-    Model *m;
-    size_t n;
     if (!instanceName) instanceName = MODEL_IDENTIFIER;
     if (!token || strcmp(token, MODEL_GUID) != 0) {
         if (logMessage) logMessage(env, fmi3Error, "logStatusError", "wrong instantiation token, expected " MODEL_GUID);
         return NULL;
     }
-    m = (Model *)calloc(1, sizeof(Model));
-    if (!m) return NULL;
-    n = strlen(instanceName) + 1;
-    m->instance_name = (char *)malloc(n);
-    if (!m->instance_name) { free(m); return NULL; }
-    memcpy(m->instance_name, instanceName, n);
-    m->cb = (const void *)logMessage;
-    m->env = env;
-    m->me = me;
-    m->logging_on = loggingOn;
-    memcpy(m->r, start_values, sizeof start_values);
-    m->state = MODEL_STATE_INSTANTIATED;
-    return m;
+    return model_new(instanceName, (const void *)logMessage, env, me, loggingOn);
 }
 
 fmi3Instance fmi3InstantiateModelExchange(fmi3String instanceName, fmi3String instantiationToken, fmi3String resourcePath,
@@ -95,11 +79,7 @@ fmi3Instance fmi3InstantiateScheduledExecution(fmi3String instanceName, fmi3Stri
     return NULL;
 }
 
-void fmi3FreeInstance(fmi3Instance instance) {
-    if (!instance) return;
-    free(M->instance_name);
-    free(instance);
-}
+void fmi3FreeInstance(fmi3Instance instance) { model_free(M); }
 
 fmi3Status fmi3EnterInitializationMode(fmi3Instance instance, fmi3Boolean toleranceDefined, fmi3Float64 tolerance,
                                        fmi3Float64 startTime, fmi3Boolean stopTimeDefined, fmi3Float64 stopTime) {
@@ -135,10 +115,7 @@ fmi3Status fmi3Terminate(fmi3Instance instance) {
 
 fmi3Status fmi3Reset(fmi3Instance instance) {
     if (!instance) return fmi3Error;
-    memcpy(M->r, start_values, sizeof start_values);
-    M->state = MODEL_STATE_INSTANTIATED;
-    M->time = 0.0;
-    M->terminate = 0;
+    model_reset(M);
     return fmi3OK;
 }
 

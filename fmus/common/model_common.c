@@ -2,6 +2,42 @@
  * continuous states, for plants that have them) and the state vectors that
  * model exchange exposes. Included by fmi2_glue.c and fmi3_glue.c. */
 #include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+static const double start_values[NR > 0 ? NR : 1] = START_VALUES;
+static const int causality[NR > 0 ? NR : 1] = CAUSALITIES; /* CAUS_* from vars.h */
+
+/* A new instance at its start values (NULL when out of memory). */
+static Model *model_new(const char *name, const void *cb, void *env, int me, int logging_on) {
+    Model *m = (Model *)calloc(1, sizeof(Model));
+    size_t n = strlen(name) + 1;
+    if (!m) return NULL;
+    m->instance_name = (char *)malloc(n);
+    if (!m->instance_name) { free(m); return NULL; }
+    memcpy(m->instance_name, name, n);
+    m->cb = cb;
+    m->env = env;
+    m->me = me;
+    m->logging_on = logging_on;
+    memcpy(m->r, start_values, sizeof start_values);
+    m->state = MODEL_STATE_INSTANTIATED;
+    return m;
+}
+
+static void model_free(Model *m) {
+    if (!m) return;
+    free(m->instance_name);
+    free(m);
+}
+
+/* Back to the start values (fmi2Reset, fmi3Reset). */
+static void model_reset(Model *m) {
+    memcpy(m->r, start_values, sizeof start_values);
+    m->state = MODEL_STATE_INSTANTIATED;
+    m->time = 0.0;
+    m->terminate = 0;
+}
 
 #ifndef CS_MAX_SUBSTEP
 #define CS_MAX_SUBSTEP 1e-3
