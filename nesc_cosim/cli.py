@@ -232,7 +232,9 @@ def fmu_info(path: Path) -> str:
                "parameter": "parameters"}.get(v.causality, "other")
         start = "" if v.start is None else f" = {v.start}"
         notes = [v.variability or "", v.type]
-        if v.causality in ("input", "output") and v.type not in REAL_TYPES:
+        if getattr(v, "dimensions", None):
+            notes.append("an array: not usable by agents or as a parameter here (scalars only)")
+        elif v.causality in ("input", "output") and v.type not in REAL_TYPES:
             notes.append("not usable by agents (only Real/Float64)")
         if v.causality == "output":
             deps = feed.get(v.name)
