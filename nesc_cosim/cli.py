@@ -327,6 +327,19 @@ def cmd_sweep(args) -> int:
     return EXIT_FAILED if any(p.failed for p in result.points) else 0
 
 
+def cmd_export(args) -> int:
+    from . import api
+
+    src = Path(args.recording)
+    if not src.is_file():
+        return _fail(f"{src}: no such recording", EXIT_BAD_INPUT)
+    if Path(args.to).suffix.lower() not in (".parquet", ".csv", ".mat"):
+        return _fail(f"--to {args.to}: export writes .parquet, .csv or .mat files", EXIT_BAD_INPUT)
+    out = api.export(src, args.to)
+    print(f"{out} (and {out.name}.json, the summary)")
+    return 0
+
+
 def cmd_figures(args) -> int:
     from . import figures
 
@@ -388,6 +401,11 @@ def parser() -> argparse.ArgumentParser:
     nsh.add_argument("scenario")
     nsh.add_argument("--set", action="append", metavar="FIELD.PATH=VALUE")
     nsh.set_defaults(func=cmd_nash, stop_time=None)
+    ex = sub.add_parser("export", help="a recording's trajectories as Parquet, CSV or MATLAB .mat, with its "
+                                       "summary as JSON")
+    ex.add_argument("recording")
+    ex.add_argument("--to", required=True, metavar="FILE.{parquet,csv,mat}")
+    ex.set_defaults(func=cmd_export)
     fig = sub.add_parser("figures", help="the paper's Figures 1-4 as PNG files")
     fig.add_argument("--out", default="figures", help="folder for the PNG files (default figures/)")
     fig.add_argument("--quick", action="store_true", help="short runs and a small noise study (for a look)")

@@ -48,6 +48,9 @@ COMMANDS = {
     "nesc-cosim sweep scenarios/fixed_demand_noise.toml --scheduler tcp://127.0.0.1:8786": None,
     "python -m benchmarks --quick": "",
     "nesc-cosim fmus info LagGenerator --fmi 3": "",
+    "python examples/python/api_example.py": "",
+    "nesc-cosim export runs/fixed_demand.rrd --to runs/fixed_demand.parquet": "",
+    "nesc-cosim export runs/fixed_demand.rrd --to runs/fixed_demand.mat": "",
     "nesc-cosim run examples/cournot/oligopoly_untuned.toml": "",
     "nesc-cosim tune examples/cournot/oligopoly_untuned.toml": "",
     "nesc-cosim run scenarios/lag_generator_me.toml": "",
@@ -112,7 +115,7 @@ def test_make_targets_are_what_ci_runs():
 def test_readme_command_runs(cmd, workdir):
     short = COMMANDS[cmd] or cmd
     cwd = ROOT if short.startswith("python -m benchmarks") else workdir
-    if "rrd verify" in short:
+    if "rrd verify" in short or "export runs/fixed_demand.rrd" in short:
         ensure(workdir, *MARKET_RRD)
     if "examples/cournot/cournot.toml" in short:
         ensure(workdir, "examples/cournot/plants/Cournot.fmu",

@@ -1,0 +1,75 @@
+"""The Python API and the exports: the same numbers as the run and its recording."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import nesc_cosim
+from nesc_cosim import master, scenario
+from conftest import ROOT, SCENARIOS
+
+
+@pytest.fixture(scope="module")
+def api_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("api") / "b.rrd"
+    return nesc_cosim.run(SCENARIOS / "bilinear_nesc.toml", out=out, run__stop_time=200.0), out
+
+
+def test_run_gives_the_engine_numbers_and_read_gives_them_back(api_run):
+    res, out = api_run
+    sc = scenario.load(SCENARIOS / "bilinear_nesc.toml", [("run.stop_time", 200.0)])
+    _, trace = master.simulate(sc)
+    np.testing.assert_array_equal(res.t, trace.t[: trace.rows])
+    np.testing.assert_array_equal(res.u["player1"], trace.column("u")[:, 0, 0])
+    assert res.nash == {"player1": 2.0, "player2": -3.0}
+    assert res.verdict == "not converged" and res.summary.verdict == res.verdict
+    back = nesc_cosim.read(out)
+    assert back.agents == ["player1", "player2"] and back.verdict == res.verdict and back.status == "ok"
+    for f in ("u", "z", "xi", "applied", "measured"):
+        for a in res.agents:
+            np.testing.assert_array_equal(getattr(back, f)[a], getattr(res, f)[a])
+
+
+@pytest.mark.parametrize("suffix", [".parquet", ".csv", ".mat"])
+def test_exports_read_back_equal(api_run, tmp_path, cli, suffix):
+    res, out = api_run
+    to = tmp_path / f"b{suffix}"
+    r = cli("export", str(out), "--to", str(to))
+    assert r.returncode == 0, r.stderr
+    cols = nesc_cosim.read(out).columns()          # exports are of the recording (times in whole ns)
+    np.testing.assert_allclose(cols["t"], res.t, atol=2e-9, rtol=0)   # rerun truncates times to ns
+    if suffix == ".parquet":
+        import pyarrow.parquet as pq
+
+        got = {k: v.to_numpy() for k, v in zip(pq.read_table(to).column_names, pq.read_table(to).columns)}
+    elif suffix == ".csv":
+        raw = np.loadtxt(to, delimiter=",", skiprows=1)
+        header = to.read_text().splitlines()[0].split(",")
+        got = {h: raw[:, i] for i, h in enumerate(header)}
+    else:
+        from scipy.io import loadmat
+
+        m = loadmat(to)
+        got = {k: m[k.replace(".", "_")].ravel() for k in cols}
+    for k, v in cols.items():
+        np.testing.assert_array_equal(got[k], v, err_msg=k)
+    assert '"verdict": "not converged"' in to.with_suffix(suffix + ".json").read_text()
+
+
+def test_export_refuses_other_formats(cli, api_run, tmp_path):
+    _, out = api_run
+    r = cli("export", str(out), "--to", str(tmp_path / "b.xlsx"))
+    assert r.returncode == 2 and "export writes .parquet, .csv or .mat" in r.stderr
+
+
+def test_the_worked_example_runs(tmp_path):
+    png = tmp_path / "example.png"
+    r = subprocess.run([sys.executable, str(ROOT / "examples" / "python" / "api_example.py"), str(png)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "noise-free: verdict converged" in r.stdout and "sigma = 500: verdict" in r.stdout
+    assert png.stat().st_size > 10_000
