@@ -47,10 +47,20 @@ class BuildError(Exception):
     """A plant could not be turned into an FMU; the message names the model."""
 
 
+def _shipped_library() -> Path:
+    """``fmus/`` of a source checkout (beside the package), or the copy a wheel carries as the
+    package ``nesc_cosim.plants`` (pyproject maps it to ``fmus/``)."""
+    here = Path(__file__).resolve().parent
+    checkout = here.parent / "fmus"
+    if (checkout / "common" / "model.h").is_file():
+        return checkout
+    return here / "plants"
+
+
 def fmus_dir() -> Path:
-    """The plant library: ``$NESC_COSIM_FMUS`` or ``fmus/`` beside the package."""
+    """The plant library: ``$NESC_COSIM_FMUS`` or the shipped one."""
     env = os.environ.get("NESC_COSIM_FMUS")
-    return Path(env) if env else Path(__file__).resolve().parent.parent / "fmus"
+    return Path(env) if env else _shipped_library()
 
 
 def cache_dir() -> Path:
@@ -311,7 +321,7 @@ def _fmi2_header_dir() -> Path:
 
 def _glue_dir(table: ModelTable, fmi_version: int) -> Path:
     own = table.folder.parent / "common"  # a library of one's own may bring its glue, else ours
-    ours = Path(__file__).resolve().parent.parent / "fmus" / "common"
+    ours = _shipped_library() / "common"
     return own if (own / f"fmi{fmi_version}_glue.c").is_file() and (own / "model_common.c").is_file() else ours
 
 
@@ -345,7 +355,7 @@ def fmu_path(name: str, build: dict[str, int] | None = None,
     """Where the FMU for these sources and build parameters lives in the cache. Remembered per
     process while no source file changes (sweeps resolve the same plants for every member)."""
     folder = fmus_dir() / name
-    dirs = (folder, folder.parent / "common", Path(__file__).resolve().parent.parent / "fmus" / "common")
+    dirs = (folder, folder.parent / "common", _shipped_library() / "common")
     stamp = tuple((str(p), p.stat().st_mtime_ns, p.stat().st_size) for d in dirs if d.is_dir()
                   for p in sorted(d.glob("*")) if p.is_file())
     memo = (str(folder), tuple(sorted((build or {}).items())), fmi_version, stamp, str(cache_dir()),
