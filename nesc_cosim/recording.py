@@ -44,16 +44,29 @@ def _blueprint(sc: Scenario, phase: bool):
     # the whole run on the time axis (the viewer's default is a window around the cursor)
     whole = rrb.TimeAxis(view_range=rr.TimeRange(start=rr.TimeRangeBoundary.infinite(),
                                                  end=rr.TimeRangeBoundary.infinite()))
-    series = [rrb.TimeSeriesView(origin=f"/{f}", name=f, axis_x=whole) for f in FIELDS]
+    series = []
+    gradients = [a.name for a in sc.agents if a.kind == "gradient"]
+    others = [a.name for a in sc.agents if a.kind != "gradient"]
+    for f in FIELDS:
+        if f == "u" and sc.nash is not None:      # the NE as reference lines beside the actions
+            series.append(rrb.TimeSeriesView(origin="/u", name="u", contents=["/u/**", "/nash/**"], axis_x=whole))
+        elif f == "measured" and gradients and others:
+            # costs (thousands) and gradients (near zero) on one axis would flatten the gradients
+            series.append(rrb.TimeSeriesView(origin="/measured", name="measured (costs, payoffs)",
+                                             contents=[f"/measured/{a}" for a in others], axis_x=whole))
+            series.append(rrb.TimeSeriesView(origin="/measured", name="measured (gradients)",
+                                             contents=[f"/measured/{a}" for a in gradients], axis_x=whole))
+        else:
+            series.append(rrb.TimeSeriesView(origin=f"/{f}", name=f, axis_x=whole))
     if sc.nash is not None:
         series.append(rrb.TimeSeriesView(origin="/ne_error", name="NE error", axis_x=whole))
     views = list(series)
     if phase:
         views.insert(0, rrb.Spatial2DView(origin="/phase", name=f"phase plane ({sc.agents[0].name}, "
                                                              f"{sc.agents[1].name})"))
+    # (a fault is in the summary's status line, and at /fault: no tab that reads "(empty)" on a run that ran)
     docs = rrb.Tabs(rrb.TextDocumentView(origin="/summary", name="summary"),
-                    rrb.TextDocumentView(origin="/scenario", name="scenario"),
-                    rrb.TextDocumentView(origin="/fault", name="fault"))
+                    rrb.TextDocumentView(origin="/scenario", name="scenario"))
     return rrb.Blueprint(rrb.Horizontal(rrb.Grid(*views), docs, column_shares=[3, 1.2]), collapse_panels=True)
 
 
@@ -232,6 +245,16 @@ class Writer:
 
         rr = self.rr
         try:
+            if self.sc.nash is not None and not self.stopped:
+                t0, t1 = self.sc.start_time, max(summary.time, self.sc.start_time)
+                for j, a in enumerate(self.sc.agents):
+                    v = self.sc.nash[j]
+                    if v == v:
+                        self.rec.log(f"/nash/{a.name}", rr.SeriesLines(colors=[PALETTE[j % len(PALETTE)]],
+                                                                       names=[f"{a.name}*"], widths=[0.5]), static=True)
+                        self.rec.send_columns(f"/nash/{a.name}",
+                                              indexes=[rr.TimeColumn("sim_time", duration=np.array([t0, t1]))],
+                                              columns=rr.Scalars.columns(scalars=np.array([v, v])))
             if not self.stopped or _room(self.partial) > 64 * 1024:
                 self.rec.log("/summary", rr.TextDocument(summary.markdown(), media_type=rr.MediaType.MARKDOWN),
                              static=True)

@@ -62,14 +62,22 @@ def test_blueprint_views(bilinear_run, tmp_path):
     assert series == {("u", "/u"), ("z", "/z"), ("xi", "/xi"), ("applied", "/applied"), ("measured", "/measured"),
                       ("NE error", "/ne_error")}
     assert ("2D", "phase plane (player1, player2)", "/phase") in v
-    assert {name for kind, name, _ in v if kind == "TextDocument"} == {"summary", "scenario", "fault"}
+    assert {name for kind, name, _ in v if kind == "TextDocument"} == {"summary", "scenario"}
+    # the NE as reference lines in the u view
+    rec = recording.read(out)
+    t, ne = rec["/nash/player1"]
+    assert list(ne) == [2.0, 2.0] and t[0] == 0.0 and t[-1] == pytest.approx(200.0)
     # a market of four agents has no phase plane
     sc4 = scenario.load(SCENARIOS / "fixed_demand.toml", [("run.stop_time", 10.0)])
     r4, t4 = master.simulate(sc4)
     from nesc_cosim.summary import summarize
 
     p4 = recording.write(tmp_path / "m.rrd", sc4, t4, summarize(sc4, t4, r4))
-    assert not [x for x in recording.views(p4) if x[0] == "2D"]
+    v4 = recording.views(p4)
+    assert not [x for x in v4 if x[0] == "2D"]
+    # producers' costs and the regulator's gradient in views of their own
+    names = {name for kind, name, _ in v4 if kind == "TimeSeries"}
+    assert {"measured (costs, payoffs)", "measured (gradients)"} <= names and "measured" not in names
 
 
 def test_every_recording_gets_its_own_id(tmp_path):
