@@ -162,10 +162,7 @@ class SteadyStateEvaluator:
         self.instances = []
 
 
-StaticEvaluator = SteadyStateEvaluator
-
-
-def pseudogradient(ev: StaticEvaluator, u: np.ndarray, rel_step: float = 1e-5) -> np.ndarray:
+def pseudogradient(ev: SteadyStateEvaluator, u: np.ndarray, rel_step: float = 1e-5) -> np.ndarray:
     sc = ev.sc
     F = np.empty(len(u))
     base = None
@@ -211,7 +208,6 @@ def solve(sc: Scenario, u0: np.ndarray | None = None, *, tol: float = 1e-10, hea
             if bounded:
                 u = np.clip(u, lo, hi)
             G = residual_map(u)
-            F = pseudogradient(ev, u, rel_step)
             scale = max(1.0, float(np.linalg.norm(residual_map(x0))))
         except FMUError as exc:
             raise NashError(f"an FMU failed while the solver evaluated it: {_one_line(exc)}") from None
@@ -233,7 +229,6 @@ def solve(sc: Scenario, u0: np.ndarray | None = None, *, tol: float = 1e-10, hea
         sym = (Jf + Jf.T) / 2
         min_eig = float(np.linalg.eigvalsh(sym).min())
         monotone = min_eig >= -1e-6 * max(1.0, float(np.abs(sym).max()))
-        del F
         return NashSolution(u=u, residual=residual, monotone=monotone, min_sym_eig=min_eig, evaluations=ev.calls,
                             message=_one_line(sol.message), settle_time=ev.settle_time, bounded=bounded)
     finally:

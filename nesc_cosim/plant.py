@@ -225,7 +225,7 @@ class Slave:
     kind = "cs"
     fn_names = ("fmi2SetReal", "fmi2DoStep", "fmi2GetReal")
 
-    def __init__(self, lib: FmuLibrary, name: str, *, logging: bool = False, substeps: int = 1):
+    def __init__(self, lib: FmuLibrary, name: str, *, logging: bool = False):
         self.lib, self.name = lib, name
         self.alive = False
         _LOG.pop(name, None)  # messages of an earlier instance of the same name are not this one's
@@ -247,6 +247,15 @@ class Slave:
 
     def function_name(self, which: int) -> str:
         return self.fn_names[which]
+
+    def _set_values(self, values, what: str, t: float) -> None:
+        """Parameters or constant inputs of any scalar type, before initialization."""
+        for pname, vr, vtype, value in values:
+            fname, ct, f = _setter(self.lib, vtype)
+            _check(f(self.c, (c_uint * 1)(vr), (ct * 1)(_value(ct, value))), self.name, f"{fname} ({what} {pname})", t)
+
+    def _after_init(self, t: float) -> None:
+        """What a kind does once initialization has ended (model exchange: event iteration)."""
 
     # convenience for the solver and tests (not the hot loop)
     def set(self, vrs: list[int], values: list[float], t: float = 0.0) -> None:
@@ -302,12 +311,7 @@ class Fmi2Slave(Slave):
                start_time)
         _check(lib.bind("fmi2ExitInitializationMode", [c_void_p])(c), name, "fmi2ExitInitializationMode",
                start_time)
-
-    def _set_values(self, values, what: str, t: float) -> None:
-        for pname, vr, vtype, value in values:
-            fname, ct, f = _setter(self.lib, vtype)
-            st = f(self.c if self.lib.fmi == 2 else self.inst, (c_uint * 1)(vr), (ct * 1)(_value(ct, value)))
-            _check(st, self.name, f"{fname} ({what} {pname})", t)
+        self._after_init(start_time)
 
     def plain(self) -> tuple:
         p = getattr(self, "_plain", None)
@@ -373,8 +377,8 @@ class Fmi3Slave(Slave):
 
     def initialize(self, start_time: float, stop_time: float, parameters, inputs=()) -> None:
         lib, inst, name = self.lib, self.inst, self.name
-        Fmi2Slave._set_values(self, parameters, "parameter", start_time)
-        Fmi2Slave._set_values(self, inputs, "input", start_time)
+        self._set_values(parameters, "parameter", start_time)
+        self._set_values(inputs, "input", start_time)
         enter = lib.bind("fmi3EnterInitializationMode", [c_void_p, c_bool, c_double, c_double, c_bool, c_double])
         defined = stop_time is not None
         _check(enter(inst, False, 0.0, start_time, defined, stop_time if defined else 0.0), name,
@@ -382,9 +386,6 @@ class Fmi3Slave(Slave):
         _check(lib.bind("fmi3ExitInitializationMode", [c_void_p])(inst), name, "fmi3ExitInitializationMode",
                start_time)
         self._after_init(start_time)
-
-    def _after_init(self, t: float) -> None:
-        pass
 
     # plain forms: the same calls as _slaves.c's cs3_*
     def _set(self, h, vrs, n, values) -> int:
@@ -468,14 +469,12 @@ class _ModelExchange:
         self._flags = (B(), B())
         if fmi == 2:
             self.f_update = b(names[FN_UPDATE], [c_void_p, c_void_p])
-            self._info = (c_int * 5)()   # fmi2EventInfo: 5 fmi2Booleans, then the next event time
-            self._info_buf = ctypes.create_string_buffer(64)
+            self._info_buf = ctypes.create_string_buffer(64)   # fmi2EventInfo: 5 fmi2Booleans, the next event time
         else:
             self.f_update = b(names[FN_UPDATE], [c_void_p] + [POINTER(c_bool)] * 5 + [POINTER(c_double)])
             self._upd = tuple(c_bool() for _ in range(5)) + (c_double(),)
         self.h = h
         self.events = 0
-        self.last_fn = 0
         self.has_next_event, self.next_event = False, 0.0
         st = self.st
         st.inst, st.fmi, st.nx, st.nz, st.nsub = h, fmi, nx, nz, substeps
@@ -490,7 +489,7 @@ class _ModelExchange:
 
     # ---- the step (plain form); _slaves.c me_step is the same, statement for statement
     def _fail(self, fn: int, st: int) -> int:
-        self.last_fn = fn
+        self.st.last_fn = fn     # where _slaves.c's me_step keeps it too: function_name reads one place
         return st
 
     def _event_iteration(self, t: float, entered: bool = False) -> int:
@@ -608,10 +607,9 @@ class _ModelExchange:
     def function_name(self, which: int) -> str:
         if which != 1:
             return self.fn_names[which]
-        last = self.last_fn if getattr(self, "_compiled_used", False) is False else int(self.st.last_fn)
-        return ME_FN[self.lib.fmi][last] + f" (model exchange, {self.nsub} RK4 sub-steps per step)"
+        return ME_FN[self.lib.fmi][int(self.st.last_fn)] + f" (model exchange, {self.nsub} RK4 sub-steps per step)"
 
-    def compiled_step(self, clib) -> tuple[int, int]:
+    def compiled(self, clib) -> tuple[int, int, int, int, int]:
         lib, st = self.lib, self.st
         names = ME_FN[lib.fmi]
         st.set_time, st.set_x, st.get_dx = (lib.address(names[i]) for i in (FN_SET_TIME, FN_SET_X, FN_GET_DX))
@@ -620,8 +618,7 @@ class _ModelExchange:
                                                     for i in (FN_ENTER_EVENT, FN_UPDATE, FN_ENTER_CONT))
         st.set = lib.address("fmi2SetReal" if lib.fmi == 2 else "fmi3SetFloat64")
         st.get = lib.address("fmi2GetReal" if lib.fmi == 2 else "fmi3GetFloat64")
-        self._compiled_used = True
-        return ctypes.addressof(st), _addr(clib.me_step)
+        return (ctypes.addressof(st), _addr(clib.slave_set), _addr(clib.me_step), _addr(clib.slave_get), 0)
 
 
 class Me2Slave(_ModelExchange, Fmi2Slave):
@@ -632,19 +629,12 @@ class Me2Slave(_ModelExchange, Fmi2Slave):
         Fmi2Slave.__init__(self, lib, name, logging=logging)
         self._setup_me(substeps)
 
-    def initialize(self, start_time, stop_time, parameters, inputs=()) -> None:
-        Fmi2Slave.initialize(self, start_time, stop_time, parameters, inputs)
-        self._after_init(start_time)
-
     def plain(self) -> tuple:
         p = getattr(self, "_plain", None)
         if p is None:
             p = self._plain = (self.set_real, self._me_step, self.get_real, self.c, None)
         return p
 
-    def compiled(self, clib) -> tuple[int, int, int, int, int]:
-        handle, step = self.compiled_step(clib)
-        return (handle, _addr(clib.slave_set), step, _addr(clib.slave_get), 0)
 
 
 class Me3Slave(_ModelExchange, Fmi3Slave):
@@ -667,10 +657,6 @@ class Me3Slave(_ModelExchange, Fmi3Slave):
             p = self._plain = (self._set, self._me_step, self._get, None, None)
         return p
 
-    def compiled(self, clib) -> tuple[int, int, int, int, int]:
-        handle, step = self.compiled_step(clib)
-        return (handle, _addr(clib.slave_set), step, _addr(clib.slave_get), 0)
-
 
 def function_names(fmi: int, kind: str) -> tuple[str, str, str]:
     """The FMI functions behind set_real, do_step and get_real of a slave, for messages."""
@@ -688,5 +674,3 @@ def open_slave(path: Path, name: str, *, kind: str = "cs", logging: bool = False
     return (Fmi3Slave if lib.fmi == 3 else Fmi2Slave)(lib, name, logging=logging)
 
 
-# kept for the callers that name the FMI 2.0 co-simulation instance directly
-Instance = Fmi2Slave

@@ -551,7 +551,7 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
         variables[name] = vars_by_name
         feedthrough[name] = _outputs_feed_through(md)
 
-        def values(items: list, causalities: tuple[str, ...], what: str) -> list:
+        def values(items: list, what: str) -> list:
             checked = []
             for pname, value, field in items:
                 v = vars_by_name.get(pname)
@@ -573,8 +573,8 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
                 checked.append((pname, v.valueReference, v.type, value))
             return checked
 
-        checked = values(params, ("parameter",), "parameter")
-        held = values(inputs or [], ("input",), "input")
+        checked = values(params, "parameter")
+        held = values(inputs or [], "input")
         iface = md.coSimulation if kind == "cs" else md.modelExchange
         instances.append(FmuInstance(name, path, source, iface.modelIdentifier, md.guid, tuple(checked),
                                      fmi=3 if md.fmiVersion.startswith("3") else 2, kind=kind, substeps=substeps,

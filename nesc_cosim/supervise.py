@@ -254,32 +254,29 @@ def _wait(sc: Scenario, proc, recv, trace: Trace, progress: bool, on_start=None,
                    bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} sim s [{elapsed}<{remaining}]")
     result = None
     interrupted_at = None
+
+    def take(msg):
+        """The child's NE message opens the parent's outputs; anything else is the result."""
+        nonlocal started
+        if isinstance(msg, tuple) and msg and msg[0] == "start":
+            started = True
+            if on_start is not None:
+                import dataclasses
+
+                on_start(dataclasses.replace(sc, nash=msg[1]) if msg[1] is not None else sc, msg[2])
+            return None
+        return msg
+
     try:
         while result is None:
             try:
                 busy = _drain(trace, on_rows) > 0 if started else False   # rows coming: look again soon
                 if recv.poll(0.005 if busy else 0.1):
-                    msg = recv.recv()
-                    if isinstance(msg, tuple) and msg and msg[0] == "start":
-                        started = True
-                        if on_start is not None:
-                            import dataclasses
-
-                            on_start(dataclasses.replace(sc, nash=msg[1]) if msg[1] is not None else sc, msg[2])
-                        continue
-                    result = msg
-                    break
+                    result = take(recv.recv())
+                    continue
                 if not proc.is_alive():
                     while result is None and recv.poll(0.05):
-                        msg = recv.recv()
-                        if isinstance(msg, tuple) and msg and msg[0] == "start":
-                            started = True
-                            if on_start is not None:
-                                import dataclasses
-
-                                on_start(dataclasses.replace(sc, nash=msg[1]) if msg[1] is not None else sc, msg[2])
-                        else:
-                            result = msg
+                        result = take(recv.recv())
                     break
                 if bar is not None:
                     bar.n = round(int(trace.header[1]) * sc.step, 9)
