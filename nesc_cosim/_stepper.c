@@ -11,6 +11,10 @@
 #include <string.h>
 #include <time.h>
 
+#include "numpy/random/bitgen.h" /* numpy's bit generators (plain C; distributions.h needs Python.h) */
+/* numpy's normal sampler, from numpy/random/lib/libnpyrandom.a: Generator.standard_normal's numbers */
+extern double random_standard_normal(bitgen_t *bitgen_state);
+
 typedef int (*set_real_t)(void *, const unsigned *, size_t, const double *);
 typedef int (*do_step_t)(void *, double, double, int);
 typedef int (*get_real_t)(void *, const unsigned *, size_t, double *);
@@ -47,7 +51,11 @@ typedef struct {
     double *amp, *coef;    /* K x n */
     const double *sigma;
     double *Y;             /* K x n */
-    const double *noise;   /* (steps of this call) x K x n, or NULL */
+    int64_t noisy, S;      /* draw noise; noise slots per member (a vector agent's actions share one) */
+    bitgen_t **bg;         /* K: each member's numpy bit generator (the Generator's own state) */
+    const int64_t *slot;   /* n: agent -> its noise slot */
+    const int64_t *draw;   /* K x S: 1 where a slot's sigma is non-zero (nothing is drawn for sigma = 0) */
+    double *zs;            /* K x S scratch: this step's standard normal draws */
     int64_t every;
     double *trace_t, *trace_data; /* rows, rows x K x n x 5 */
     int64_t *header;       /* [0] rows written, [1] current step, [2] breadcrumb, [4] rows drained, [5] capacity */
@@ -162,10 +170,17 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
         /* 3. measurements (+ noise), demodulation */
         for (m = 0; m < K; m++)
             for (a = 0; a < n; a++) x->Y[m * n + a] = x->SIG[m * W + x->meas_idx[a]];
-        if (x->noise) {
-            const double *nz = x->noise + (k - k0) * KN;
-            for (i = 0; i < KN; i++) { double d = x->sigma[i] * nz[i]; x->Y[i] = x->Y[i] + d; }
-        }
+        if (x->noisy)   /* the stream of Generator.standard_normal, member by member, step by step */
+            for (m = 0; m < K; m++) {
+                double *zm = x->zs + m * x->S;
+                const int64_t *on = x->draw + m * x->S;
+                int64_t s;
+                for (s = 0; s < x->S; s++) zm[s] = on[s] ? random_standard_normal(x->bg[m]) : 0.0;
+                for (a = 0; a < n; a++) {
+                    double d = x->sigma[m * n + a] * zm[x->slot[a]];
+                    x->Y[m * n + a] = x->Y[m * n + a] + d;
+                }
+            }
         if (x->washed) {
             if (k == 0)
                 for (i = 0; i < KN; i++) if (x->wc[i] > 0.0) x->eta[i] = x->Y[i];

@@ -53,15 +53,35 @@ def continuous(agent: Agent) -> tuple[np.ndarray, np.ndarray]:
     return A, b
 
 
+def expm4(M: np.ndarray) -> np.ndarray:
+    """exp of each matrix in a stack (..., 4, 4): scaling and squaring with a Taylor polynomial
+    of degree 18 on matrices of norm <= 1/2 (truncation below 1e-21, far under one rounding).
+    Plain numpy (einsum), no BLAS and no scipy: building an ensemble's controllers imports
+    nothing heavy and wakes no BLAS threads (OpenBLAS's workers used to spin for ~0.1 s of CPU
+    after scipy's expm). Agrees with scipy.linalg.expm to a few ulps (tests/test_master.py)."""
+    M = np.asarray(M, dtype=float)
+    norm = np.abs(M).sum(axis=-2).max(axis=-1)                  # the 1-norm of each matrix
+    s = np.maximum(0, np.ceil(np.log2(np.maximum(norm, 1e-300) / 0.5))).astype(int)
+    A = M / np.ldexp(1.0, s)[..., None, None]
+    E = np.broadcast_to(np.eye(4), M.shape).copy()
+    term = E.copy()
+    for j in range(18, 0, -1):                                  # Horner: I + A/1 (I + A/2 (I + ...))
+        term = E + np.einsum("...ij,...jk->...ik", A, term) / j
+    for _ in range(int(s.max(initial=0))):                      # square each matrix its own s times
+        sq = np.einsum("...ij,...jk->...ik", term, term)
+        more = (s > 0)[..., None, None]
+        term = np.where(more, sq, term)
+        s = s - 1
+    return term
+
+
 def transition(agent: Agent, h: float, integrator: str = "exact") -> np.ndarray:
     """[Phi | Gamma] (3x4): one communication step of the agent's controller."""
     A, b = continuous(agent)
     if integrator == "exact":
-        from scipy.linalg import expm   # imported when a run builds its controllers, not by check or --help
-
         M = np.zeros((4, 4))
         M[:3, :3], M[:3, 3] = A, b
-        return expm(M * h)[:3, :]
+        return expm4(M * h)[:3, :]
     Ah = A * h
     I = np.eye(3)
     Ah2 = Ah @ Ah
@@ -72,13 +92,23 @@ def transition(agent: Agent, h: float, integrator: str = "exact") -> np.ndarray:
 
 
 def transitions(members, h: float, integrator: str = "exact") -> np.ndarray:
-    """(K, n, 3, 4): every member's agents' transitions. The 4x4 exponentials are computed with
-    BLAS held to one thread: OpenBLAS's worker threads would otherwise spin for ~0.1 s of CPU
-    after every ensemble build (measured: 13 % of the noise study's CPU)."""
-    from threadpoolctl import threadpool_limits
-
-    with threadpool_limits(limits=1, user_api="blas"):
+    """(K, n, 3, 4): every member's agents' transitions, the exponentials in one batch; agents
+    with the same controller (most of an ensemble) share one computation."""
+    if integrator != "exact":
         return np.array([[transition(a, h, integrator) for a in m.agents] for m in members])
+    K, n = len(members), len(members[0].agents)
+    Ms, index, where = [], {}, np.zeros((K, n), dtype=np.intp)
+    for k, m in enumerate(members):
+        for i, a in enumerate(m.agents):
+            A, b = continuous(a)
+            key = (A * h).tobytes() + (b * h).tobytes()
+            if key not in index:
+                M = np.zeros((4, 4))
+                M[:3, :3], M[:3, 3] = A * h, b * h
+                index[key] = len(Ms)
+                Ms.append(M)
+            where[k, i] = index[key]
+    return expm4(np.array(Ms))[:, :3, :][where]
 
 
 def demodulation_gain(agent: Agent) -> float:

@@ -24,6 +24,17 @@ SOURCE = Path(__file__).with_name("_stepper.c")
 SOURCES = (SOURCE, Path(__file__).with_name("_slaves.c"))   # the step loop and the slaves' compiled forms
 CFLAGS = ("-std=gnu11", "-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math", "-Wall")
 
+
+def _numpy_random() -> tuple[list[str], list[str]]:
+    """Compiler and linker flags for numpy's C random API (its bitgen.h and libnpyrandom.a): the
+    compiled engine draws noise from the members' own numpy Generators, the same stream as
+    ``Generator.standard_normal``."""
+    inc = np.get_include()
+    lib = Path(np.__file__).parent / "random" / "lib"
+    if not (Path(inc) / "numpy" / "random" / "bitgen.h").is_file() or not (lib / "libnpyrandom.a").is_file():
+        raise RuntimeError(f"numpy {np.__version__} has no C random API here ({inc}, {lib})")
+    return [f"-I{inc}"], [f"-L{lib}", "-lnpyrandom"]
+
 _lib = None
 _why: str | None = None
 
@@ -40,7 +51,9 @@ class Ctx(ctypes.Structure):
                 ("strict", c_int64), ("retries", c_int64), ("held_src", c_void_p), ("held_dst", c_void_p), ("t0", c_double), ("h", c_double),
                 ("comps", c_void_p), ("SIG", c_void_p), ("meas_idx", c_void_p), ("X", c_void_p * 2),
                 ("T", c_void_p), ("mc", c_void_p), ("ms", c_void_p), ("rc", c_void_p), ("rs", c_void_p),
-                ("amp", c_void_p), ("coef", c_void_p), ("sigma", c_void_p), ("Y", c_void_p), ("noise", c_void_p),
+                ("amp", c_void_p), ("coef", c_void_p), ("sigma", c_void_p), ("Y", c_void_p),
+                ("noisy", c_int64), ("S", c_int64), ("bg", c_void_p), ("slot", c_void_p), ("draw", c_void_p),
+                ("zs", c_void_p),
                 ("every", c_int64), ("trace_t", c_void_p), ("trace_data", c_void_p), ("header", c_void_p),
                 ("next_sample", c_int64), ("sample_steps", c_int64), ("js", c_int64), ("sample_u", c_void_p),
                 ("failed", c_void_p), ("nfaults", c_int64), ("faults", c_void_p), ("cur", c_int64),
@@ -51,7 +64,8 @@ class Ctx(ctypes.Structure):
 
 def _build() -> Path:
     src = b"\0".join(p.read_bytes() for p in SOURCES)
-    key = hashlib.sha256(src + repr(CFLAGS).encode()).hexdigest()[:16]
+    cflags, libs = _numpy_random()
+    key = hashlib.sha256(src + repr((CFLAGS, cflags, libs, np.__version__)).encode()).hexdigest()[:16]
     target = cache_dir() / f"stepper-{key}.so"
     if target.is_file():
         return target
@@ -65,7 +79,7 @@ def _build() -> Path:
             return target
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "stepper.so"
-            proc = subprocess.run([cc, *CFLAGS, "-o", str(out), *map(str, SOURCES), "-lm"], capture_output=True,
+            proc = subprocess.run([cc, *CFLAGS, *cflags, "-o", str(out), *map(str, SOURCES), *libs, "-lm"], capture_output=True,
                                   text=True)
             if proc.returncode != 0:
                 raise RuntimeError(f"compiling {', '.join(p.name for p in SOURCES)} failed: {proc.stderr.strip()}")
@@ -142,7 +156,14 @@ def context(ens, trace, samples) -> tuple[Ctx, list]:
     ctx.mc, ctx.ms = _p(ens.mu[0]), _p(ens.mu[1])
     ctx.rc, ctx.rs = _p(ens.rot[0]), _p(ens.rot[1])
     ctx.amp, ctx.coef, ctx.sigma = _p(ens.amp), _p(ens.coef), _p(ens.sigma)
-    ctx.Y, ctx.noise = _p(Y), None
+    ctx.Y = _p(Y)
+    ctx.noisy, ctx.S = int(ens.noisy), ens.n_slots
+    bg = (c_void_p * K)(*[rng.bit_generator.ctypes.bit_generator.value for rng in ens.rngs])
+    slot = np.ascontiguousarray(ens.noise_slot, dtype=np.int64)
+    draw = np.ascontiguousarray(ens.draw, dtype=np.int64)
+    zs = np.zeros((K, ens.n_slots))
+    keep += [bg, slot, draw, zs, ens.rngs]   # the Generators own the states C draws from
+    ctx.bg, ctx.slot, ctx.draw, ctx.zs = ctypes.addressof(bg), _p(slot), _p(draw), _p(zs)
     ctx.every = sc.record.every
     ctx.trace_t, ctx.trace_data, ctx.header = trace.t.ctypes.data, trace.data.ctypes.data, trace.header.ctypes.data
     ctx.next_sample, ctx.sample_steps, ctx.js = samples.next, samples.steps, samples.js

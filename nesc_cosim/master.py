@@ -30,6 +30,10 @@ from .plant import FMUError
 from .scenario import FIELDS, Scenario, n_rows  # noqa: F401 - FIELDS and n_rows are used through master too
 
 NOISE_BLOCK = 4096
+# The noise stream, by name: version 2 draws, per member and step, one standard normal per noise
+# slot whose sigma is non-zero (version 1 drew one for every agent, sigma = 0 included). Part of
+# what keys a sweep's stored chunks.
+NOISE_STREAM = 2
 HEADER = 8  # int64 words before the trace arrays: rows written, step, crumb, phase, rows drained, capacity
 H_ROWS, H_STEP, H_CRUMB, H_PHASE, H_DRAINED, H_CAP = range(6)
 
@@ -245,6 +249,11 @@ class Ensemble:
         owners = list(dict.fromkeys(a.owner for a in sc.agents))
         self.noise_slot = np.array([owners.index(a.owner) for a in sc.agents], dtype=np.intp)
         self.n_slots = len(owners)
+        # nothing is drawn for a slot whose sigma is 0: per member, per step, one standard normal
+        # for each noisy slot in order (the stream both engines draw; NOISE_STREAM names it)
+        self.draw = np.zeros((K, self.n_slots), dtype=bool)
+        for s in range(self.n_slots):
+            self.draw[:, s] = (self.sigma[:, self.noise_slot == s] != 0.0).any(axis=1)
         # bounds on the actions (applied action and u kept inside); none: the loop skips the clipping
         self.lo = np.array([[a.u_min for a in m.agents] for m in members])
         self.hi = np.array([[a.u_max for a in m.agents] for m in members])
@@ -259,12 +268,14 @@ class Ensemble:
         self.engine = _choose_engine(engine)
 
     def _noise_block(self, block: np.ndarray, steps: int) -> None:
-        """Noise for the next ``steps`` steps (both engines draw the same streams)."""
+        """The plain engine's noise for the next ``steps`` steps: the draws the compiled engine makes
+        one at a time, made in blocks (the same numbers, the same Generator states after)."""
+        slots = np.zeros((steps, self.n_slots))
         for m, rng in enumerate(self.rngs):
-            if self.n_slots == self.n:
-                block[:steps, m, :] = rng.standard_normal((steps, self.n))
-            else:
-                block[:steps, m, :] = rng.standard_normal((steps, self.n_slots))[:, self.noise_slot]
+            on = self.draw[m]
+            slots[:, on] = rng.standard_normal((steps, int(on.sum())))
+            slots[:, ~on] = 0.0
+            block[:steps, m, :] = slots[:, self.noise_slot]
 
     # ------------------------------------------------------------------ run --
     def run(self, trace: Trace | None = None, samples: Samples | None = None) -> Result:
@@ -500,21 +511,17 @@ class Ensemble:
             self._nonfinite_fault(int(m), c, float(self.SIG[m, c]), t, self._applied_ok(int(m)))
 
     def _run_compiled(self, trace: Trace, samples: Samples):
-        """The same step, compiled (nesc_cosim/_stepper.c), in slices of NOISE_BLOCK steps."""
+        """The same step, compiled (nesc_cosim/_stepper.c), in slices of NOISE_BLOCK steps (between
+        slices Python words faults and notices an interrupt); noise is drawn inside, in C."""
         from . import fastpath
 
         sc, K, n = self.sc, self.K, self.n
         N = sc.n_steps
         ctx, keep = fastpath.context(self, trace, samples)
-        block = np.zeros((NOISE_BLOCK, K, n))
-        if self.noisy:
-            ctx.noise = block.ctypes.data
         k, status, message = 0, "ok", ""
         try:
             while k < N:
                 k1 = min(N, k + NOISE_BLOCK)
-                if self.noisy:
-                    self._noise_block(block, k1 - k)
                 done = fastpath.run(ctx, k, k1)
                 stopped = k + done < k1      # a strict fault stopped the slice
                 k = k + done

@@ -239,11 +239,24 @@ def _file_digest(path: Path) -> bytes:
     return _DIGESTS[key]
 
 
+def _engine_digest() -> bytes:
+    """The code that computes a member's numbers: the master, its compiled loop and slaves, the
+    controllers, the scenario reader and the summary; and the noise stream's version."""
+    from . import master
+
+    here = Path(__file__).parent
+    h = hashlib.sha256(f"noise-stream-{master.NOISE_STREAM}".encode())
+    for name in ("master.py", "_stepper.c", "_slaves.c", "plant.py", "controllers.py", "scenario.py", "summary.py"):
+        h.update((here / name).read_bytes())
+    return h.digest()
+
+
 def content_key(spec: "SweepSpec", idx: tuple[int, ...]) -> str:
-    """What produced a chunk's results besides the spec: the scenario file's text and the content
-    of every FMU its members run (a library plant's FMU is keyed on its sources). A stored chunk
-    whose key differs is run again."""
+    """What produced a chunk's results besides the spec: the scenario file's text, the content of
+    every FMU its members run (a library plant's FMU is keyed on its sources) and the engine's code
+    and noise stream. A stored chunk whose key differs is run again."""
     h = hashlib.sha256(Path(spec.scenario).read_bytes())
+    h.update(_engine_digest())
     for f in member_scenarios(spec, idx[:1])[0].fmus:
         h.update(_file_digest(f.path))
     return h.hexdigest()[:16]

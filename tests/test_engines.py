@@ -45,6 +45,37 @@ def test_compiled_ensemble_with_samples_equals_plain():
     assert np.array_equal(tp.data[: tp.rows], tc.data[: tc.rows], equal_nan=True)
 
 
+def test_noise_is_the_generators_own_stream_and_nothing_is_drawn_for_sigma_zero():
+    """The compiled engine draws in C from each member's numpy Generator: after the run each
+    Generator stands where a fresh one stands after standard_normal(steps x noisy agents) (the
+    regulator, sigma = 0, draws nothing), and a measurement's noise is sigma times those numbers."""
+    sets = [("run.stop_time", 50.0), ("noise.sigma", 100.0), ("record.every", 1)]
+    members = [scenario.load(SCENARIOS / "fixed_demand.toml", sets + [("run.seed", 3 + k)]) for k in range(2)]
+    sigmas = [[a.noise_sigma for a in m.agents] for m in members]
+    assert all(s[-1] == 0.0 and all(v == 100.0 for v in s[:-1]) for s in sigmas)   # 3 producers, a regulator
+    ens = master.Ensemble(members, engine="compiled")
+    res = ens.run(master.Trace(members[0].n_steps + 1, 2, 4))
+    ens.close()
+    assert res.status == "ok"
+    N = members[0].n_steps
+    for k, m in enumerate(members):
+        ref = np.random.default_rng(m.seed)
+        ref.standard_normal((N, 3))
+        assert ens.rngs[k].bit_generator.state == ref.bit_generator.state
+    # the same members on the plain engine: bit-identical rows
+    (_, tp) = master.simulate(members, engine="plain")
+    (_, tc) = master.simulate(members, engine="compiled")
+    assert np.array_equal(tp.data[: tp.rows], tc.data[: tc.rows], equal_nan=True)
+    # at step 0 the noise is all that differs from a noise-free run: sigma times the first draws
+    quiet = [scenario.load(SCENARIOS / "fixed_demand.toml", [("run.stop_time", 50.0), ("record.every", 1),
+                                                             ("run.seed", 3 + k)]) for k in range(2)]
+    (_, tq) = master.simulate(quiet, engine="compiled")
+    for k, m in enumerate(members):
+        first = np.random.default_rng(m.seed).standard_normal(3)
+        np.testing.assert_allclose(tc.data[0, k, :3, 4] - tq.data[0, k, :3, 4], 100.0 * first, rtol=1e-9, atol=1e-6)
+        assert tc.data[0, k, 3, 4] == tq.data[0, k, 3, 4]
+
+
 FAULT = ROOT / "tests" / "data" / "fault_injector.toml"
 
 

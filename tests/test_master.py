@@ -101,3 +101,32 @@ def test_gauss_seidel_passes_outputs_on_within_the_step(tmp_path):
     # Jacobi: the relay's output reaches the game one step late, so the run differs, a little
     assert not np.allclose(rj.final["u"], r0.final["u"], rtol=1e-9, atol=0)
     np.testing.assert_allclose(rj.final["u"], r0.final["u"], atol=0.05)
+
+
+def test_controller_exponential_agrees_with_scipy():
+    """controllers.expm4 (numpy, no BLAS) against scipy.linalg.expm on every shipped agent's
+    [[A, b], [0, 0]] h, and on random matrices of norms from 1e-6 to 30."""
+    from scipy.linalg import expm
+
+    from nesc_cosim import controllers
+
+    for f in sorted(SCENARIOS.glob("*.toml")):
+        sc = scenario.load(f)
+        for a in sc.agents:
+            A, b = controllers.continuous(a)
+            M = np.zeros((4, 4))
+            M[:3, :3], M[:3, 3] = A, b
+            np.testing.assert_allclose(controllers.transition(a, sc.step), expm(M * sc.step)[:3], rtol=1e-14,
+                                       atol=1e-17)
+    rng = np.random.default_rng(0)
+    for scale in (1e-6, 1e-3, 0.1, 1.0, 30.0):
+        M = rng.standard_normal((20, 4, 4)) * scale
+        R = np.array([expm(m) for m in M])
+        assert np.abs(controllers.expm4(M) - R).max() <= 1e-11 * np.abs(R).max()
+    # the batch of an ensemble equals each agent's own
+    members = [scenario.load(SCENARIOS / "fixed_demand.toml", [("agents.producer1.gamma", 0.01 * (k + 1))])
+               for k in range(3)]
+    T = controllers.transitions(members, 0.01)
+    for k, m in enumerate(members):
+        for i, a in enumerate(m.agents):
+            assert np.array_equal(T[k, i], controllers.transition(a, 0.01))
