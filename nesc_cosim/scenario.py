@@ -8,6 +8,7 @@ scenario names is checked against the FMU that will run it.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import difflib
 import dataclasses
@@ -306,7 +307,8 @@ _md_cache: dict[Path, Any] = {}
 def _model_description(path: Path, file: Path, field: str):
     from fmpy import read_model_description
 
-    key = path.resolve()
+    st = path.stat()
+    key = (path.resolve(), st.st_mtime_ns, st.st_size)    # a rebuilt FMU at the same path is read again
     if key not in _md_cache:
         try:
             _md_cache[key] = read_model_description(str(path), validate=False)
@@ -317,6 +319,29 @@ def _model_description(path: Path, file: Path, field: str):
 
 MAX_BUILD_PARAMETER = 10_000
 MAX_STEPS = 10 ** 11      # communication steps of one run: about a day of the compiled engine
+
+
+_shared: dict | None = None
+
+
+@contextlib.contextmanager
+def shared_fmus():
+    """Inside, an FMU asked for again (the same plant and build, the same archive) is looked up
+    once: a sweep's members name the same FMUs, and each lookup globs, hashes and unzips."""
+    global _shared
+    outer, _shared = _shared, {} if _shared is None else _shared
+    try:
+        yield
+    finally:
+        _shared = outer
+
+
+def _once(key, compute):
+    if _shared is None:
+        return compute()
+    if key not in _shared:
+        _shared[key] = compute()
+    return _shared[key]
 
 
 def _resolve_fmu(t: _Table, file: Path) -> tuple[Path, str]:
@@ -344,11 +369,14 @@ def _resolve_fmu(t: _Table, file: Path) -> tuple[Path, str]:
         if t.has("fmi_version"):
             raise t.err("fmi_version", "applies only to plants of the library (fmus/); a .fmu file has its own")
         return p, source
-    if source not in fmu_build.list_models():
+    models = _once(("models",), fmu_build.list_models)
+    if source not in models:
         raise t.err("fmu", f"'{source}' is neither a .fmu path nor a plant of the library "
-                           f"(known: {', '.join(fmu_build.list_models())})")
+                           f"(known: {', '.join(models)})")
     try:
-        return fmu_build.build_fmu(source, build, fmi_version=fmi_version), source
+        path = _once(("build", source, tuple(sorted(build.items())), fmi_version),
+                     lambda: fmu_build.build_fmu(source, build, fmi_version=fmi_version))
+        return path, source
     except fmu_build.BuildError as exc:
         raise t.err("fmu" if not build else "build", str(exc)) from None
 
@@ -541,7 +569,7 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
             names = {"cs": "co-simulation", "me": "model exchange"}
             raise err(kind_field, f"{path} does not offer {names[kind]} (it offers: "
                                   f"{', '.join(names[k] for k in offered)})")
-        why = _binary_check(md, path, kind)
+        why = _once(("binary", path, kind), lambda: _binary_check(md, path, kind))
         if why:
             raise err(fmu_field, why)
         vars_by_name = {v.name: v for v in md.modelVariables}

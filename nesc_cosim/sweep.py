@@ -149,13 +149,16 @@ def member_scenarios(spec: SweepSpec, indices: tuple[int, ...]) -> list[scn.Scen
     path = Path(spec.scenario)
     points = spec.points
     out = []
-    for i in indices:
-        point = points[i // spec.runs]
-        sets = list(spec.sets) + list(point.items()) + [("run.seed", member_seed(spec.seed, i))]
-        if not spec.record_members:
-            sets.append(("record.every", 10 ** 12))   # no trace beyond the first and last rows
-        member_raw = scn.apply_sets(raw, sets, path)
-        out.append(scn.from_dict(member_raw, path, text=scn._dump_toml(member_raw)))
+    with scn.shared_fmus():
+        for i in indices:
+            point = points[i // spec.runs]
+            sets = list(spec.sets) + list(point.items()) + [("run.seed", member_seed(spec.seed, i))]
+            if not spec.record_members:
+                sets.append(("record.every", 10 ** 12))   # no trace beyond the first and last rows
+            member_raw = scn.apply_sets(raw, sets, path)
+            # the scenario as run is written out only where a recording shows it
+            text = scn._dump_toml(member_raw) if spec.record_members else ""
+            out.append(scn.from_dict(member_raw, path, text=text))
     return out
 
 
@@ -463,6 +466,13 @@ def run(spec: SweepSpec, out: Path, executor, *, progress: bool = True, fresh: b
     t_start = _time.monotonic()
     attempts: dict[tuple, int] = {}
     not_run: dict[tuple, str] = {}
+    from .sweep_outputs import Renderer
+
+    renderer = Renderer()      # imports matplotlib and rerun in its own process while the chunks run
+    if isinstance(executor, LocalExecutor):
+        from . import fastpath, master  # noqa: F401 - loaded once here, inherited by every forked chunk
+
+        fastpath.available()
     try:
         while tasks:
             retry: list[tuple] = []
@@ -492,15 +502,22 @@ def run(spec: SweepSpec, out: Path, executor, *, progress: bool = True, fresh: b
                     if bar is not None:
                         bar.update(len(idx))
             tasks = retry
+    except BaseException:
+        renderer.close()
+        raise
     finally:
         if bar is not None:
             bar.close()
     if not_run:
+        renderer.close()
         members = sum(len(idx) for _, idx in not_run)
         first = next(iter(not_run.values()))
         raise SweepIncomplete(f"{members} members not run (the executor failed: {first}); the results so far are "
                               f"kept in {chunk_dir}: run the same command again to resume")
-    result = aggregate(spec, out)
+    try:
+        result = aggregate(spec, out, renderer)
+    finally:
+        renderer.close()
     result.wall = _time.monotonic() - t_start
     result.resumed = resumed
     return result
@@ -582,7 +599,7 @@ def _point_scenario(spec: SweepSpec, g: int):
     return sc
 
 
-def aggregate(spec: SweepSpec, out: Path) -> SweepResult:
+def aggregate(spec: SweepSpec, out: Path, renderer=None) -> SweepResult:
     done = _load_done(out / "chunks")
     missing = [i for i in range(spec.n_members) if i not in done]
     if missing:
@@ -635,56 +652,17 @@ def aggregate(spec: SweepSpec, out: Path) -> SweepResult:
                 hw.writerow([g, *[p.point[k] for k in keys], repr(float(lo)), repr(float(hi)), int(c)])
     np.savez(out / "histograms.npz", **hist)
     result = SweepResult(spec, out, summaries)
-    _figure(result, out / "histograms.png")
-    _record(result, out / "summary.rrd")
+    if renderer is not None:
+        renderer.finish(result, out / "histograms.png", out / "summary.rrd")
+    else:
+        from .sweep_outputs import figure, record
+
+        figure(result, out / "histograms.png")
+        record(result, out / "summary.rrd")
     return result
 
 
 def _figure(result: SweepResult, path: Path) -> None:
-    import matplotlib
+    from .sweep_outputs import figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    pts = result.points
-    fig, axes = plt.subplots(1, len(pts), figsize=(4.2 * len(pts), 3.4), squeeze=False)
-    for ax, p in zip(axes[0], pts):
-        total = max(1, int(p.counts.sum()))
-        if p.counts.size:
-            ax.bar(p.edges[:-1], p.counts / total, width=result.spec.bin_width, align="edge",
-                   color="#4c72b0", edgecolor="white", linewidth=0.4)
-        ax.set_title(p.label, fontsize=10)
-        ax.set_xlabel(result.spec.label)
-        ax.set_ylabel("frequency")
-        ax.text(0.02, 0.97, f"mean {p.mean:.4g}\nstd {p.std:.3g}\n{p.members - p.failed} runs",
-                transform=ax.transAxes, va="top", fontsize=8)
-    fig.suptitle(f"{Path(result.spec.scenario).stem}: {result.spec.label} over the last "
-                 f"{result.spec.window:g} s, sampled every {result.spec.sample_every:g} s, bins of "
-                 f"{result.spec.bin_width:g}", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
-def _record(result: SweepResult, path: Path) -> None:
-    import uuid
-
-    import rerun as rr
-    import rerun.blueprint as rrb
-
-    views = [rrb.BarChartView(origin=f"/histogram/{g}", name=p.label) for g, p in enumerate(result.points)]
-    bp = rrb.Blueprint(rrb.Vertical(rrb.Grid(*views), rrb.TextDocumentView(origin="/summary", name="summary"),
-                                    row_shares=[4, 1]), collapse_panels=True)
-    rec = rr.RecordingStream("nesc-cosim", recording_id=uuid.uuid4())
-    rec.save(str(path), default_blueprint=bp)
-    try:
-        for g, p in enumerate(result.points):
-            centers = (p.edges[:-1] + p.edges[1:]) / 2 if p.counts.size else np.zeros(0)
-            rec.log(f"/histogram/{g}", rr.BarChart(p.counts.astype(np.float64).copy(), abscissa=centers.copy(),
-                                                   widths=np.full(len(centers), result.spec.bin_width, np.float32)),
-                    static=True)
-        rec.log("/summary", rr.TextDocument(f"```\n{result.table()}\n```", media_type=rr.MediaType.MARKDOWN),
-                static=True)
-    finally:
-        rec.flush()
-        rec.disconnect()
+    figure(result, path)

@@ -304,3 +304,32 @@ def test_retry_failed_runs_fmu_faults_again(tmp_path):
 def test_a_bad_window_is_one_line(cli, tmp_path):
     r = cli("sweep", str(NOISE), "--window", "-1", "--out", str(tmp_path / "w"))
     assert r.returncode == 2 and "sweep.window: must lie between" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_summary_recording_names_each_histogram_by_its_grid_point(local_result):
+    """summary.rrd (drawn by a helper process) holds one bar chart per grid point, under an entity
+    named by the point (the viewer's legend reads it), with the counts of histograms.csv."""
+    from rerun.chunk import RrdReader
+
+    from nesc_cosim import recording
+
+    spec, res = local_result
+    bars = {}
+    for chunk in RrdReader(str(res.out / "summary.rrd")).stream():
+        rb = chunk.to_record_batch()
+        if "BarChart:values" in rb.schema.names:
+            tensor = rb.column("BarChart:values")[0].as_py()[0]      # {shape, names, buffer}
+            bars[chunk.entity_path] = np.array(tensor["buffer"])
+    labels = [p.label for p in res.points]
+    assert sorted(bars) == sorted(f"/histogram/{recording_escape(lab)}" for lab in labels)
+    for p in res.points:
+        got = bars[f"/histogram/{recording_escape(p.label)}"]
+        assert np.array_equal(got, p.counts) and got.sum() == p.members * len(p.samples[0])
+    names = {name for _, name, _ in recording.views(res.out / "summary.rrd")}
+    assert {f"{spec.label}: {lab}" for lab in labels} <= names
+
+
+def recording_escape(label: str) -> str:
+    import rerun as rr
+
+    return rr.escape_entity_path_part(label)
