@@ -515,7 +515,7 @@ class Ensemble:
         slices Python words faults and notices an interrupt); noise is drawn inside, in C."""
         from . import fastpath
 
-        sc, K, n = self.sc, self.K, self.n
+        sc = self.sc
         N = sc.n_steps
         ctx, keep = fastpath.context(self, trace, samples)
         k, status, message = 0, "ok", ""
