@@ -92,66 +92,115 @@ static void quiet(Ctx *x, int64_t m) {
     for (a = 0; a < x->n; a++) { x->coef[m * x->n + a] = 0.0; x->amp[m * x->n + a] = 0.0; }
 }
 
-static void gather(Ctx *x, const Comp *cp) {
-    const double *row = x->SIG + cp->member * x->W;
-    int64_t q;
-    for (q = 0; q < cp->nin; q++) cp->pin[q] = row[cp->in_src[q]];
-}
-
 /* Steps k0 .. k1-1. Returns the number of steps completed (k1 - k0 unless a
- * strict fault stopped the run; then the faulting step is not completed). */
+ * strict fault stopped the run; then the faulting step is not completed).
+ * Every field the loop reads is copied into a local first: the FMU calls are
+ * opaque to the compiler, which would otherwise reload each one after every call. */
 int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
-    const int64_t K = x->K, n = x->n, W = x->W, KN = x->K * x->n;
-    int64_t k, j, m, a, i;
+    const int64_t K = x->K, n = x->n, W = x->W, KN = x->K * x->n, S = x->S;
+    const int64_t ncomp = x->ncomp, nheld = x->nheld, nusrc = x->nusrc, every = x->every;
+    const int64_t strict = x->strict, retries = x->retries, bounded = x->bounded, washed = x->washed;
+    const int64_t noisy = x->noisy, sample_steps = x->sample_steps;
+    const int64_t *const held_src = x->held_src, *const held_dst = x->held_dst;
+    const int64_t *const u_src = x->u_src, *const u_dst = x->u_dst, *const meas_idx = x->meas_idx;
+    const int64_t *const slot = x->slot, *const draw = x->draw;
+    const double t0 = x->t0, h = x->h;
+    const Comp *const comps = x->comps;
+    double *const SIG = x->SIG, *const Y = x->Y, *const mc = x->mc, *const ms = x->ms;
+    const double *const rc = x->rc, *const rs = x->rs, *const T = x->T, *const sigma = x->sigma;
+    const double *const lo = x->lo, *const hi = x->hi, *const wc = x->wc;
+    double *const amp = x->amp, *const coef = x->coef, *const eta = x->eta, *const Yw = x->Yw, *const zs = x->zs;
+    double *const trace_t = x->trace_t, *const trace_data = x->trace_data, *const sample_u = x->sample_u;
+    bitgen_t **const bg = x->bg;
+    int64_t *const header = x->header, *const failed = x->failed;
+    int64_t next_sample = x->next_sample, js = x->js, cur = x->cur;
+    int64_t k, j, m, a, i, done = k1 - k0;
+    int64_t next_row = (k0 + every - 1) / every * every;   /* the next traced step (no division per step) */
     for (k = k0; k < k1; k++) {
-        const double t = x->t0 + (double)k * x->h;
-        double *X = x->X[x->cur], *Xn = x->X[1 - x->cur];
+        const double t = t0 + (double)k * h;
+        double *X = x->X[cur], *Xn = x->X[1 - cur];
         double *Z = X, *U = X + KN, *XI = X + 2 * KN, *F = X + 3 * KN;
         int64_t nf0 = x->nfaults;
-        x->header[1] = k;
+        header[1] = k;
         /* 1. applied actions u + a mu_1 into each member's SIG row */
-        for (m = 0; m < K; m++)
-            for (a = 0; a < n; a++) {
-                double d = x->amp[m * n + a] * x->mc[m * n + a];
-                double v = U[m * n + a] + d;
-                if (x->bounded) {
-                    if (v < x->lo[m * n + a]) v = x->lo[m * n + a];
-                    if (v > x->hi[m * n + a]) v = x->hi[m * n + a];
+        if (bounded)
+            for (m = 0; m < K; m++)
+                for (a = 0; a < n; a++) {
+                    double d = amp[m * n + a] * mc[m * n + a];
+                    double v = U[m * n + a] + d;
+                    if (v < lo[m * n + a]) v = lo[m * n + a];
+                    if (v > hi[m * n + a]) v = hi[m * n + a];
+                    SIG[m * W + a] = v;
                 }
-                x->SIG[m * W + a] = v;
-            }
+        else
+            for (m = 0; m < K; m++)
+                for (a = 0; a < n; a++) {
+                    double d = amp[m * n + a] * mc[m * n + a];
+                    SIG[m * W + a] = U[m * n + a] + d;
+                }
         for (m = 0; m < K; m++)
-            for (i = 0; i < x->nusrc; i++) x->SIG[m * W + x->u_dst[i]] = U[m * n + x->u_src[i]];
+            for (i = 0; i < nusrc; i++) SIG[m * W + u_dst[i]] = U[m * n + u_src[i]];
         /* 2. inputs, doStep, outputs, in stepping order; delayed connections read the start of the step */
         for (m = 0; m < K; m++)
-            for (i = 0; i < x->nheld; i++) x->SIG[m * W + x->held_dst[i]] = x->SIG[m * W + x->held_src[i]];
-        for (j = 0; j < x->ncomp; j++) {
-            const Comp *cp = &x->comps[j];
+            for (i = 0; i < nheld; i++) SIG[m * W + held_dst[i]] = SIG[m * W + held_src[i]];
+        for (j = 0; j < ncomp; j++) {
+            /* the comp's fields in locals before any store (a store to header, an int64_t,
+             * could otherwise alias them and force reloads after every breadcrumb) */
+            const Comp *cp = &comps[j];
+            void *const c = cp->c;
+            const int64_t mem = cp->member;
+            const int64_t crumb = 3 * j;
             int st;
-            if (x->failed[cp->member]) continue;
-            gather(x, cp);
-            x->header[2] = 3 * j;
-            st = cp->set_real(cp->c, cp->vin, (size_t)cp->nin, cp->pin);
-            if (st > 1) { fault(x, k, j, 0, st, -1); if (x->strict) return k - k0; continue; }
-            x->header[2] = 3 * j + 1;
-            st = cp->do_step(cp->c, t, x->h, 1);
-            if (st == 2 && cp->terminated) {
-                int v = 0;
-                if (cp->terminated(cp->c, 3 /* fmi2Terminated */, &v) == 0 && v) st = 6; /* no retry */
+            if (failed[mem]) continue;
+            {
+                const int64_t nin = cp->nin;
+                const int64_t *const src = cp->in_src;
+                double *const pin = cp->pin;
+                const double *const row = SIG + mem * W;
+                const unsigned *const vin = cp->vin;
+                const set_real_t set_real = cp->set_real;
+                int64_t q;
+                for (q = 0; q < nin; q++) pin[q] = row[src[q]];
+                header[2] = crumb;
+                st = set_real(c, vin, (size_t)nin, pin);
             }
-            if (st == 2) {
-                int64_t r;
-                for (r = 0; r < x->retries && st == 2; r++) st = cp->do_step(cp->c, t, x->h, 1);
+            if (st > 1) { fault(x, k, j, 0, st, -1); if (strict) { done = k - k0; goto out; } continue; }
+            {
+                const do_step_t do_step = cp->do_step;
+                header[2] = crumb + 1;
+                st = do_step(c, t, h, 1);
+                if (st == 2 && cp->terminated) {
+                    int v = 0;
+                    if (cp->terminated(c, 3 /* fmi2Terminated */, &v) == 0 && v) st = 6; /* no retry */
+                }
+                if (st == 2) {
+                    int64_t r;
+                    for (r = 0; r < retries && st == 2; r++) st = do_step(c, t, h, 1);
+                }
             }
-            if (st > 1) { fault(x, k, j, 1, st, -1); if (x->strict) return k - k0; continue; }
-            x->header[2] = 3 * j + 2;
-            st = cp->get_real(cp->c, cp->vout, (size_t)cp->nout, cp->pout);
-            if (st > 1) { fault(x, k, j, 2, st, -1); if (x->strict) return k - k0; continue; }
+            if (st > 1) { fault(x, k, j, 1, st, -1); if (strict) { done = k - k0; goto out; } continue; }
+            {
+                const get_real_t get_real = cp->get_real;
+                const unsigned *const vout = cp->vout;
+                const int64_t nout = cp->nout;
+                double *const pout = cp->pout;
+                header[2] = crumb + 2;
+                st = get_real(c, vout, (size_t)nout, pout);
+            }
+            if (st > 1) { fault(x, k, j, 2, st, -1); if (strict) { done = k - k0; goto out; } continue; }
         }
-        x->header[2] = -1;
-        /* non-finite outputs */
+        header[2] = -1;
+        /* non-finite outputs: a branch-free test of each member's row (exponent bits all ones),
+         * then the first bad column of a bad row */
         for (m = 0; m < K; m++) {
-            const double *row = x->SIG + m * W;
+            const double *row = SIG + m * W;
+            uint64_t bad = 0;
+            for (a = n; a < W; a++) {
+                uint64_t b;
+                memcpy(&b, &row[a], sizeof b);
+                bad |= (uint64_t)((b & 0x7ff0000000000000ULL) == 0x7ff0000000000000ULL);
+            }
+            if (!bad) continue;
             for (a = n; a < W; a++)
                 if (!isfinite(row[a])) {
                     int64_t bits;
@@ -161,69 +210,76 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
                 }
         }
         if (x->nfaults > nf0) {
-            if (x->strict) return k - k0;
+            if (strict) { done = k - k0; goto out; }
             for (i = nf0; i < x->nfaults; i++) {
                 const int64_t *f = x->faults + 5 * i;
-                quiet(x, f[1] >= 0 ? x->comps[f[1]].member : f[4] / W);
+                quiet(x, f[1] >= 0 ? comps[f[1]].member : f[4] / W);
             }
         }
-        /* 3. measurements (+ noise), demodulation */
-        for (m = 0; m < K; m++)
-            for (a = 0; a < n; a++) x->Y[m * n + a] = x->SIG[m * W + x->meas_idx[a]];
-        if (x->noisy)   /* the stream of Generator.standard_normal, member by member, step by step */
-            for (m = 0; m < K; m++) {
-                double *zm = x->zs + m * x->S;
-                const int64_t *on = x->draw + m * x->S;
-                int64_t s;
-                for (s = 0; s < x->S; s++) zm[s] = on[s] ? random_standard_normal(x->bg[m]) : 0.0;
+        /* 3. measurements (+ noise), demodulation (fused per member where there is no washout) */
+        for (m = 0; m < K; m++) {
+            const double *row = SIG + m * W;
+            double *Ym = Y + m * n;
+            if (noisy) {   /* the stream of Generator.standard_normal, member by member, step by step */
+                double *zm = zs + m * S;
+                const int64_t *on = draw + m * S;
+                int64_t q;
+                for (q = 0; q < S; q++) zm[q] = on[q] ? random_standard_normal(bg[m]) : 0.0;
                 for (a = 0; a < n; a++) {
-                    double d = x->sigma[m * n + a] * zm[x->slot[a]];
-                    x->Y[m * n + a] = x->Y[m * n + a] + d;
+                    double d = sigma[m * n + a] * zm[slot[a]];
+                    Ym[a] = row[meas_idx[a]] + d;
                 }
+            } else {
+                for (a = 0; a < n; a++) Ym[a] = row[meas_idx[a]];
             }
-        if (x->washed) {
+            if (!washed)
+                for (a = 0; a < n; a++) {
+                    double d = coef[m * n + a] * Ym[a];
+                    F[m * n + a] = d * mc[m * n + a];
+                }
+        }
+        if (washed) {
             if (k == 0)
-                for (i = 0; i < KN; i++) if (x->wc[i] > 0.0) x->eta[i] = x->Y[i];
+                for (i = 0; i < KN; i++) if (wc[i] > 0.0) eta[i] = Y[i];
             for (i = 0; i < KN; i++) {
-                double yw = x->Y[i] - x->eta[i], d = x->wc[i] * yw;
-                x->Yw[i] = yw;
-                x->eta[i] = x->eta[i] + d;
+                double yw = Y[i] - eta[i], d = wc[i] * yw;
+                Yw[i] = yw;
+                eta[i] = eta[i] + d;
             }
-            for (i = 0; i < KN; i++) { double d = x->coef[i] * x->Yw[i]; F[i] = d * x->mc[i]; }
-        } else {
-            for (i = 0; i < KN; i++) { double d = x->coef[i] * x->Y[i]; F[i] = d * x->mc[i]; }
+            for (i = 0; i < KN; i++) { double d = coef[i] * Yw[i]; F[i] = d * mc[i]; }
         }
         /* 4. trace and samples; a ring trace waits until its consumer has taken the row it reuses */
-        if (k % x->every == 0) {
-            int64_t r = x->header[0], cap = x->header[5];
+        if (k == next_row) {
+            int64_t r = header[0], cap = header[5];
+            next_row += every;
             double *row;
-            while (r - __atomic_load_n(&x->header[4], __ATOMIC_ACQUIRE) >= cap) {
+            while (r - __atomic_load_n(&header[4], __ATOMIC_ACQUIRE) >= cap) {
                 struct timespec pause = {0, 1000000};
                 nanosleep(&pause, NULL);
             }
-            row = x->trace_data + (r % cap) * KN * 5;
-            x->trace_t[r % cap] = t;
+            row = trace_data + (r % cap) * KN * 5;
+            trace_t[r % cap] = t;
             for (m = 0; m < K; m++)
                 for (a = 0; a < n; a++) {
                     i = m * n + a;
                     row[i * 5 + 0] = U[i];
                     row[i * 5 + 1] = Z[i];
                     row[i * 5 + 2] = XI[i];
-                    row[i * 5 + 3] = x->SIG[m * W + a];
-                    row[i * 5 + 4] = x->Y[i];
+                    row[i * 5 + 3] = SIG[m * W + a];
+                    row[i * 5 + 4] = Y[i];
                 }
-            __atomic_store_n(&x->header[0], r + 1, __ATOMIC_RELEASE);
+            __atomic_store_n(&header[0], r + 1, __ATOMIC_RELEASE);
         }
-        if (k == x->next_sample) {
-            double *s = x->sample_u + x->js * KN;
-            for (i = 0; i < KN; i++) s[i] = U[i];
-            x->js++;
-            x->next_sample += x->sample_steps;
+        if (k == next_sample) {
+            double *sm = sample_u + js * KN;
+            for (i = 0; i < KN; i++) sm[i] = U[i];
+            js++;
+            next_sample += sample_steps;
         }
         /* 5. controller update: Xn_r = ((T_r0 z + T_r1 u) + T_r2 xi) + T_r3 F */
         for (a = 0; a < 3; a++) {    /* rows z, u, xi (no integer division per element) */
-            const double *Tr = x->T + a * 4 * KN;
-            double *out = Xn + a * KN;
+            const double *Tr = T + a * 4 * KN;
+            double *o = Xn + a * KN;
             int64_t e;
             for (e = 0; e < KN; e++) {
                 double acc = Tr[e] * Z[e];
@@ -232,24 +288,28 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
                 p = Tr[2 * KN + e] * XI[e];
                 acc = acc + p;
                 p = Tr[3 * KN + e] * F[e];
-                out[e] = acc + p;
+                o[e] = acc + p;
             }
         }
-        if (x->bounded) {
+        if (bounded) {
             double *Un = Xn + KN;
             for (i = 0; i < KN; i++) {
-                if (Un[i] < x->lo[i]) Un[i] = x->lo[i];
-                if (Un[i] > x->hi[i]) Un[i] = x->hi[i];
+                if (Un[i] < lo[i]) Un[i] = lo[i];
+                if (Un[i] > hi[i]) Un[i] = hi[i];
             }
         }
         /* oscillator: one exact rotation */
         for (i = 0; i < KN; i++) {
-            double c1 = x->mc[i] * x->rc[i], c2 = x->ms[i] * x->rs[i];
-            double s1 = x->ms[i] * x->rc[i], s2 = x->mc[i] * x->rs[i];
-            x->mc[i] = c1 - c2;
-            x->ms[i] = s1 + s2;
+            double c1 = mc[i] * rc[i], c2 = ms[i] * rs[i];
+            double s1 = ms[i] * rc[i], s2 = mc[i] * rs[i];
+            mc[i] = c1 - c2;
+            ms[i] = s1 + s2;
         }
-        x->cur = 1 - x->cur;
+        cur = 1 - cur;
     }
-    return k1 - k0;
+out:
+    x->next_sample = next_sample;
+    x->js = js;
+    x->cur = cur;
+    return done;
 }

@@ -9,8 +9,15 @@ never a traceback.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
+
+# Our linear algebra is 4x4: OpenBLAS's worker threads only spin (about 0.05-0.1 s of CPU after
+# numpy's import, every process). The CLI's processes start with one BLAS thread unless the user
+# set OPENBLAS_NUM_THREADS; importing nesc_cosim as a library changes nothing.
+if "numpy" not in sys.modules:
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from .scenario import ScenarioError, load, parse_set
 
