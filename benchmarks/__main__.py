@@ -1,27 +1,33 @@
-"""``python -m benchmarks [--quick] [--only single,study,growth]``
+"""``python -m benchmarks [--quick] [--only single,startup,study,growth,kinds,memory]``
 
-Speed as ratios against baselines measured in the same run (never a timed test):
-1. single: one run of scenarios/fixed_demand.toml (trace decimated to <= 10^4 rows), steps/s
-   of the compiled engine, of the plain numpy engine, and of a plain fmpy high-level loop
-   (benchmarks/baseline_fmpy.py);
-2. study: the paper's full noise study (3 sigma x 200 runs x 300 000 steps through the
-   FMUs) on local processes, against a vectorised numpy implementation of the same
-   equations without FMUs (benchmarks/numpy_reference.py);
-3. growth: steps/s for N = 3, 10, 30, 100 producers and K = 1, 10, 100, 1000 members, and
-   the cost per agent-step;
-4. kinds: the fixed-demand market built as FMI 3.0 co-simulation FMUs against the same
-   market as FMI 2.0 (target: within 20 %), and a model-exchange plant (LagGenerator, RK4)
-   against a hand-written C loop making the same FMI calls (benchmarks/me_loop.c, the limit):
-   the cost per evaluation of the right-hand side;
-5. memory and streaming: the peak RSS of a supervised run (recording on) 100x longer than
-   another (target: within 1.2x), and the steps/s of a supervised run streaming its rows to a
-   recording against the same run whose rows are dropped (target: streaming costs < 10 %).
+Speed as ratios against baselines and a limit measured in the same run (never a timed test).
+Every figure is the median, min and max of >= 3 repeats, with process CPU beside wall.
+1. single: one run of scenarios/fixed_demand.toml per engine, against the limit (a hand-written
+   C loop over the same FMUs making the same FMI calls with the same controller arithmetic:
+   benchmarks/limit_loop.c, built here, bit-identical trajectories) and against the fairest
+   alternatives: a batched fmpy loop, the plain fmpy loop a user writes first, libcosim
+   (libcosimpy) with the same controllers;
+2. startup: a whole ``nesc-cosim run`` of the fixed-demand market (process start to exit,
+   recording written) against the bare import floor ``python -c 'import numpy, fmpy, rerun'``,
+   and ``--help`` and ``check``;
+3. study: the paper's noise study (3 sigma x 200 runs x 300 000 steps) on local processes, its
+   cost per member-step against the limit with the same noise, and a sweep's fixed cost (a sweep
+   whose members do almost nothing); a vectorised numpy implementation without FMUs beside;
+4. growth: the cost per agent-step in N (producers, 3 ... 1000) and K (members, 1 ... 1000, with
+   noise), each beside the limit;
+5. kinds: FMI 3.0 co-simulation against FMI 2.0, and model exchange against its C limit
+   (benchmarks/me_loop.c);
+6. memory and streaming: peak RSS of a run 100x longer than another, and the cost of streaming
+   rows to a recording.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -29,102 +35,247 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = ROOT / "scenarios"
-
+REPEATS = 3
 
 from nesc_cosim.summary import format_table as table
 
 
+class Sample:
+    """Repeated measurements of one figure: walls and process CPUs (s)."""
+
+    def __init__(self) -> None:
+        self.wall: list[float] = []
+        self.cpu: list[float] = []
+
+    def add(self, wall: float, cpu: float | None = None) -> None:
+        self.wall.append(wall)
+        self.cpu.append(wall if cpu is None else cpu)
+
+    @property
+    def med(self) -> float:
+        return statistics.median(self.wall)
+
+    def cells(self, per: float = 1.0, scale: float = 1.0, fmt: str = "{:,.1f}") -> list[str]:
+        """median, min, max of wall (each times scale / per), and the median CPU the same way."""
+        f = lambda v: fmt.format(v * scale / per)   # noqa: E731
+        return [f(self.med), f(min(self.wall)), f(max(self.wall)), f(statistics.median(self.cpu))]
+
+
+def timed(fn):
+    """(wall, process CPU, result) of fn() in this process."""
+    c0, t0 = time.process_time(), time.perf_counter()
+    res = fn()
+    return time.perf_counter() - t0, time.process_time() - c0, res
+
+
+def _ours(members, engine: str = "compiled"):
+    """A function giving (wall, CPU, result) of stepping the members (the ensemble is built and
+    closed outside the timing, as the limit's set-up is)."""
+    from nesc_cosim import master
+
+    def go():
+        ens = master.Ensemble(members, engine=engine)
+        try:
+            w, c, res = timed(ens.run)
+        finally:
+            ens.close()
+        assert res.status == "ok", res.message
+        return w, c, res
+
+    return go
+
+
 def single(quick: bool) -> str:
-    from nesc_cosim import master, scenario
+    import numpy as np
 
-    from . import baseline_fmpy
+    from nesc_cosim import scenario
 
-    sc = scenario.load(SCENARIOS / "fixed_demand.toml")
-    rates = {}
-    for engine in ("compiled", "plain"):
-        s = sc if engine == "compiled" or not quick else scenario.load(SCENARIOS / "fixed_demand.toml",
-                                                                        [("run.stop_time", 300.0)])
-        ens = master.Ensemble([s], engine=engine)
-        trace = master.Trace(master.n_rows(s), 1, len(s.agents))
-        t0 = time.perf_counter()
-        res = ens.run(trace)
-        dt = time.perf_counter() - t0
-        ens.close()
-        assert res.status == "ok" and trace.rows <= 10_001
-        rates[engine] = (s.n_steps / dt, s.n_steps, dt)
+    from . import baseline_fmpy, limit
+
+    T = 3000.0 if quick else 30000.0
+    sc = scenario.load(SCENARIOS / "fixed_demand.toml", [("run.stop_time", T), ("record.every", 10 ** 9)])
+    sc_rec = scenario.load(SCENARIOS / "fixed_demand.toml", [("run.stop_time", T)])   # default decimation
     base_T = 30.0 if quick else 300.0
-    dt, steps, _ = baseline_fmpy.run(sc, stop_time=base_T)
-    rates["fmpy high-level loop (baseline)"] = (steps / dt, steps, dt)
-    b = rates["fmpy high-level loop (baseline)"][0]
-    rows = [("engine", "steps", "wall s", "steps/s", "x baseline")]
-    for name, (rate, steps, dt) in rates.items():
-        rows.append((name, steps, f"{dt:.3f}", f"{rate:,.0f}", f"{rate / b:.1f}"))
-    return ("1. one run of fixed_demand.toml (4 FMUs, 4 agents; target >= 500 000 steps/s and >= 10x the baseline)\n"
-            + table(rows))
+    plain_sc = scenario.load(SCENARIOS / "fixed_demand.toml", [("run.stop_time", base_T * 10), ("record.every", 10 ** 9)])
+    rows: dict[str, tuple[Sample, int]] = {}
+    same = True
+    for _ in range(REPEATS):    # interleaved, so that the machine's load hits every row alike
+        dt, u, _z = limit.market([sc])
+        rows.setdefault("limit: hand-written C loop, same FMI calls and arithmetic", (Sample(), sc.n_steps))[0].add(dt)
+        w, c, res = _ours([sc])()
+        rows.setdefault("nesc-cosim compiled engine (no trace rows)", (Sample(), sc.n_steps))[0].add(w, c)
+        same = same and bool(np.array_equal(u, res.final["u"]))
+        w, c, _ = _ours([sc_rec])()
+        rows.setdefault("nesc-cosim compiled engine (default decimation, 10^4 rows)", (Sample(), sc.n_steps))[0].add(w, c)
+        w, c, _ = _ours([plain_sc], "plain")()
+        rows.setdefault("nesc-cosim plain engine (numpy + ctypes)", (Sample(), plain_sc.n_steps))[0].add(w, c)
+        for name, fn in (("fmpy loop, batched per FMU (baseline)", baseline_fmpy.run_batched),
+                         ("fmpy loop, one variable per call", baseline_fmpy.run),
+                         ("libcosim (libcosimpy), batched per FMU", baseline_fmpy.run_libcosim)):
+            try:
+                c0 = time.process_time()
+                dt, steps, _ = fn(sc, stop_time=base_T)
+                rows.setdefault(name, (Sample(), steps))[0].add(dt, None)
+            except ImportError as exc:
+                rows.setdefault(name + f" (not installed: {exc})", (Sample(), 1))[0].add(float("nan"))
+    lim = rows["limit: hand-written C loop, same FMI calls and arithmetic"]
+    lim_ns = lim[0].med / lim[1]
+    base = rows["fmpy loop, batched per FMU (baseline)"]
+    base_ns = base[0].med / base[1]
+    out = [("implementation", "steps", "ns/step (median)", "min", "max", "CPU ns/step", "x limit", "x faster than baseline")]
+    for name, (smp, steps) in rows.items():
+        med = smp.med / steps
+        out.append((name, f"{steps:,}", *smp.cells(per=steps, scale=1e9), f"{med / lim_ns:.2f}", f"{base_ns / med:,.1f}"))
+    return (f"1. one run of fixed_demand.toml (4 FMUs, 4 agents), {REPEATS} repeats interleaved "
+            f"(target: the compiled engine <= 1.15x the limit); trajectories of limit and engine bit-identical: "
+            f"{'yes' if same else 'NO'}\n" + table(out))
+
+
+def _cli_wall(args: list[str]) -> tuple[float, float]:
+    """(wall, CPU of the process and its children) of a fresh process."""
+    import resource
+
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    proc = subprocess.run(args, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    assert proc.returncode == 0, (args, proc.stderr[-2000:])
+    return wall, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+
+
+def startup(quick: bool) -> str:
+    py = sys.executable
+    cli = [py, "-m", "nesc_cosim"]
+    rows = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        cases = {"floor: python -c 'import numpy, fmpy, rerun'": [py, "-c", "import numpy, fmpy, rerun"],
+                 "floor: python -c 'import numpy'": [py, "-c", "import numpy"],
+                 "nesc-cosim run fixed_demand.toml (3000 s, recording written)":
+                     cli + ["run", str(SCENARIOS / "fixed_demand.toml"), "--no-progress", "--out", f"{tmp}/fd.rrd"],
+                 "nesc-cosim check fixed_demand.toml": cli + ["check", str(SCENARIOS / "fixed_demand.toml")],
+                 "nesc-cosim --help": cli + ["--help"]}
+        _cli_wall(cases["nesc-cosim run fixed_demand.toml (3000 s, recording written)"])   # warm the caches
+        for _ in range(REPEATS + 2):
+            for name, args in cases.items():
+                rows.setdefault(name, Sample()).add(*_cli_wall(args))
+    floor = rows["floor: python -c 'import numpy, fmpy, rerun'"].med
+    out = [("command", "wall s (median)", "min", "max", "CPU s", "minus the import floor")]
+    for name, smp in rows.items():
+        out.append((name, *smp.cells(fmt="{:.3f}"), f"{smp.med - floor:+.3f}"))
+    return (f"2. start-up and a whole single run, {REPEATS + 2} repeats interleaved (targets: the run <= the floor "
+            "+ 0.15 s; --help <= 0.1 s; check <= 0.4 s)\n" + table(out))
 
 
 def study(quick: bool) -> str:
-    from nesc_cosim import sweep
+    import resource
 
-    from . import numpy_reference
+    import numpy as np
+
+    from nesc_cosim import scenario, sweep
+
+    from . import limit, numpy_reference
 
     runs = 20 if quick else 200
-    with tempfile.TemporaryDirectory() as tmp:
-        spec = sweep.spec_from(SCENARIOS / "fixed_demand_noise.toml", runs=runs)
-        t0 = time.perf_counter()
-        res = sweep.run(spec, Path(tmp), sweep.LocalExecutor(os.cpu_count()), progress=False)
-        ours = time.perf_counter() - t0
     cores = os.cpu_count() or 1
-    ref, samples = numpy_reference.study(runs=runs)
+    walls, cpus = Sample(), None
+    res = None
+    for rep in range(REPEATS if quick else 1):
+        with tempfile.TemporaryDirectory() as tmp:
+            spec = sweep.spec_from(SCENARIOS / "fixed_demand_noise.toml", runs=runs)
+            r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            c0, t0 = time.process_time(), time.perf_counter()
+            res = sweep.run(spec, Path(tmp), sweep.LocalExecutor(cores), progress=False)
+            wall = time.perf_counter() - t0
+            r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpu = time.process_time() - c0 + (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+            walls.add(wall, cpu)
     members = 3 * runs
-    rows = [("implementation", "runs", "wall s", "cores", "CPU s per run"),
-            ("nesc-cosim sweep, FMUs, compiled engine", members, f"{ours:.1f}", cores, f"{ours * cores / members:.4f}"),
-            ("vectorised numpy, no FMUs (reference)", members, f"{ref:.1f}", 1, f"{ref / members:.4f}")]
+    steps = spec.n_members and scenario.load(SCENARIOS / "fixed_demand_noise.toml").n_steps
+    # the limit with the same noise, on one chunk of 25 members (the sweep's ensembles), and ours on it
+    chunk = sweep.member_scenarios(spec, tuple(range(25)))
+    chunk = [scenario.load(SCENARIOS / "fixed_demand_noise.toml", [("run.stop_time", 300.0 if quick else 3000.0),
+                                                                   ("record.every", 10 ** 9), ("run.seed", m.seed),
+                                                                   ("noise.sigma", 250.0)]) for m in chunk]
+    lim, ours = Sample(), Sample()
+    same = True
+    for _ in range(REPEATS):
+        dt, u, _ = limit.market(chunk)
+        lim.add(dt)
+        w, c, r = _ours(chunk)()
+        ours.add(w, c)
+        same = same and bool(np.array_equal(u, r.final["u"]))
+    ms = len(chunk) * chunk[0].n_steps
+    # the fixed cost: a sweep whose 6 members run 10 steps each
+    fixed = Sample()
+    for _ in range(REPEATS):
+        with tempfile.TemporaryDirectory() as tmp:
+            tiny = sweep.spec_from(SCENARIOS / "fixed_demand_noise.toml", runs=2, sets=[("run.stop_time", 0.1)],
+                                   window=0.05)
+            w, c, _ = timed(lambda: sweep.run(tiny, Path(tmp), sweep.LocalExecutor(cores), progress=False))
+            fixed.add(w, c)
+    ref, samples = numpy_reference.study(runs=runs)
+    rows = [("", "runs", "wall s (median)", "min", "max", "CPU s", "ns per member-step (CPU)"),
+            (f"nesc-cosim sweep, {cores} local workers", members, *walls.cells(fmt="{:.2f}"),
+             f"{statistics.median(walls.cpu) / (members * steps) * 1e9:.0f}"),
+            ("vectorised numpy, no FMUs (reference, 1 core)", members, f"{ref:.2f}", "", "", f"{ref:.2f}",
+             f"{ref / (members * steps) * 1e9:.0f}"),
+            ("a sweep's fixed cost (6 members x 10 steps)", 6, *fixed.cells(fmt="{:.2f}"), "")]
+    rows2 = [("one chunk: 25 members, noise sigma 250", "member-steps", "ns per member-step (median)", "min", "max",
+              "CPU", "x limit"),
+             ("limit: hand-written C loop, same noise stream", f"{ms:,}", *lim.cells(per=ms, scale=1e9), "1.00"),
+             ("nesc-cosim compiled engine", f"{ms:,}", *ours.cells(per=ms, scale=1e9), f"{ours.med / lim.med:.2f}")]
     means = ", ".join(f"{p.mean:.4f}" for p in res.points)
-    return (f"2. the noise study, 3 sigma x {runs} runs x 300 000 steps (target: <= 60 s wall on 2 cores)\n"
-            + table(rows)
-            + f"\nwall ratio ours / numpy = {ours / ref:.2f}; per-run CPU ratio = {ours * cores / ref:.2f}"
+    return (f"3. the noise study, 3 sigma x {runs} runs x {steps:,} steps (targets: <= 15 s wall on 2 cores at 200 "
+            f"runs; <= 1.15x the limit per member-step; fixed cost <= 1 s); limit and engine bit-identical: "
+            f"{'yes' if same else 'NO'}\n" + table(rows) + "\n\n" + table(rows2)
             + f"\nmean lambda per sigma: {means} (numpy reference: "
             + ", ".join(f"{samples[:, g * runs:(g + 1) * runs].mean():.4f}" for g in range(3)) + ")")
 
 
-def market_raw(N: int, K: int, steps: int) -> dict:
+def market_raw(N: int, K: int, steps: int, sigma: float = 0.0) -> dict:
     raw = {"title": f"market N={N}", "run": {"step": 0.01, "stop_time": steps * 0.01, "seed": 1},
            "record": {"every": steps},  # no trace rows in the loop: the cost of the step itself
            "fmus": {"market": {"fmu": "Market", "build": {"N": N}, "parameters": {"U_d": 100.0 * N}}},
            "agents": {}}
     for i in range(1, N + 1):
-        raw["fmus"][f"p{i}"] = {"fmu": "Producer", "parameters": {"U": 50.0 + 5.0 * i}}
-        raw["agents"][f"p{i}"] = {"algorithm": "nesc", "drives": [f"p{i}.u", f"market.u_{i}"], "measures": f"p{i}.J",
-                                  "a": 20.0, "gamma": 0.02, "epsilon": 1 / 3, "kappa": 0.1 + 0.0013 * i}
+        raw["fmus"][f"producer{i}"] = {"fmu": "Producer", "parameters": {"U": 50.0 + 5.0 * i}}
+        raw["agents"][f"producer{i}"] = {"algorithm": "nesc", "drives": [f"producer{i}.u", f"market.u_{i}"],
+                                         "measures": f"producer{i}.J", "a": 20.0, "gamma": 0.02,
+                                         "epsilon": 1 / 3, "kappa": 0.1 + 0.0013 * i}
     raw["agents"]["regulator"] = {"algorithm": "gradient", "kind": "gradient", "gamma": 0.02, "epsilon": 1 / 3,
-                                  "drives": [f"p{i}.lambda" for i in range(1, N + 1)] + ["market.lambda"],
+                                  "drives": [f"producer{i}.lambda" for i in range(1, N + 1)] + ["market.lambda"],
                                   "measures": "market.grad"}
+    if sigma:
+        raw["noise"] = {"sigma": sigma, "agents": [f"producer{i}" for i in range(1, N + 1)]}
     return raw
 
 
 def growth(quick: bool) -> str:
-    from nesc_cosim import master, scenario
+    from nesc_cosim import scenario
 
-    Ns = (3, 10, 30) if quick else (3, 10, 30, 100)
-    Ks = (1, 10, 100) if quick else (1, 10, 100, 1000)
-    budget = 2e5 if quick else 2e6          # agent-steps per measurement
-    rows = [("N producers", "K members", "steps", "steps/s", "member-steps/s", "ns per agent-step")]
-    for N in Ns:
-        for K in Ks:
-            steps = max(2000, int(budget / (K * (N + 1))))
-            raw = market_raw(N, K, steps)
-            members = [scenario.from_dict(scenario.apply_sets(raw, [("run.seed", 1 + k)], Path("growth.toml")),
-                                          Path("growth.toml")) for k in range(K)]
-            ens = master.Ensemble(members, engine="compiled")
-            t0 = time.perf_counter()
-            res = ens.run()
-            dt = time.perf_counter() - t0
-            ens.close()
-            assert res.status == "ok", res.message
-            rows.append((N, K, steps, f"{steps / dt:,.0f}", f"{steps * K / dt:,.0f}",
-                         f"{dt / (steps * K * (N + 1)) * 1e9:.1f}"))
-    return "3. growth (compiled engine, no noise, N + 1 agents and N + 1 FMUs per member)\n" + table(rows)
+    from . import limit
+
+    cells = [(N, 1, 0.0) for N in ((3, 10, 30, 100) if quick else (3, 10, 30, 100, 300, 1000))]
+    cells += [(3, K, 250.0) for K in ((1, 10, 100) if quick else (1, 10, 100, 1000))]
+    budget = 3e5 if quick else 3e6          # agent-steps per measurement
+    rows = [("N producers", "K members", "noise", "steps", "ns per agent-step (median)", "min", "max", "CPU",
+             "limit ns per agent-step", "x limit")]
+    for N, K, sigma in cells:
+        steps = max(1000, int(budget / (K * (N + 1))))
+        raw = market_raw(N, K, steps, sigma)
+        members = [scenario.from_dict(scenario.apply_sets(raw, [("run.seed", 1 + k)], Path("growth.toml")),
+                                      Path("growth.toml")) for k in range(K)]
+        ours, lim = Sample(), Sample()
+        for _ in range(REPEATS):
+            lim.add(limit.market(members)[0])
+            w, c, _ = _ours(members)()
+            ours.add(w, c)
+        per = steps * K * (N + 1)
+        rows.append((N, K, "sigma 250" if sigma else "none", steps, *ours.cells(per=per, scale=1e9),
+                     f"{lim.med / per * 1e9:.1f}", f"{ours.med / lim.med:.2f}"))
+    return ("4. growth: cost per agent-step, N + 1 agents and N + 1 FMUs per member, beside the limit "
+            "(target: flat in N and K, <= 1.15x the limit)\n" + table(rows))
 
 
 LAG_ME = {"title": "lag generator, model exchange", "run": {"step": 0.01, "stop_time": 1000.0},
@@ -290,11 +441,17 @@ def memory(quick: bool) -> str:
 def main() -> None:
     p = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="smaller sizes (about a minute)")
-    p.add_argument("--only", default="single,study,growth,kinds,memory")
+    p.add_argument("--only", default="single,startup,study,growth,kinds,memory")
     args = p.parse_args()
+    import numpy
+
+    print(f"machine: {os.cpu_count()} cores; Python {sys.version.split()[0]}, numpy {numpy.__version__}; "
+          f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', '(unset)')} in this process "
+          "(the CLI's processes start with 1 unless it is set)\n", flush=True)
+    sections = {"single": single, "startup": startup, "study": study, "growth": growth, "kinds": kinds,
+                "memory": memory}
     for name in args.only.split(","):
-        print({"single": single, "study": study, "growth": growth, "kinds": kinds, "memory": memory}[name](args.quick),
-              flush=True)
+        print(sections[name](args.quick), flush=True)
         print(flush=True)
 
 

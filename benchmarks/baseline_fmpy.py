@@ -1,6 +1,8 @@
-"""The baseline of target 1: a plain fmpy high-level loop over the same FMUs,
-with the same controllers written as straightforward Python (one agent at a
-time, Python floats), as a user would first write it."""
+"""Baselines over the same FMUs, with the same controllers written as straightforward Python
+(one agent at a time, Python floats): ``run`` is the plain fmpy loop a user writes first (one
+setReal per driven variable); ``run_batched`` is the fairest fmpy loop (per FMU one setReal
+with all its inputs and one getReal with all its measured outputs); ``run_libcosim`` is the
+batched loop on libcosim (libcosimpy), the co-simulation master of the Open Simulation Platform."""
 
 from __future__ import annotations
 
@@ -63,3 +65,122 @@ def run(sc, stop_time: float | None = None) -> tuple[float, int, list[float]]:
     for d in dirs:
         shutil.rmtree(d, ignore_errors=True)
     return elapsed, n_steps, [ag["x"][1] for ag in agents]
+
+
+def _controllers(sc, h):
+    return [{"a": a.a, "w": controllers.omega(a), "c": controllers.demodulation_gain(a),
+             "T": [list(row) for row in controllers.transition(a, h, sc.integrator)], "x": [a.z0, a.u0, a.xi0]}
+            for a in sc.agents]
+
+
+def _wiring(sc):
+    """Per FMU instance name: [(vr, agent index)] of its driven inputs, and [(vr, agent index)] of
+    the measured outputs."""
+    ins = {f.name: [] for f in sc.fmus}
+    outs = {f.name: [] for f in sc.fmus}
+    for j, a in enumerate(sc.agents):
+        for r in a.drives:
+            ins[r.instance].append((r.vr, j))
+        outs[a.measures.instance].append((a.measures.vr, j))
+    return ins, outs
+
+
+def _update(ags, y, mus):
+    for ag, yj, mu in zip(ags, y, mus):
+        F = ag["c"] * yj * mu
+        z, u, xi = ag["x"]
+        T = ag["T"]
+        ag["x"] = [T[i][0] * z + T[i][1] * u + T[i][2] * xi + T[i][3] * F for i in range(3)]
+
+
+def run_batched(sc, stop_time: float | None = None) -> tuple[float, int, list[float]]:
+    h = sc.step
+    n_steps = int(round(((stop_time or sc.stop_time) - sc.start_time) / h))
+    slaves, dirs = {}, []
+    for f in sc.fmus:
+        md = read_model_description(str(f.path))
+        d = extract(str(f.path))
+        dirs.append(d)
+        s = FMU2Slave(guid=md.guid, unzipDirectory=d, modelIdentifier=md.coSimulation.modelIdentifier,
+                      instanceName=f.name)
+        s.instantiate()
+        s.setupExperiment(startTime=sc.start_time)
+        for name, vr, vtype, value in f.parameters:
+            s.setReal([vr], [value])
+        s.enterInitializationMode()
+        s.exitInitializationMode()
+        slaves[f.name] = s
+    ins, outs = _wiring(sc)
+    plan = [(slaves[f.name], [vr for vr, _ in ins[f.name]], [j for _, j in ins[f.name]],
+             [vr for vr, _ in outs[f.name]], [j for _, j in outs[f.name]]) for f in sc.fmus]
+    ags = _controllers(sc, h)
+    n = len(ags)
+    y = [0.0] * n
+    t0 = time.perf_counter()
+    for k in range(n_steps):
+        t = sc.start_time + k * h
+        mus = [math.cos(ag["w"] * t) for ag in ags]
+        applied = [ag["x"][1] + ag["a"] * mu for ag, mu in zip(ags, mus)]
+        for s, vin, src, _, _ in plan:
+            if vin:
+                s.setReal(vin, [applied[j] for j in src])
+        for s, _, _, _, _ in plan:
+            s.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+        for s, _, _, vout, dst in plan:
+            if vout:
+                for j, v in zip(dst, s.getReal(vout)):
+                    y[j] = v
+        _update(ags, y, mus)
+    elapsed = time.perf_counter() - t0
+    for s in slaves.values():
+        s.terminate()
+        s.freeInstance()
+    for d in dirs:
+        shutil.rmtree(d, ignore_errors=True)
+    return elapsed, n_steps, [ag["x"][1] for ag in ags]
+
+
+def run_libcosim(sc, stop_time: float | None = None) -> tuple[float, int, list[float]]:
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimManipulator import CosimManipulator
+    from libcosimpy.CosimObserver import CosimObserver
+    from libcosimpy.CosimSlave import CosimLocalSlave
+
+    log_output_level(CosimLogLevel.ERROR)
+    h = sc.step
+    n_steps = int(round(((stop_time or sc.stop_time) - sc.start_time) / h))
+    execution = CosimExecution.from_step_size(step_size=int(round(h * 1e9)))   # nanoseconds
+    manipulator = CosimManipulator.create_override()
+    observer = CosimObserver.create_last_value()
+    execution.add_manipulator(manipulator=manipulator)
+    execution.add_observer(observer=observer)
+    idx = {}
+    for f in sc.fmus:
+        idx[f.name] = execution.add_local_slave(local_slave=CosimLocalSlave(fmu_path=str(f.path),
+                                                                           instance_name=f.name))
+        for name, vr, vtype, value in f.parameters:
+            execution.real_initial_value(slave_index=idx[f.name], variable_reference=vr, value=value)
+    ins, outs = _wiring(sc)
+    plan = [(idx[f.name], [vr for vr, _ in ins[f.name]], [j for _, j in ins[f.name]],
+             [vr for vr, _ in outs[f.name]], [j for _, j in outs[f.name]]) for f in sc.fmus]
+    ags = _controllers(sc, h)
+    n = len(ags)
+    y = [0.0] * n
+    t0 = time.perf_counter()
+    for k in range(n_steps):
+        t = sc.start_time + k * h
+        mus = [math.cos(ag["w"] * t) for ag in ags]
+        applied = [ag["x"][1] + ag["a"] * mu for ag, mu in zip(ags, mus)]
+        for i, vin, src, _, _ in plan:
+            if vin:
+                manipulator.slave_real_values(i, vin, [applied[j] for j in src])
+        if not execution.step():
+            raise RuntimeError(f"libcosim's step failed at t = {t:g} s")
+        for i, _, _, vout, dst in plan:
+            if vout:
+                for j, v in zip(dst, observer.last_real_values(i, vout)):
+                    y[j] = v
+        _update(ags, y, mus)
+    elapsed = time.perf_counter() - t0
+    return elapsed, n_steps, [ag["x"][1] for ag in ags]
