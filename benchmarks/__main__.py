@@ -206,12 +206,12 @@ def study(quick: bool) -> str:
         ours.add(w, c)
         same = same and bool(np.array_equal(u, r.final["u"]))
     ms = len(chunk) * chunk[0].n_steps
-    # the fixed cost: a sweep whose 6 members run 10 steps each
+    # the fixed cost: a sweep whose 6 members run 200 steps each
     fixed = Sample()
     for _ in range(REPEATS):
         with tempfile.TemporaryDirectory() as tmp:
-            tiny = sweep.spec_from(SCENARIOS / "fixed_demand_noise.toml", runs=2, sets=[("run.stop_time", 0.1)],
-                                   window=0.05)
+            tiny = sweep.spec_from(SCENARIOS / "fixed_demand_noise.toml", runs=2, sets=[("run.stop_time", 2.0)],
+                                   window=1.0)
             w, c, _ = timed(lambda: sweep.run(tiny, Path(tmp), sweep.LocalExecutor(cores), progress=False))
             fixed.add(w, c)
     ref, samples = numpy_reference.study(runs=runs)
@@ -220,7 +220,7 @@ def study(quick: bool) -> str:
              f"{statistics.median(walls.cpu) / (members * steps) * 1e9:.0f}"),
             ("vectorised numpy, no FMUs (reference, 1 core)", members, f"{ref:.2f}", "", "", f"{ref:.2f}",
              f"{ref / (members * steps) * 1e9:.0f}"),
-            ("a sweep's fixed cost (6 members x 10 steps)", 6, *fixed.cells(fmt="{:.2f}"), "")]
+            ("a sweep's fixed cost (6 members x 200 steps)", 6, *fixed.cells(fmt="{:.2f}"), "")]
     rows2 = [("one chunk: 25 members, noise sigma 250", "member-steps", "ns per member-step (median)", "min", "max",
               "CPU", "x limit"),
              ("limit: hand-written C loop, same noise stream", f"{ms:,}", *lim.cells(per=ms, scale=1e9), "1.00"),
@@ -420,9 +420,9 @@ def memory(quick: bool) -> str:
                             state["w"] = recording.Writer(Path(tmp) / "s.rrd", sc_ne)
                             state["a"] = summary.Accumulator(sc_ne)
 
-                    def on_rows(t, data, state=state):
+                    def on_rows(t, data, rec, state=state):
                         if "w" in state:
-                            state["w"].add(t, data)
+                            state["w"].add(t, data, rec)
                             state["a"].add(t, data[:, 0, :, 0])
 
                     t0 = time.perf_counter()

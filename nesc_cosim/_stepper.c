@@ -74,6 +74,11 @@ typedef struct {
     int64_t washed;        /* washout filters on the measurements */
     const double *wc;      /* K x n: 1 - exp(-w h), 0 where off */
     double *eta, *Yw;      /* K x n: filter state, high-passed measurement */
+    int64_t nchk;          /* the exchanged outputs (measured, connected): checked for finiteness */
+    const int64_t *chk;    /* their SIG columns */
+    int64_t nrec;          /* recorded FMU variables ([record] variables) */
+    const int64_t *rec_cols; /* their SIG columns */
+    double *trace_vars;    /* rows x K x nrec */
 } Ctx;
 
 static void fault(Ctx *x, int64_t k, int64_t j, int64_t fn, int64_t status, int64_t col) {
@@ -113,6 +118,9 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
     double *const trace_t = x->trace_t, *const trace_data = x->trace_data, *const sample_u = x->sample_u;
     bitgen_t **const bg = x->bg;
     int64_t *const header = x->header, *const failed = x->failed;
+    const int64_t nchk = x->nchk, nrec = x->nrec;
+    const int64_t *const chk = x->chk, *const rec_cols = x->rec_cols;
+    double *const trace_vars = x->trace_vars;
     int64_t next_sample = x->next_sample, js = x->js, cur = x->cur;
     int64_t k, j, m, a, i, done = k1 - k0;
     int64_t next_row = (k0 + every - 1) / every * every;   /* the next traced step (no division per step) */
@@ -195,17 +203,18 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
         for (m = 0; m < K; m++) {
             const double *row = SIG + m * W;
             uint64_t bad = 0;
-            for (a = n; a < W; a++) {
+            int64_t q;
+            for (q = 0; q < nchk; q++) {
                 uint64_t b;
-                memcpy(&b, &row[a], sizeof b);
+                memcpy(&b, &row[chk[q]], sizeof b);
                 bad |= (uint64_t)((b & 0x7ff0000000000000ULL) == 0x7ff0000000000000ULL);
             }
             if (!bad) continue;
-            for (a = n; a < W; a++)
-                if (!isfinite(row[a])) {
+            for (q = 0; q < nchk; q++)
+                if (!isfinite(row[chk[q]])) {
                     int64_t bits;
-                    memcpy(&bits, &row[a], sizeof bits); /* the value itself, for the message */
-                    fault(x, k, -1, 3, bits, m * W + a);
+                    memcpy(&bits, &row[chk[q]], sizeof bits); /* the value itself, for the message */
+                    fault(x, k, -1, 3, bits, m * W + chk[q]);
                     break;
                 }
         }
@@ -268,6 +277,12 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
                     row[i * 5 + 3] = SIG[m * W + a];
                     row[i * 5 + 4] = Y[i];
                 }
+            if (nrec) {
+                double *vr = trace_vars + (r % cap) * K * nrec;
+                int64_t q;
+                for (m = 0; m < K; m++)
+                    for (q = 0; q < nrec; q++) vr[m * nrec + q] = SIG[m * W + rec_cols[q]];
+            }
             __atomic_store_n(&header[0], r + 1, __ATOMIC_RELEASE);
         }
         if (k == next_sample) {

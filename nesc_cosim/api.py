@@ -52,13 +52,16 @@ class RunResult:
     nash: dict[str, float] = field(default_factory=dict)
     summary: Any = None              # summary.Summary for a run; None when read back
     summary_text: str = ""           # the summary as the recording holds it
+    variables: dict[str, np.ndarray] = field(default_factory=dict)   # [record] variables: "inst.var" -> values
 
     def columns(self) -> dict[str, np.ndarray]:
-        """A wide table: t, then ``<field>.<agent>`` for every field and agent."""
+        """A wide table: t, then ``<field>.<agent>`` for every field and agent, then each
+        recorded FMU variable by its name ``instance.variable``."""
         out = {"t": self.t}
         for f in FIELDS:
             for a in self.agents:
                 out[f"{f}.{a}"] = getattr(self, f)[a]
+        out.update(self.variables)
         return out
 
     def to_arrow(self):
@@ -86,6 +89,7 @@ def _from_trace(sc: Scenario, trace, summ) -> RunResult:
         getattr(res, f).update({a: trace.data[:rows, 0, j, fi].copy() for j, a in enumerate(sc.agent_names)})
     if sc.nash is not None:
         res.nash = {a: float(v) for a, v in zip(sc.agent_names, sc.nash)}
+    res.variables = {str(r): trace.vars[:rows, 0, q].copy() for q, r in enumerate(sc.record.variables)}
     return res
 
 
@@ -114,18 +118,24 @@ def read(path: str | Path) -> RunResult:
                     key=lambda a: list(rec).index(f"/u/{a}"))
     t = rec[f"/u/{agents[0]}"][0] if agents else np.zeros(0)
     res = RunResult(t=t, agents=agents)
-    for f in FIELDS:
-        for a in agents:
-            key = f"/{f}/{a}"
-            if key not in rec:
-                getattr(res, f)[a] = np.full(len(t), np.nan)
-                continue
+
+    def on_t(key: str) -> np.ndarray:
+        """A series on the u series' time axis (NaN where it has no row)."""
+        col = np.full(len(t), np.nan)
+        if key in rec:
             ts, vs = rec[key]
-            col = np.full(len(t), np.nan)
             idx = np.searchsorted(t, ts)
             ok = (idx < len(t)) & (np.abs(t[np.minimum(idx, len(t) - 1)] - ts) < 1e-9)
             col[idx[ok]] = vs[ok]
-            getattr(res, f)[a] = col
+        return col
+
+    for f in FIELDS:
+        for a in agents:
+            getattr(res, f)[a] = on_t(f"/{f}/{a}")
+    for key in rec:
+        if key.startswith("/fmu/") and key.count("/") == 3:
+            _, _, inst, var = key.split("/")
+            res.variables[f"{recording.unescape(inst)}.{recording.unescape(var)}"] = on_t(key)
     text = rec.get("/summary", "")
     res.summary_text = text if isinstance(text, str) else ""
     for line in res.summary_text.splitlines():

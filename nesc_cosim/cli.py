@@ -57,18 +57,18 @@ def cmd_run(args) -> int:
     replacing = out.is_file() and out.stat().st_size > 0
     check_sizes(sc, out, args.in_process)
     if args.in_process:
-        from .master import Ensemble, Trace, n_rows
+        from .master import Ensemble, Trace
 
         sc, ne_note = with_nash(sc)
         ens = Ensemble([sc], engine=args.engine)
         try:
-            trace = Trace(n_rows(sc), 1, len(sc.agents))
+            trace = Trace.of(sc)
             result = ens.run(trace)
         finally:
             ens.close()
         summ = summary.summarize(sc, trace, result)
         writer = recording.Writer(out, sc)
-        writer.add(trace.t[: trace.rows], trace.data[: trace.rows])
+        writer.add(trace.t[: trace.rows], trace.data[: trace.rows], trace.vars[: trace.rows])
     else:   # the NE solver (when needed) and the run in a supervised child; rows streamed to the recording
         state: dict = {}
 
@@ -76,10 +76,10 @@ def cmd_run(args) -> int:
             state["sc"], state["note"] = sc_ne, note
             state["writer"], state["acc"] = recording.Writer(out, sc_ne), summary.Accumulator(sc_ne)
 
-        def on_rows(t, data) -> None:
+        def on_rows(t, data, rec) -> None:
             if "writer" not in state:
                 on_start(sc, "")
-            state["writer"].add(t, data)
+            state["writer"].add(t, data, rec)
             state["acc"].add(t, data[:, 0, :, 0])
 
         def prepare() -> None:   # rerun's import (~0.5 s) while the child loads and steps the FMUs
@@ -162,8 +162,8 @@ def check_sizes(sc, out: Path | None, in_process: bool = False) -> None:
 
     from .scenario import FIELDS, n_rows
 
-    rows, n = n_rows(sc), len(sc.agents)
-    disk = rows * (len(FIELDS) * n + 3) * 16.0          # what a recorded row costs, measured: ~16 B a value
+    rows, n, R = n_rows(sc), len(sc.agents), len(sc.record.variables)
+    disk = rows * (len(FIELDS) * n + R + 3) * 16.0          # what a recorded row costs, measured: ~16 B a value
     folder = (out.parent if out is not None else Path("runs"))
     while not folder.exists() and folder != folder.parent:
         folder = folder.parent
@@ -173,7 +173,7 @@ def check_sizes(sc, out: Path | None, in_process: bool = False) -> None:
                                                f"and {folder} has {free / 1e9:.3g} GB free: set record.every or "
                                                "record.max_rows")
     if in_process:
-        mem = rows * n * len(FIELDS) * 8.0
+        mem = rows * (n * len(FIELDS) + R) * 8.0
         avail = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
         if mem > 0.5 * avail:
             raise ScenarioError(sc.file, "record", f"--in-process keeps the whole trace ({mem / 1e9:.3g} GB) in memory "

@@ -59,7 +59,9 @@ class Ctx(ctypes.Structure):
                 ("failed", c_void_p), ("nfaults", c_int64), ("faults", c_void_p), ("cur", c_int64),
                 ("tmp", c_void_p), ("tmp3", c_void_p), ("bounded", c_int64), ("lo", c_void_p), ("hi", c_void_p),
                 ("nusrc", c_int64), ("u_src", c_void_p), ("u_dst", c_void_p), ("washed", c_int64), ("wc", c_void_p),
-                ("eta", c_void_p), ("Yw", c_void_p)]
+                ("eta", c_void_p), ("Yw", c_void_p),
+                ("nchk", c_int64), ("chk", c_void_p), ("nrec", c_int64), ("rec_cols", c_void_p),
+                ("trace_vars", c_void_p)]
 
 
 def _build() -> Path:
@@ -177,4 +179,9 @@ def context(ens, trace, samples) -> tuple[Ctx, list]:
     ctx.bounded, ctx.lo, ctx.hi = int(ens.bounded), _p(ens.lo), _p(ens.hi)
     ctx.nusrc, ctx.u_src, ctx.u_dst = len(u_src), _p(u_src), _p(u_dst)
     ctx.washed, ctx.wc, ctx.eta, ctx.Yw = int(ens.washed), _p(ens.wc), _p(ens.eta), _p(Yw)
+    chk = np.ascontiguousarray(ens.chk_cols, dtype=np.int64)
+    rec = np.ascontiguousarray(ens.rec_cols, dtype=np.int64)
+    keep += [chk, rec]
+    ctx.nchk, ctx.chk, ctx.nrec, ctx.rec_cols = len(chk), _p(chk), len(rec), _p(rec)
+    ctx.trace_vars = trace.vars.ctypes.data
     return ctx, keep

@@ -49,14 +49,18 @@ class Trace:
     engines wait before overwriting a row not yet taken. So a run's memory does
     not grow with its length."""
 
-    def __init__(self, rows: int, K: int, n: int, buffer=None, capacity: int | None = None):
+    def __init__(self, rows: int, K: int, n: int, buffer=None, capacity: int | None = None, R: int = 0):
         cap = rows if capacity is None else max(2, min(rows, capacity))
         self.shape = (cap, K, n, len(FIELDS))
-        size = self.nbytes(cap, K, n)
+        size = self.nbytes(cap, K, n, R)
         self.buf = np.zeros(size, np.uint8) if buffer is None else np.frombuffer(buffer, np.uint8, size)
         self.header = self.buf[: HEADER * 8].view(np.int64)
         self.t = self.buf[HEADER * 8: HEADER * 8 + cap * 8].view(np.float64)
-        self.data = self.buf[HEADER * 8 + cap * 8:].view(np.float64).reshape(self.shape)
+        d0 = HEADER * 8 + cap * 8
+        d1 = d0 + cap * K * n * len(FIELDS) * 8
+        self.data = self.buf[d0:d1].view(np.float64).reshape(self.shape)
+        # the recorded FMU variables ([record] variables), R per member and row
+        self.vars = self.buf[d1: d1 + cap * K * R * 8].view(np.float64).reshape(cap, K, R)
         self.capacity, self.total = cap, rows
         self.ring = cap < rows
         self.reset()
@@ -66,8 +70,13 @@ class Trace:
         self.header[H_CAP] = self.capacity
 
     @staticmethod
-    def nbytes(rows: int, K: int, n: int) -> int:
-        return 8 * (HEADER + rows + rows * K * n * len(FIELDS))
+    def nbytes(rows: int, K: int, n: int, R: int = 0) -> int:
+        return 8 * (HEADER + rows + rows * K * n * len(FIELDS) + rows * K * R)
+
+    @classmethod
+    def of(cls, sc: Scenario, K: int = 1, **kw) -> "Trace":
+        """The whole trace of a run of ``sc`` (K members), with room for its recorded variables."""
+        return cls(n_rows(sc), K, len(sc.agents), R=len(sc.record.variables), **kw)
 
     @property
     def rows(self) -> int:
@@ -78,10 +87,10 @@ class Trace:
         assert not self.ring, "a ring trace is read with take()"
         return self.data[: self.rows, :, :, FIELDS.index(name)]
 
-    def take(self, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
-        """Copies of rows a .. b-1 (times, data), wherever they sit in the ring."""
+    def take(self, a: int, b: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Copies of rows a .. b-1 (times, data, recorded variables), wherever they sit in the ring."""
         idx = np.arange(a, b) % self.capacity
-        return self.t[idx].copy(), self.data[idx].copy()
+        return self.t[idx].copy(), self.data[idx].copy(), self.vars[idx].copy()
 
     def wait_for_room(self, r: int) -> None:
         """Block the writer until row r may be written (ring mode: the consumer has taken r - capacity)."""
@@ -152,7 +161,8 @@ class Ensemble:
         # ---- signal layout: [applied actions of the agents | outputs of each FMU instance]
         out_vars: list[list] = [[] for _ in sc.fmus]
         spec_index = {f.name: i for i, f in enumerate(sc.fmus)}
-        for r in [a.measures for a in sc.agents] + [c.src for c in sc.connections if c.src.causality != "agent"]:
+        exchanged = [a.measures for a in sc.agents] + [c.src for c in sc.connections if c.src.causality != "agent"]
+        for r in exchanged + list(sc.record.variables):      # recorded variables are read with the outputs
             lst = out_vars[spec_index[r.instance]]
             if r not in lst:
                 lst.append(r)
@@ -200,7 +210,12 @@ class Ensemble:
         self.IN = [np.zeros((K, len(v))) for v in in_vars]
         self.in_idx = [np.array([s for _, s in v], dtype=np.intp) for v in in_vars]
         self.meas_idx = np.array([col[str(a.measures)] for a in sc.agents], dtype=np.intp)
-        self.out_cols = (n, n + sum(len(v) for v in out_vars))   # the FMU outputs, checked for finiteness
+        self.out_cols = (n, n + sum(len(v) for v in out_vars))   # the FMU outputs
+        # the exchanged outputs (measured, connected) are checked for finiteness each step; a variable
+        # that is only recorded may be what it likes
+        self.chk_cols = np.array(sorted({col[str(r)] for r in exchanged}), dtype=np.intp)
+        self.rec_cols = np.array([col[str(r)] for r in sc.record.variables], dtype=np.intp)
+        self.R = len(self.rec_cols)
 
         # ---- FMU instances, K per scenario FMU, initialised with each member's parameters
         # groups in stepping order; a comp is one member's instance of one scenario FMU
@@ -281,7 +296,7 @@ class Ensemble:
     def run(self, trace: Trace | None = None, samples: Samples | None = None) -> Result:
         sc = self.sc
         if trace is None:
-            trace = Trace(n_rows(sc), self.K, self.n)
+            trace = Trace.of(sc, self.K)
         if samples is None:
             samples = Samples.none(self.K, self.n)
         k, t, status, message = (self._run_compiled if self.engine == "compiled" else self._run_plain)(trace, samples)
@@ -296,6 +311,7 @@ class Ensemble:
             r_at = r % trace.capacity
             D[r_at, :, :, 0], D[r_at, :, :, 1], D[r_at, :, :, 2] = Ua, Za, XIa
             D[r_at, :, :, 3:] = np.nan
+            trace.vars[r_at] = np.nan
             trace.header[0] = r + 1
             if samples.next == sc.n_steps:
                 samples.u[samples.js] = Ua
@@ -318,7 +334,8 @@ class Ensemble:
         washed, wc, eta = self.washed, self.wc, self.eta
         on = wc > 0.0
         Yw, dw = np.zeros((K, n)), np.zeros((K, n))
-        outs = SIG[:, self.out_cols[0]: self.out_cols[1]]
+        chk_cols, outs = self.chk_cols, np.zeros((K, len(self.chk_cols)))
+        R, rec_cols, VR = self.R, self.rec_cols, trace.vars
         applied = SIG[:, :n]
         Y, tmp = np.zeros((K, n)), np.zeros((K, n))
         t1, t2, t3, t4 = (np.zeros((K, n)) for _ in range(4))
@@ -377,6 +394,7 @@ class Ensemble:
                             self._fault(m, name, inst.function_name(2), t, self._status_text(st, retries))
                             continue
                 hdr[2] = -1
+                take(SIG, chk_cols, axis=1, out=outs)
                 if not isfinite(outs.sum()):
                     self._nonfinite(t)
                 if self._dirty:
@@ -408,6 +426,8 @@ class Ensemble:
                     Dr[:, :, 2] = XIa
                     Dr[:, :, 3] = applied
                     Dr[:, :, 4] = Y
+                    if R:
+                        take(SIG, rec_cols, axis=1, out=VR[r % cap])
                     r += 1
                     hdr[0] = r
                 if k == next_sample:
@@ -506,8 +526,8 @@ class Ensemble:
         return self.groups
 
     def _nonfinite(self, t: float) -> None:
-        for m, j in np.argwhere(~np.isfinite(self.SIG[:, self.n:])):
-            c = self.n + int(j)
+        for m, j in np.argwhere(~np.isfinite(self.SIG[:, self.chk_cols])):
+            c = int(self.chk_cols[j])
             self._nonfinite_fault(int(m), c, float(self.SIG[m, c]), t, self._applied_ok(int(m)))
 
     def _run_compiled(self, trace: Trace, samples: Samples):
@@ -588,7 +608,7 @@ def simulate(members: list[Scenario] | Scenario, *, strict: bool = True, samples
     members = [members] if isinstance(members, Scenario) else list(members)
     ens = Ensemble(members, strict=strict, engine=engine)
     try:
-        trace = Trace(n_rows(members[0]), len(members), len(members[0].agents))
+        trace = Trace.of(members[0], len(members))
         return ens.run(trace, samples), trace
     finally:
         ens.close()

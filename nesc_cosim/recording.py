@@ -5,6 +5,7 @@ Layout of a run's ``.rrd`` (timeline ``sim_time``):
   ``/measured/<agent>``: scalars per agent; ``/ne_error``: ||u - u*|| where known;
 - ``/phase``: for two-agent games, the (u1, u2) trajectory, the current point,
   u(0) and the NE;
+- ``/fmu/<instance>/<variable>``: the FMU variables of ``[record] variables``;
 - ``/scenario`` (the scenario text as run), ``/summary``, and ``/fault`` when the
   run stopped early: text documents.
 A blueprint in the file opens the viewer on one time-series view per quantity.
@@ -60,6 +61,10 @@ def _blueprint(sc: Scenario, phase: bool):
             series.append(rrb.TimeSeriesView(origin=f"/{f}", name=f, axis_x=whole))
     if sc.nash is not None:
         series.append(rrb.TimeSeriesView(origin="/ne_error", name="NE error", axis_x=whole))
+    if sc.record.variables:       # [record] variables: one view per FMU instance
+        for inst in dict.fromkeys(r.instance for r in sc.record.variables):
+            series.append(rrb.TimeSeriesView(origin=f"/fmu/{inst}", name=f"{inst} (recorded variables)",
+                                             axis_x=whole))
     views = list(series)
     if phase:
         views.insert(0, rrb.Spatial2DView(origin="/phase", name=f"phase plane ({sc.agents[0].name}, "
@@ -68,6 +73,18 @@ def _blueprint(sc: Scenario, phase: bool):
     docs = rrb.Tabs(rrb.TextDocumentView(origin="/summary", name="summary"),
                     rrb.TextDocumentView(origin="/scenario", name="scenario"))
     return rrb.Blueprint(rrb.Horizontal(rrb.Grid(*views), docs, column_shares=[3, 1.2]), collapse_panels=True)
+
+
+def _fmu_entity(rr, ref) -> str:
+    """Where a recorded FMU variable goes: /fmu/<instance>/<variable> (names escaped: 'der(x)', 'a[1]')."""
+    return f"/fmu/{rr.escape_entity_path_part(ref.instance)}/{rr.escape_entity_path_part(ref.name)}"
+
+
+def unescape(part: str) -> str:
+    """An entity path part as named (rerun escapes with backslashes)."""
+    import re
+
+    return re.sub(r"\\(.)", r"\1", part)
 
 
 class RecordingError(Exception):
@@ -147,6 +164,9 @@ class Writer:
                 for f in FIELDS:
                     self.rec.log(f"/{f}/{a.name}", rr.SeriesLines(colors=[PALETTE[j % len(PALETTE)]],
                                                                   names=[a.name]), static=True)
+            for q, ref in enumerate(sc.record.variables):
+                self.rec.log(_fmu_entity(rr, ref),
+                             rr.SeriesLines(colors=[PALETTE[q % len(PALETTE)]], names=[str(ref)]), static=True)
             self.rec.log("/scenario", rr.TextDocument(scenario_document(sc), media_type=rr.MediaType.MARKDOWN),
                          static=True)
             if self.phase and sc.nash is not None and not any(np.isnan(sc.nash[:2])):
@@ -155,22 +175,24 @@ class Writer:
         except Exception as exc:  # noqa: BLE001 - the writer's own errors, worded once
             raise RecordingError(f"cannot write the recording {self.path}: {exc}") from None
 
-    def add(self, t: np.ndarray, data: np.ndarray) -> None:
-        """Rows: times (r,) and data (r, K, agents, FIELDS); copies are sent (rerun keeps references)."""
+    def add(self, t: np.ndarray, data: np.ndarray, rec: np.ndarray | None = None) -> None:
+        """Rows: times (r,), data (r, K, agents, FIELDS) and the recorded FMU variables (r, K, R);
+        copies are sent (rerun keeps references)."""
         import time
 
         if self.stopped or not len(t):
             return
         if len(t) > self.FLUSH_ROWS:          # in slices, each flushed: rerun's buffers stay small
             for a in range(0, len(t), self.FLUSH_ROWS):
-                self.add(t[a: a + self.FLUSH_ROWS], data[a: a + self.FLUSH_ROWS])
+                self.add(t[a: a + self.FLUSH_ROWS], data[a: a + self.FLUSH_ROWS],
+                         None if rec is None else rec[a: a + self.FLUSH_ROWS])
             return
         rr, m = self.rr, self.member
         try:
             fit = self._rows_that_fit(len(t))
             if fit < len(t):                   # what fits goes in, then the file is closed cleanly
                 if fit:
-                    self.add(t[:fit], data[:fit])
+                    self.add(t[:fit], data[:fit], None if rec is None else rec[:fit])
                 self._stop(self._full_message)
                 return
             for fi, f in enumerate(FIELDS):
@@ -179,6 +201,14 @@ class Writer:
                     ok = ~np.isnan(col)
                     if ok.any():
                         self.rec.send_columns(f"/{f}/{a.name}", indexes=[rr.TimeColumn("sim_time", duration=t[ok].copy())],
+                                              columns=rr.Scalars.columns(scalars=col[ok].copy()))
+            if rec is not None:
+                for q, ref in enumerate(self.sc.record.variables):
+                    col = rec[:, m, q]
+                    ok = ~np.isnan(col)
+                    if ok.any():
+                        self.rec.send_columns(_fmu_entity(rr, ref),
+                                              indexes=[rr.TimeColumn("sim_time", duration=t[ok].copy())],
                                               columns=rr.Scalars.columns(scalars=col[ok].copy()))
             u = data[:, m, :, FIELDS.index("u")]
             if self.sc.nash is not None:
@@ -281,7 +311,7 @@ def write(path: str | Path, sc: Scenario, trace: Trace, summary: Summary, member
     """Write one member of a whole trace to ``path`` (parent folders are created)."""
     w = Writer(check_output(path), sc, member)
     rows = trace.rows
-    w.add(trace.t[:rows], trace.data[:rows])
+    w.add(trace.t[:rows], trace.data[:rows], trace.vars[:rows])
     w.finish(summary)
     if w.stopped:
         raise RecordingError(f"the recording {path} is incomplete: {w.stopped}")

@@ -111,6 +111,7 @@ def n_rows(sc: "Scenario") -> int:
 class Record:
     path: Path | None          # None: the CLI picks runs/<scenario>.rrd
     every: int                 # record one row every this many steps
+    variables: tuple = ()      # VarRefs of FMU variables recorded beside the agents' signals
 
 
 @dataclasses.dataclass(frozen=True)
@@ -534,6 +535,11 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
         every = rec.integer("every", minimum=1)
     else:
         every = max(1, math.ceil(n_steps / (max_rows - 1)))
+    record_patterns = rec.raw("variables", [])
+    if isinstance(record_patterns, str):
+        record_patterns = [record_patterns]
+    if not isinstance(record_patterns, list) or not all(isinstance(v, str) for v in record_patterns):
+        raise rec.err("variables", "must be a list of 'instance.variable' names (globs allowed, e.g. 'market.*')")
     rec.done()
 
     analysis = top.table("analysis", {})
@@ -808,12 +814,49 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
         nash = tuple(values)
     top.done()
     order, connections = stepping_order(instances, connections, scheme, feedthrough, file)
+    recorded = _recorded(_Table(file, "record", {}), record_patterns, instances, variables)
 
     return Scenario(file=file, text=text, title=title, start_time=start_time, step=step, stop_time=stop_time,
                     n_steps=n_steps, seed=seed, scheme=scheme, integrator=integrator, max_discard_retries=retries,
-                    record=Record(Path(rpath) if rpath else None, every), analysis_window=window,
+                    record=Record(Path(rpath) if rpath else None, every, recorded), analysis_window=window,
                     tolerance=tolerance, spread=spread, fmus=tuple(instances), connections=tuple(connections), agents=tuple(agents), nash=nash,
                     order=order, solver_settle_time=settle)
+
+
+def _recorded(t: "_Table", patterns: list[str], instances, variables: dict) -> tuple:
+    """``[record] variables``: each pattern 'instance.variable' (fnmatch globs in either part)
+    resolved to the scalar Real (Float64) variables it names: in the patterns' order, each
+    pattern's matches in the FMU's own order, every variable once."""
+    import fnmatch
+
+    out, seen = [], set()
+    for pat in patterns:
+        if "." not in pat:
+            raise t.err("variables", f"'{pat}' must name 'instance.variable' (globs allowed, e.g. 'market.*')")
+        ipat, vpat = pat.split(".", 1)
+        insts = [f.name for f in instances if fnmatch.fnmatchcase(f.name, ipat)]
+        if not insts:
+            raise t.err("variables", f"'{pat}': no FMU instance matches '{ipat}' (instances: "
+                                     f"{', '.join(f.name for f in instances)})")
+        hits = 0
+        for inst in insts:
+            for name, v in variables[inst].items():
+                if not fnmatch.fnmatchcase(name, vpat):
+                    continue
+                if v.type not in REAL_TYPES or getattr(v, "dimensions", None):
+                    if not any(c in vpat for c in "*?["):
+                        raise t.err("variables", f"'{inst}.{name}' is {'an array' if getattr(v, 'dimensions', None) else f'of type {v.type}'}; "
+                                                 "only scalar Real (Float64) variables can be recorded")
+                    continue
+                hits += 1
+                if (inst, name) not in seen:
+                    seen.add((inst, name))
+                    out.append(VarRef(inst, name, v.valueReference, v.type, v.causality))
+        if not hits:
+            close = difflib.get_close_matches(vpat, [n for i in insts for n in variables[i]], n=3)
+            hint = f" (did you mean: {', '.join(close)}?)" if close else ""
+            raise t.err("variables", f"'{pat}' matches no Real variable of {', '.join(insts)}{hint}")
+    return tuple(out)
 
 
 def _action(t: "_Table", name: str, group: str, component: int, common: dict, a_default: float, refs, claim,

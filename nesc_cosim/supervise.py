@@ -125,16 +125,17 @@ def run_whole(sc: Scenario, *, progress: bool = True, engine: str = "auto") -> t
     """As run(), keeping the whole trace (tests and figures: short runs)."""
     rows = []
 
-    def keep(t, data):
-        rows.append((t, data))
+    def keep(t, data, rec):
+        rows.append((t, data, rec))
 
     result, sc2, note = run(sc, progress=progress, engine=engine, on_rows=keep)
-    total = sum(len(t) for t, _ in rows)
-    trace = Trace(max(total, 1), 1, len(sc.agents))
+    total = sum(len(t) for t, _, _ in rows)
+    trace = Trace(max(total, 1), 1, len(sc.agents), R=len(sc.record.variables))
     a = 0
-    for t, data in rows:
+    for t, data, rec in rows:
         trace.t[a: a + len(t)] = t
         trace.data[a: a + len(t)] = data
+        trace.vars[a: a + len(t)] = rec
         a += len(t)
     trace.header[0] = total
     return result, trace, sc2, note
@@ -160,19 +161,19 @@ def _supervised(sc: Scenario, progress: bool, engine: str, mode: str, on_start=N
                 capacity: int | None = None, on_spawn=None):
     import resource
 
-    rows, n = n_rows(sc), len(sc.agents)
+    rows, n, R = n_rows(sc), len(sc.agents), len(sc.record.variables)
     ring = RING_BYTES
     soft, _ = resource.getrlimit(resource.RLIMIT_FSIZE)   # a shared block counts against the file-size limit
     if soft != resource.RLIM_INFINITY:
         ring = min(ring, soft // 8)
-    cap = min(rows, capacity or max(64, ring // (8 * (1 + n * 5))))
+    cap = min(rows, capacity or max(64, ring // (8 * (1 + n * 5 + R))))
     try:
-        shm = shared_memory.SharedMemory(create=True, size=Trace.nbytes(cap, 1, n))
+        shm = shared_memory.SharedMemory(create=True, size=Trace.nbytes(cap, 1, n, R))
     except OSError as exc:
         return Result("failed", f"cannot create the shared trace of the run ({exc.strerror}; /dev/shm full?)"), \
             sc.nash, ""
     try:
-        shared = Trace(rows, 1, n, shm.buf, capacity=cap)
+        shared = Trace(rows, 1, n, shm.buf, capacity=cap, R=R)
         ctx = mp.get_context("fork")
         recv, send = ctx.Pipe(duplex=False)
         proc = ctx.Process(target=_child, args=(sc, shared, send, engine, mode, os.getpid()), daemon=True)
@@ -231,9 +232,9 @@ def _drain(trace: Trace, on_rows) -> int:
     start = a
     while a < w:
         b = min(w, a + trace.capacity)
-        t, data = trace.take(a, b)
+        t, data, rec = trace.take(a, b)
         if on_rows is not None:
-            on_rows(t, data)
+            on_rows(t, data, rec)
         a = b
         trace.header[4] = a
     return a - start

@@ -181,7 +181,7 @@ def run_task(spec: SweepSpec, cid: int, indices: tuple[int, ...]) -> dict[str, A
         trace = None
     else:
         try:
-            trace = Trace(n_rows(members[0]), K, n)
+            trace = Trace.of(members[0], K)
             res = ens.run(trace, samples)
         finally:
             ens.close()
@@ -209,10 +209,11 @@ def _record_members(spec, members, indices, trace, res) -> None:
 
     folder = Path(spec.out) / "members"
     for k, (m, i) in enumerate(zip(members, indices)):
-        one = Trace(trace.shape[0], 1, trace.shape[2])
+        one = Trace(trace.shape[0], 1, trace.shape[2], R=trace.vars.shape[2])
         one.header[:] = trace.header
         one.t[:] = trace.t
         one.data[:, 0] = trace.data[:, k]
+        one.vars[:, 0] = trace.vars[:, k]
         r = Result(res.status if res.failed[k] is None else "failed", res.failed[k] or res.message, res.steps,
                    res.time, {key: v[k: k + 1] for key, v in res.final.items()})
         recording.write(folder / f"member_{i:05d}.rrd", m, one, summarize(m, one, r))
