@@ -56,6 +56,12 @@ def cmd_run(args) -> int:
         return _fail(f"{args.scenario}: {exc}", EXIT_BAD_INPUT)
     replacing = out.is_file() and out.stat().st_size > 0
     check_sizes(sc, out, args.in_process)
+    live = None
+    if args.spawn or args.connect or args.serve is not None:
+        if sum(bool(x) for x in (args.spawn, args.connect, args.serve is not None)) > 1:
+            return _fail("--spawn, --connect and --serve exclude each other: choose one", EXIT_BAD_INPUT)
+        live = (recording.Live("spawn") if args.spawn else recording.Live("connect", args.connect) if args.connect
+                else recording.Live("serve", args.serve or None))
     if args.in_process:
         from .master import Ensemble, Trace
 
@@ -67,14 +73,16 @@ def cmd_run(args) -> int:
         finally:
             ens.close()
         summ = summary.summarize(sc, trace, result)
-        writer = recording.Writer(out, sc)
+        writer = recording.Writer(out, sc, live=live)
         writer.add(trace.t[: trace.rows], trace.data[: trace.rows], trace.vars[: trace.rows])
     else:   # the NE solver (when needed) and the run in a supervised child; rows streamed to the recording
         state: dict = {}
 
         def on_start(sc_ne, note) -> None:
             state["sc"], state["note"] = sc_ne, note
-            state["writer"], state["acc"] = recording.Writer(out, sc_ne), summary.Accumulator(sc_ne)
+            state["writer"], state["acc"] = recording.Writer(out, sc_ne, live=live), summary.Accumulator(sc_ne)
+            if live is not None and live.how == "serve":
+                print(f"serving the run at {live.url} (open it with: rerun {live.url})", file=sys.stderr, flush=True)
 
         def on_rows(t, data, rec) -> None:
             if "writer" not in state:
@@ -85,8 +93,11 @@ def cmd_run(args) -> int:
         def prepare() -> None:   # rerun's import (~0.5 s) while the child loads and steps the FMUs
             import rerun  # noqa: F401
 
-        result, sc, ne_note = supervise.run(sc, progress=not args.no_progress, engine=args.engine,
-                                            on_start=on_start, on_rows=on_rows, on_spawn=prepare)
+        try:
+            result, sc, ne_note = supervise.run(sc, progress=not args.no_progress, engine=args.engine,
+                                                on_start=on_start, on_rows=on_rows, on_spawn=prepare)
+        except recording.RecordingError as exc:
+            return _fail(f"{args.scenario}: {exc}", EXIT_FAILED)
         if "writer" not in state:            # the child died before the run began
             on_start(sc, ne_note)
         writer = state["writer"]
@@ -100,7 +111,8 @@ def cmd_run(args) -> int:
     print(summ.table())
     if ne_note:
         print(ne_note)
-    print(f"recording: {out}" + (" (replaced the earlier recording there)" if replacing else ""))
+    print(f"recording: {out}" + (" (replaced the earlier recording there)" if replacing else "")
+          + (f"; {live.describe()}" if live is not None else ""))
     if writer.stopped:
         return _fail(f"{args.scenario}: the recording {out} is incomplete: {writer.stopped}", EXIT_FAILED)
     if result.status == "failed":
@@ -375,6 +387,13 @@ def parser() -> argparse.ArgumentParser:
                    help="exit with code 3 unless the verdict is 'converged' (for CI gates)")
     r.add_argument("--in-process", action="store_true",
                    help="run in this process (faster start; an FMU that crashes takes the CLI down with it)")
+    r.add_argument("--spawn", action="store_true", help="also stream the run live to a new rerun viewer")
+    r.add_argument("--connect", metavar="ADDR",
+                   help="also stream the run live to a running viewer or rerun gRPC server (HOST:PORT or a "
+                        "rerun+http:// URL)")
+    r.add_argument("--serve", nargs="?", const=0, type=int, metavar="PORT",
+                   help="also serve the run live over gRPC on 127.0.0.1 while it runs (default port 9876); "
+                        "open it with: rerun rerun+http://127.0.0.1:PORT/proxy")
     r.set_defaults(func=cmd_run)
     c = sub.add_parser("check", help="check a scenario without running it")
     c.add_argument("scenario")

@@ -87,6 +87,83 @@ def unescape(part: str) -> str:
     return re.sub(r"\\(.)", r"\1", part)
 
 
+class _Tee:
+    """The file's stream and a live one, called alike; the live one's failures (a viewer gone,
+    never reached) end only the live stream, with one warning."""
+
+    def __init__(self, main, live_rec, live: "Live"):
+        self.main, self.live_rec, self.live = main, live_rec, live
+
+    def __getattr__(self, name):
+        main_fn = getattr(self.main, name)
+
+        def both(*args, **kw):
+            result = main_fn(*args, **kw)
+            if self.live_rec is not None:
+                try:
+                    getattr(self.live_rec, name)(*args, **kw)
+                except Exception as exc:  # noqa: BLE001 - worded once; the file goes on
+                    import sys
+
+                    print(f"nesc-cosim: warning: live streaming stopped ({self.live.url}: {exc}); the recording "
+                          "file goes on", file=sys.stderr)
+                    self.live.failed = str(exc)
+                    try:
+                        self.live_rec.disconnect()
+                    except Exception:  # noqa: BLE001
+                        pass
+                    self.live_rec = None
+            return result
+
+        return both
+
+
+class Live:
+    """Where a run streams beside its file, as it runs: ``spawn`` a native viewer, ``connect``
+    to a running viewer (or any rerun gRPC server, e.g. ``rerun --save copy.rrd``), or ``serve``
+    gRPC on a port for viewers to connect to (``rerun rerun+http://HOST:PORT/proxy``)."""
+
+    def __init__(self, how: str, where: str | int | None = None):
+        self.how, self.where, self.url, self.failed = how, where, "", ""
+
+    def attach(self, rec, rr, blueprint) -> None:
+        """Point the stream ``rec`` where this says."""
+        if self.how == "connect":
+            url = str(self.where)
+            if "://" not in url:                              # HOST:PORT
+                url = f"rerun+http://{url}/proxy"
+            self.url = url
+            rec.connect_grpc(url, default_blueprint=blueprint)
+        elif self.how == "spawn":
+            port = _free_port()
+            self.url = f"rerun+http://127.0.0.1:{port}/proxy"
+            import shutil
+            import sys
+
+            viewer = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))   # rerun-sdk's own
+            rr.spawn(port=port, connect=False, hide_welcome_screen=True, executable_path=viewer, recording=rec)
+            rec.connect_grpc(self.url, default_blueprint=blueprint)
+        else:
+            port = int(self.where or 9876)
+            self.url = f"rerun+http://127.0.0.1:{port}/proxy"
+            # this machine only (tunnel it to share)
+            rec.set_sinks(rr.GrpcServerSink(bind_ip="127.0.0.1", port=port), default_blueprint=blueprint)
+
+    def describe(self) -> str:
+        if self.failed:
+            return f"live streaming to {self.url} failed ({self.failed})"
+        return {"connect": f"streamed to {self.url}", "spawn": f"streamed to a viewer ({self.url})",
+                "serve": f"served at {self.url} while it ran"}[self.how]
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 class RecordingError(Exception):
     """The recording could not be written (the disk is full, the path is not writable)."""
 
@@ -139,7 +216,8 @@ class Writer:
     MARGIN = 64 * 1024           # kept free for the summary documents and the file's footer
     FLUSH_ROWS = 20_000
 
-    def __init__(self, path: str | Path, sc: Scenario, member: int = 0, *, flush_every: float = 2.0):
+    def __init__(self, path: str | Path, sc: Scenario, member: int = 0, *, flush_every: float = 2.0,
+                 live: "Live | None" = None):
         import os
         import time
 
@@ -158,8 +236,21 @@ class Writer:
         self.unflushed = 0
         self._full_message = ""
         try:
-            self.rec = rr.RecordingStream(APP_ID, recording_id=uuid.uuid4())
-            self.rec.save(str(self.partial), default_blueprint=_blueprint(sc, self.phase))
+            rid = uuid.uuid4()
+            self.rec = rr.RecordingStream(APP_ID, recording_id=rid)
+            bp = _blueprint(sc, self.phase)
+            self.rec.save(str(self.partial), default_blueprint=bp)
+            if live is not None:  # a stream of its own with the same id: a viewer that fails loses the file nothing
+                other = rr.RecordingStream(APP_ID, recording_id=rid)
+                try:
+                    live.attach(other, rr, bp)
+                    self.rec = _Tee(self.rec, other, live)
+                except Exception as exc:  # noqa: BLE001 - no viewer: the file goes on without one
+                    import sys
+
+                    live.failed = str(exc).strip().splitlines()[0]
+                    print(f"nesc-cosim: warning: no live stream ({live.failed}); the recording file goes on",
+                          file=sys.stderr)
             for j, a in enumerate(sc.agents):
                 for f in FIELDS:
                     self.rec.log(f"/{f}/{a.name}", rr.SeriesLines(colors=[PALETTE[j % len(PALETTE)]],
@@ -323,9 +414,14 @@ def read(path: str | Path) -> dict[str, object]:
     point series, {entity path: text} for text documents."""
     from rerun.chunk import RrdReader
 
+    import warnings
+
     out: dict[str, object] = {}
     series: dict[str, list] = {}
-    for chunk in RrdReader(str(path)).stream():
+    with warnings.catch_warnings():   # a streamed copy (rerun --save, download) has no footer: read it whole
+        warnings.filterwarnings("ignore", message="RRD file has no footer")
+        reader = RrdReader(str(path))
+    for chunk in reader.stream():
         rb = chunk.to_record_batch()
         names = rb.schema.names
         ent = chunk.entity_path

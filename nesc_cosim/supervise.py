@@ -180,16 +180,25 @@ def _supervised(sc: Scenario, progress: bool, engine: str, mode: str, on_start=N
         with _forwarding(proc):
             proc.start()
             send.close()
-            if on_spawn is not None:   # the parent's own preparation overlaps the child's start
-                on_spawn()
-            got = _wait(sc, proc, recv, shared, progress, on_start, on_rows, expect_start=mode == "run")
+            try:
+                if on_spawn is not None:   # the parent's own preparation overlaps the child's start
+                    on_spawn()
+                got = _wait(sc, proc, recv, shared, progress, on_start, on_rows, expect_start=mode == "run")
+            except BaseException:
+                if proc.is_alive():         # the parent's own failure (its recording, say): the child ends too
+                    proc.kill()
+                proc.join()
+                raise
         del shared
         if isinstance(got, Result):          # the child died: no NE came back
             return got, sc.nash, ""
         result, ne, note, sol = got
         return (sol if mode in ("nash", "tune") else result), ne, note
     finally:
-        shm.close()
+        try:
+            shm.close()
+        except BufferError:   # views still held by a propagating exception's frames: freed at exit
+            pass
         shm.unlink()
 
 
