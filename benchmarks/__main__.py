@@ -258,7 +258,7 @@ def growth(quick: bool) -> str:
 
     cells = [(N, 1, 0.0) for N in ((3, 10, 30, 100) if quick else (3, 10, 30, 100, 300, 1000))]
     cells += [(3, K, 250.0) for K in ((1, 10, 100) if quick else (1, 10, 100, 1000))]
-    budget = 3e5 if quick else 3e6          # agent-steps per measurement
+    budget = 1e6 if quick else 1e7          # agent-steps per measurement
     rows = [("N producers", "K members", "noise", "steps", "ns per agent-step (median)", "min", "max", "CPU",
              "limit ns per agent-step", "x limit")]
     for N, K, sigma in cells:

@@ -143,7 +143,11 @@ class FmuLibrary:
         return f
 
     def address(self, name: str) -> int:
-        return ctypes.cast(self.dll[name], c_void_p).value
+        """A function's address, looked up once per library (an ensemble asks for it per instance)."""
+        cache = self.__dict__.setdefault("_addresses", {})
+        if name not in cache:
+            cache[name] = ctypes.cast(self.dll[name], c_void_p).value
+        return cache[name]
 
     def close(self) -> None:
         shutil.rmtree(self.unzip_dir, ignore_errors=True)
