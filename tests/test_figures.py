@@ -22,7 +22,17 @@ def test_figures_quick(tmp_path):
         assert w > 500 and h > 300
         caption = (out / f"{name}.txt").read_text()
         assert "Figure" in caption and ("gamma" in caption or "sigma" in caption)
-    assert "epsilon = 0.2" in (out / "fig1_trajectories.txt").read_text()
+        # vector versions beside the PNG, and the PNG at >= 200 dpi (its pHYs chunk)
+        assert (out / f"{name}.pdf").read_bytes()[:5] == b"%PDF-"
+        assert b"<svg" in (out / f"{name}.svg").read_bytes()[:2000]
+        dpi = Image.open(png).info.get("dpi", (0, 0))
+        assert round(dpi[0]) >= 200, dpi
+    fig1 = (out / "fig1_trajectories.txt").read_text()
+    assert "epsilon = 0.2" in fig1 and "the paper prints epsilon = 1" in fig1
+    assert "recorded every 0.04 s" in fig1          # not the default decimation's jagged curve
+    fig4 = (out / "fig4_price_distribution.txt").read_text()
+    assert "lambda* = 43.3333" in fig4 and "sigma sqrt(h)" in fig4
+    assert "NE (dotted)" in (out / "fig3_fixed_demand.txt").read_text()
     # the second call reads the recordings and the sweep back instead of simulating
     stamps = {p: p.stat().st_mtime_ns for p in (out / "runs").glob("*.rrd")}
     chunks = {p: p.stat().st_mtime_ns for p in (out / "sweeps").rglob("chunks/*.npz")}
