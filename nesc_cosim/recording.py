@@ -4,7 +4,8 @@ Layout of a run's ``.rrd`` (timeline ``sim_time``):
 - ``/u/<agent>``, ``/z/<agent>``, ``/xi/<agent>``, ``/applied/<agent>``,
   ``/measured/<agent>``: scalars per agent; ``/ne_error``: ||u - u*|| where known;
 - ``/phase``: for two-agent games, the (u1, u2) trajectory, the current point,
-  u(0) and the NE;
+  u(0) and the NE, drawn at (u1, -u2) with axes and ticks of their own (rerun's 2-D view
+  counts y downwards; the tick labels give u2);
 - ``/fmu/<instance>/<variable>``: the FMU variables of ``[record] variables``;
 - ``/scenario`` (the scenario text as run), ``/summary``, and ``/fault`` when the
   run stopped early: text documents.
@@ -35,6 +36,77 @@ PALETTE = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 1
 def scenario_document(sc: Scenario) -> str:
     """The text a recording holds at /scenario (figures.py compares it to reuse a recording)."""
     return f"```toml\n{sc.text}\n```"
+
+
+def _nice_step(span: float) -> float:
+    """A tick spacing of 1, 2 or 5 times a power of ten giving 4-10 ticks over span."""
+    import math
+
+    raw = max(span, 1e-12) / 6.0
+    mag = 10.0 ** math.floor(math.log10(raw))
+    return next(m * mag for m in (1.0, 2.0, 5.0, 10.0) if m * mag >= raw)
+
+
+class _Plane:
+    """The phase plane in rerun's 2-D view, whose y axis points down: everything is drawn at
+    (u1, -u2), with axes, ticks and labels of its own, so that u2 reads upwards. The box holds
+    u(0) and u* with a margin of twice their distance (the trajectories of the shipped games
+    stay inside it)."""
+
+    def __init__(self, sc: Scenario):
+        a, b = sc.agents[0], sc.agents[1]
+        self.names = (a.name, b.name)
+        self.u0 = (a.u0, b.u0)
+        self.ne = tuple(sc.nash[:2]) if sc.nash is not None and not any(np.isnan(sc.nash[:2])) else None
+        pts = np.array([self.u0] + ([self.ne] if self.ne else []), dtype=float)
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        r = max(2.0 * float(np.linalg.norm(hi - lo)), 1.0)
+        self.lo, self.hi = lo - r, hi + r
+        self.step = _nice_step(float(max(self.hi - self.lo)))
+        self.lo = np.floor(self.lo / self.step) * self.step
+        self.hi = np.ceil(self.hi / self.step) * self.step
+        self.size = float(max(self.hi - self.lo))
+
+    @staticmethod
+    def flip(uv: np.ndarray) -> np.ndarray:
+        out = np.array(uv, dtype=float, copy=True)
+        out[..., 1] = -out[..., 1]
+        return out
+
+    def bounds(self):
+        import rerun.blueprint as rrb
+
+        m = 0.08 * self.size
+        return rrb.VisualBounds2D(x_range=[self.lo[0] - 2 * m, self.hi[0] + m],
+                                  y_range=[-self.hi[1] - m, -self.lo[1] + 2 * m])
+
+    def draw_static(self, rec, rr) -> None:
+        x0, y0 = self.lo
+        x1, y1 = self.hi
+        grey, tick = (150, 150, 150), 0.012 * self.size
+        f = self.flip
+        rec.log("/phase/axes/lines", rr.LineStrips2D([f([[x0, y0], [x1, y0]]), f([[x0, y0], [x0, y1]])],
+                                                     colors=[grey]), static=True)
+        xs = np.arange(x0, x1 + self.step / 2, self.step)
+        ys = np.arange(y0, y1 + self.step / 2, self.step)
+        rec.log("/phase/axes/ticks", rr.LineStrips2D([f([[x, y0], [x, y0 - tick]]) for x in xs]
+                                                     + [f([[x0, y], [x0 - tick, y]]) for y in ys], colors=[grey]),
+                static=True)
+        rec.log("/phase/axes/x_labels", rr.Points2D(f([[x, y0 - 3 * tick] for x in xs]), radii=[0.0],
+                                                    labels=[f"{x:g}" for x in xs], colors=[grey]), static=True)
+        rec.log("/phase/axes/y_labels", rr.Points2D(f([[x0 - 4 * tick, y] for y in ys]), radii=[0.0],
+                                                    labels=[f"{y:g}" for y in ys], colors=[grey]), static=True)
+        rec.log("/phase/axes/names", rr.Points2D(f([[x1, y0 + 2 * tick], [x0 + 2 * tick, y1]]), radii=[0.0],
+                                                 labels=[f"{self.names[0]} \u2192", f"{self.names[1]} \u2191"],
+                                                 colors=[(200, 200, 200)]), static=True)
+        rad = 0.012 * self.size
+        rec.log("/phase/start", rr.Points2D(f([self.u0]), colors=[(230, 230, 230)], radii=[rad]), static=True)
+        rec.log("/phase/start_label", rr.Points2D(f([[self.u0[0] + 2 * rad, self.u0[1] + 2 * rad]]), radii=[0.0],
+                                                  labels=["u(0)"], colors=[(230, 230, 230)]), static=True)
+        if self.ne is not None:
+            rec.log("/phase/nash", rr.Points2D(f([self.ne]), colors=[(150, 60, 200)], radii=[1.3 * rad]), static=True)
+            rec.log("/phase/nash_label", rr.Points2D(f([[self.ne[0] + 2 * rad, self.ne[1] - 2 * rad]]), radii=[0.0],
+                                                     labels=["u*"], colors=[(190, 120, 240)]), static=True)
 
 
 def _blueprint(sc: Scenario, phase: bool):
@@ -68,7 +140,8 @@ def _blueprint(sc: Scenario, phase: bool):
     views = list(series)
     if phase:
         views.insert(0, rrb.Spatial2DView(origin="/phase", name=f"phase plane ({sc.agents[0].name}, "
-                                                             f"{sc.agents[1].name})"))
+                                                             f"{sc.agents[1].name})",
+                                          visual_bounds=_Plane(sc).bounds()))
     # (a fault is in the summary's status line, and at /fault: no tab that reads "(empty)" on a run that ran)
     docs = rrb.Tabs(rrb.TextDocumentView(origin="/summary", name="summary"),
                     rrb.TextDocumentView(origin="/scenario", name="scenario"))
@@ -253,16 +326,20 @@ class Writer:
                           file=sys.stderr)
             for j, a in enumerate(sc.agents):
                 for f in FIELDS:
+                    # the applied action carries the dither and the measurement its echo: where many rows
+                    # share a pixel the viewer draws their min-max band (its default average hides it)
+                    agg = rr.components.AggregationPolicy.MinMax if f in ("applied", "measured") else None
                     self.rec.log(f"/{f}/{a.name}", rr.SeriesLines(colors=[PALETTE[j % len(PALETTE)]],
-                                                                  names=[a.name]), static=True)
+                                                                  names=[a.name], aggregation_policy=agg),
+                                 static=True)
             for q, ref in enumerate(sc.record.variables):
                 self.rec.log(_fmu_entity(rr, ref),
                              rr.SeriesLines(colors=[PALETTE[q % len(PALETTE)]], names=[str(ref)]), static=True)
             self.rec.log("/scenario", rr.TextDocument(scenario_document(sc), media_type=rr.MediaType.MARKDOWN),
                          static=True)
-            if self.phase and sc.nash is not None and not any(np.isnan(sc.nash[:2])):
-                self.rec.log("/phase/nash", rr.Points2D([list(sc.nash[:2])], colors=[(150, 60, 200)], radii=[0.08],
-                                                       labels=["u*"]), static=True)
+            if self.phase:
+                self.plane = _Plane(sc)
+                self.plane.draw_static(self.rec, rr)
         except Exception as exc:  # noqa: BLE001 - the writer's own errors, worded once
             raise RecordingError(f"cannot write the recording {self.path}: {exc}") from None
 
@@ -306,10 +383,7 @@ class Writer:
                 self.rec.send_columns("/ne_error", indexes=[rr.TimeColumn("sim_time", duration=t.copy())],
                                       columns=rr.Scalars.columns(scalars=ne_error(self.sc, u).copy()))
             if self.phase:
-                uv = np.ascontiguousarray(u[:, :2]).copy()
-                if self.last_uv is None:
-                    self.rec.log("/phase/start", rr.Points2D([uv[0]], colors=[(40, 200, 60)], radii=[0.06],
-                                                             labels=["u(0)"]), static=True)
+                uv = np.ascontiguousarray(self.plane.flip(u[:, :2]))      # u2 upwards (see _Plane)
                 strip = uv if self.last_uv is None else np.vstack([self.last_uv, uv])
                 self.rec.log(f"/phase/trajectory/{self.segments:05d}",
                              rr.LineStrips2D([strip], colors=[(90, 140, 230)]), static=True)

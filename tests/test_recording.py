@@ -48,6 +48,19 @@ def test_recording_has_scenario_summary_blueprint_and_phase_plane(bilinear_run):
     assert "player1" in rec["/summary"] and "NE error" in rec["/summary"]
     t, now = rec["/phase/now"]
     assert len(t) == trace.rows
+    # drawn at (u1, -u2): rerun's 2-D view counts y downwards, so u2 reads upwards
+    _, u1 = rec["/u/player1"]
+    _, u2 = rec["/u/player2"]
+    np.testing.assert_allclose(now[:, 0], u1, rtol=1e-6, atol=1e-6)       # rerun keeps positions as float32
+    np.testing.assert_allclose(now[:, 1], -u2, rtol=1e-6, atol=1e-6)
+    labels = {}
+    for chunk in RrdReader(str(out)).stream():
+        rb = chunk.to_record_batch()
+        if "Points2D:labels" in rb.schema.names:
+            labels[chunk.entity_path] = rb.column("Points2D:labels")[0].as_py()
+    assert labels["/phase/start_label"] == ["u(0)"] and labels["/phase/nash_label"] == ["u*"]
+    assert labels["/phase/axes/y_labels"][:2] == ["-15", "-10"] and "5" in labels["/phase/axes/x_labels"]
+    assert labels["/phase/axes/names"] == ["player1 \u2192", "player2 \u2191"]
     reader = RrdReader(str(out))
     assert len(reader.blueprints()) == 1
     assert reader.recordings()[0].application_id == "nesc-cosim"
@@ -102,3 +115,19 @@ def test_default_output_goes_under_runs(tmp_path):
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "runs" / "q.rrd").is_file()
     assert recording.read(tmp_path / "runs" / "q.rrd")["/u/player1"][0].max() == pytest.approx(5.0)
+
+
+def test_applied_and_measured_are_drawn_as_min_max_bands(bilinear_run):
+    """The viewer averages rows that share a pixel, which hides the +-a dither in 'applied' (and its
+    echo in 'measured'); the recording asks for the min-max band there, and for nothing on u."""
+    out = bilinear_run[0]
+    policy = {}
+    for chunk in RrdReader(str(out)).stream():
+        rb = chunk.to_record_batch()
+        if "SeriesLines:aggregation_policy" in rb.schema.names:
+            policy[chunk.entity_path] = rb.column("SeriesLines:aggregation_policy")[0].as_py()
+    import rerun as rr
+
+    minmax = int(rr.components.AggregationPolicy.MinMax.value)
+    assert policy["/applied/player1"] == [minmax] and policy["/measured/player2"] == [minmax]
+    assert policy.get("/u/player1") in (None, [])
