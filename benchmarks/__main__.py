@@ -405,37 +405,57 @@ def memory(quick: bool) -> str:
         for T, mb in rss.items():
             rows.append((f"{T:g} s", int(T / 0.01), f"{mb:.1f}", f"{mb / r0:.2f}"))
         # streaming: the same supervised run, its rows written to a recording or dropped
-        rows2 = [("supervised run of fixed_demand", "rows", "steps/s dropped (median of 3)",
-                  "steps/s streamed (median of 3)", "ratio")]
-        for every in (None, 10):
-            sets = [("run.stop_time", 3000.0 if quick else 30000.0)] + ([("record.every", every)] if every else [])
-            sc = scenario.load(SCENARIOS / "fixed_demand.toml", sets)
-            rates = {"dropped": [], "streamed": []}
-            for _ in range(3):
-                for mode in ("dropped", "streamed"):
-                    state = {}
+        rows2 = []
+        # a live stream beside the file: to a real rerun gRPC receiver (rerun --save) on loopback
+        import signal
+        import socket
 
-                    def on_start(sc_ne, note, state=state, mode=mode):
-                        if mode == "streamed":
-                            state["w"] = recording.Writer(Path(tmp) / "s.rrd", sc_ne)
-                            state["a"] = summary.Accumulator(sc_ne)
+        with socket.socket() as so:
+            so.bind(("127.0.0.1", 0))
+            port = so.getsockname()[1]
+        receiver = subprocess.Popen([str(Path(sys.executable).with_name("rerun")), "--save", f"{tmp}/live.rrd",
+                                     "--port", str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                    start_new_session=True)
+        time.sleep(2.0)
+        try:
+            for every in (None, 10):
+                sets = [("run.stop_time", 3000.0 if quick else 30000.0)] + ([("record.every", every)] if every else [])
+                sc = scenario.load(SCENARIOS / "fixed_demand.toml", sets)
+                modes = ("dropped", "streamed", "streamed + live")
+                rates = {m: [] for m in modes}
+                for _ in range(3):
+                    for mode in modes:
+                        state = {}
 
-                    def on_rows(t, data, rec, state=state):
+                        def on_start(sc_ne, note, state=state, mode=mode):
+                            if mode != "dropped":
+                                live = recording.Live("connect", f"127.0.0.1:{port}") if "live" in mode else None
+                                state["w"] = recording.Writer(Path(tmp) / "s.rrd", sc_ne, live=live)
+                                state["a"] = summary.Accumulator(sc_ne)
+
+                        def on_rows(t, data, rec, state=state):
+                            if "w" in state:
+                                state["w"].add(t, data, rec)
+                                state["a"].add(t, data[:, 0, :, 0])
+
+                        t0 = time.perf_counter()
+                        res, _, _ = supervise.run(sc, progress=False, on_start=on_start, on_rows=on_rows)
                         if "w" in state:
-                            state["w"].add(t, data, rec)
-                            state["a"].add(t, data[:, 0, :, 0])
-
-                    t0 = time.perf_counter()
-                    res, _, _ = supervise.run(sc, progress=False, on_start=on_start, on_rows=on_rows)
-                    if "w" in state:
-                        state["w"].finish(state["a"].finish(res))
-                    rates[mode].append(sc.n_steps / (time.perf_counter() - t0))
-            med = {k: sorted(v)[1] for k, v in rates.items()}
-            label = "default decimation (record.max_rows = 10000)" if every is None else f"a row every {every} steps"
-            rows2.append((label, f"{(sc.n_steps - 1) // sc.record.every + 2:,}", f"{med['dropped']:,.0f}",
-                          f"{med['streamed']:,.0f}", f"{med['streamed'] / med['dropped']:.2f}"))
-    return ("5. memory and streaming (targets: peak RSS of the 100x longer run within 1.2x; streaming >= 0.9x)\n"
-            + table(rows) + "\n\n" + table(rows2))
+                            state["w"].finish(state["a"].finish(res))
+                        rates[mode].append(sc.n_steps / (time.perf_counter() - t0))
+                med = {k: sorted(v)[1] for k, v in rates.items()}
+                label = ("default decimation (record.max_rows = 10000)" if every is None
+                         else f"a row every {every} steps")
+                rows2.append((label, f"{(sc.n_steps - 1) // sc.record.every + 2:,}", f"{med['dropped']:,.0f}",
+                              f"{med['streamed']:,.0f}", f"{med['streamed'] / med['dropped']:.2f}",
+                              f"{med['streamed + live']:,.0f}", f"{med['streamed + live'] / med['dropped']:.2f}"))
+        finally:
+            os.killpg(receiver.pid, signal.SIGTERM)
+            receiver.wait()
+    rows2.insert(0, ("supervised run of fixed_demand", "rows", "steps/s dropped (median of 3)",
+                     "steps/s to the file", "ratio", "steps/s to the file and live", "ratio"))
+    return ("5. memory and streaming (targets: peak RSS of the 100x longer run within 1.2x; streaming to the file "
+            ">= 0.9x; streaming live as well >= 0.8x)\n" + table(rows) + "\n\n" + table(rows2))
 
 
 def main() -> None:

@@ -46,7 +46,10 @@ COMMANDS = {
     "dask scheduler --host 127.0.0.1 --port 8786 --dashboard-address 127.0.0.1:0 &": None,   # see test_dask_commands
     "dask worker tcp://127.0.0.1:8786 --nworkers 2 --nthreads 1 --host 127.0.0.1 --dashboard-address 127.0.0.1:0 &": None,
     "nesc-cosim sweep scenarios/fixed_demand_noise.toml --scheduler tcp://127.0.0.1:8786": None,
-    "python -m benchmarks --quick": "",
+    "python -m benchmarks --quick": "python -m benchmarks --quick --only single",   # the rest: minutes
+    "nesc-cosim run scenarios/fixed_demand.toml --spawn": None,      # a viewer needs a screen: tests/test_live.py
+    "nesc-cosim run scenarios/fixed_demand.toml --connect 127.0.0.1:9876": None,   # tests/test_live.py
+    "nesc-cosim run scenarios/fixed_demand.toml --serve 9877": "",
     "nesc-cosim fmus info LagGenerator --fmi 3": "",
     "python examples/python/api_example.py": "",
     "nesc-cosim export runs/fixed_demand.rrd --to runs/fixed_demand.parquet": "",
