@@ -346,6 +346,39 @@ def cmd_sweep(args) -> int:
     return EXIT_FAILED if any(p.failed for p in result.points) else 0
 
 
+def cmd_bench(args) -> int:
+    import time
+
+    from . import bench, sweep
+
+    spec = bench.load(args.spec, out=args.out, seeds=args.seeds)
+    if args.scheduler:
+        try:
+            executor = sweep.DaskExecutor(args.scheduler)
+        except Exception as exc:  # noqa: BLE001 - any failure to connect is the user's address
+            return _fail(f"cannot reach the Dask scheduler {args.scheduler}: {type(exc).__name__}: {exc}",
+                         EXIT_BAD_INPUT)
+    else:
+        executor = sweep.LocalExecutor(args.workers)
+    t0 = time.monotonic()
+    try:
+        result = bench.run(spec, executor, progress=not args.no_progress, fresh=args.fresh)
+    except sweep.SweepIncomplete as exc:
+        return _fail(f"{args.spec}: {exc}", EXIT_FAILED)
+    finally:
+        if hasattr(executor, "close"):
+            try:
+                executor.close()
+            except Exception:  # noqa: BLE001
+                pass
+    print(result.table())
+    n = sum(r.members for r in result.cells)
+    print(f"{len(result.cells)} cells, {n} members ({result.resumed} resumed) on {executor.name} in "
+          f"{time.monotonic() - t0:.1f} s; results in {spec.out}/ (bench.csv, bench.md, members.csv, bench.png, "
+          "summary.rrd, scenarios/)")
+    return EXIT_FAILED if any(r.verdicts.get("failed") for r in result.cells) else 0
+
+
 def cmd_export(args) -> int:
     from . import api
 
@@ -395,6 +428,15 @@ def parser() -> argparse.ArgumentParser:
                    help="also serve the run live over gRPC on 127.0.0.1 while it runs (default port 9876); "
                         "open it with: rerun rerun+http://127.0.0.1:PORT/proxy")
     r.set_defaults(func=cmd_run)
+    bn = sub.add_parser("bench", help="a benchmark matrix: problems x algorithms x gains x seeds, with verdicts")
+    bn.add_argument("spec", help="the bench spec (TOML), e.g. scenarios/bench_matrix.toml")
+    bn.add_argument("--out", help="result folder (default: [bench] out, or bench/<spec name>)")
+    bn.add_argument("--seeds", type=int, help="members per cell (default: [bench] seeds)")
+    bn.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
+    bn.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run the chunks on this Dask scheduler")
+    bn.add_argument("--fresh", action="store_true", help="ignore stored results")
+    bn.add_argument("--no-progress", action="store_true")
+    bn.set_defaults(func=cmd_bench)
     c = sub.add_parser("check", help="check a scenario without running it")
     c.add_argument("scenario")
     c.add_argument("--set", action="append", metavar="FIELD.PATH=VALUE")

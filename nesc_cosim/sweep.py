@@ -427,9 +427,9 @@ def matches(spec: SweepSpec, out: Path) -> bool:
     return meta.is_file() and json.loads(meta.read_text()).get("key") == spec.key()
 
 
-def run(spec: SweepSpec, out: Path, executor, *, progress: bool = True, fresh: bool = False,
-        retry_failed: bool = False) -> "SweepResult":
-    out = Path(out)
+def _prepare(spec: SweepSpec, out: Path, fresh: bool, retry_failed: bool):
+    """The folder of one sweep, checked and marked; returns (chunk folder, tasks still to run,
+    members already done, content keys, chunk lengths)."""
     chunk_dir = out / "chunks"
     meta = out / "sweep.json"
     if meta.is_file() and not fresh:
@@ -455,21 +455,32 @@ def run(spec: SweepSpec, out: Path, executor, *, progress: bool = True, fresh: b
 
     done = _load_done(chunk_dir, valid)
     tasks = [(spec, cid, idx) for cid, idx in all_chunks if not all(i in done for i in idx)]
-    resumed = len(done)
+    return chunk_dir, tasks, len(done), keys, chunk_len
+
+
+def run_many(jobs: list[tuple[SweepSpec, Path]], executor, *, progress: bool = True, fresh: bool = False,
+             retry_failed: bool = False, desc: str = "") -> int:
+    """The chunks of several sweeps through one executor (so that all workers stay busy across
+    them), each stored in its own folder as it finishes. Returns the members resumed."""
+    per: dict[int, tuple] = {}
+    tasks: list[tuple] = []
+    resumed = total = 0
+    for spec, out in jobs:
+        chunk_dir, t, r, keys, chunk_len = _prepare(spec, Path(out), fresh, retry_failed)
+        per[id(spec)] = (chunk_dir, keys, chunk_len)
+        tasks += t
+        resumed += r
+        total += spec.n_members
     bar = None
     if progress:
         import sys
 
         from tqdm import tqdm
 
-        bar = tqdm(total=spec.n_members, initial=resumed, unit="member", desc=f"sweep {Path(spec.scenario).stem}",
+        bar = tqdm(total=total, initial=resumed, unit="member", desc=desc or f"sweep {Path(jobs[0][0].scenario).stem}",
                    mininterval=0.5 if sys.stderr.isatty() else 30.0)
-    t_start = _time.monotonic()
     attempts: dict[tuple, int] = {}
     not_run: dict[tuple, str] = {}
-    from .sweep_outputs import Renderer
-
-    renderer = Renderer()      # imports matplotlib and rerun in its own process while the chunks run
     if isinstance(executor, LocalExecutor):
         from . import fastpath, master  # noqa: F401 - loaded once here, inherited by every forked chunk
 
@@ -478,18 +489,20 @@ def run(spec: SweepSpec, out: Path, executor, *, progress: bool = True, fresh: b
         while tasks:
             retry: list[tuple] = []
             for task, value in executor.run(run_task, tasks):
-                _, cid, idx = task
+                spec, cid, idx = task
+                chunk_dir, keys, chunk_len = per[id(spec)]
+                akey = (id(spec), cid, idx)
                 if isinstance(value, InfrastructureError):
-                    n = attempts.get((cid, idx, "infra"), 0) + 1
-                    attempts[(cid, idx, "infra")] = n
+                    n = attempts.get(akey + ("infra",), 0) + 1
+                    attempts[akey + ("infra",)] = n
                     if n <= 2:
                         retry.append(task)                       # the machinery failed, not the member
                     else:
-                        not_run[(cid, idx)] = str(value)
+                        not_run[akey] = str(value)
                     continue
                 if isinstance(value, Exception):
-                    n = attempts.get((cid, idx), 0) + 1
-                    attempts[(cid, idx)] = n
+                    n = attempts.get(akey, 0) + 1
+                    attempts[akey] = n
                     if isinstance(value, WorkerDied) and n == 1:
                         retry.append(task)                       # run the chunk again, once
                     elif isinstance(value, WorkerDied) and len(idx) > 1:
@@ -503,19 +516,27 @@ def run(spec: SweepSpec, out: Path, executor, *, progress: bool = True, fresh: b
                     if bar is not None:
                         bar.update(len(idx))
             tasks = retry
-    except BaseException:
-        renderer.close()
-        raise
     finally:
         if bar is not None:
             bar.close()
     if not_run:
-        renderer.close()
-        members = sum(len(idx) for _, idx in not_run)
+        members = sum(len(k[2]) for k in not_run)
         first = next(iter(not_run.values()))
+        where = ", ".join(sorted({str(per[k[0]][0]) for k in not_run}))
         raise SweepIncomplete(f"{members} members not run (the executor failed: {first}); the results so far are "
-                              f"kept in {chunk_dir}: run the same command again to resume")
+                              f"kept in {where}: run the same command again to resume")
+    return resumed
+
+
+def run(spec: SweepSpec, out: Path, executor, *, progress: bool = True, fresh: bool = False,
+        retry_failed: bool = False) -> "SweepResult":
+    out = Path(out)
+    t_start = _time.monotonic()
+    from .sweep_outputs import Renderer
+
+    renderer = Renderer()      # imports matplotlib and rerun in its own process while the chunks run
     try:
+        resumed = run_many([(spec, out)], executor, progress=progress, fresh=fresh, retry_failed=retry_failed)
         result = aggregate(spec, out, renderer)
     finally:
         renderer.close()

@@ -7,4 +7,5 @@ void model_derivatives(Model *m) {
 void model_outputs(Model *m) {
     double e = V(P) - V(Pref);
     V(J) = e * e - V(lambda) * V(P);
+    V(dJ) = 2.0 * e - V(lambda);
 }

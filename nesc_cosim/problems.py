@@ -1,0 +1,251 @@
+"""The benchmark matrix's problems and algorithms: scenario templates scalable in N, each with
+its Nash equilibrium from a formula (checked against the full-information solver in the tests),
+and the payoff-based algorithms as changes to a template's agents.
+
+A template returns a scenario as a dict (what ``scenario.from_dict`` reads); ``bench`` writes
+it to a TOML file, so every cell of the matrix is a scenario a user can run on its own.
+
+Algorithms (the equations are in nesc_cosim/controllers.py; interpretations here):
+- ``nesc``: Krilasevic & Grammatico, the paper's NESC (oscillator, filter xi, extra state z).
+- ``frihauf``: Frihauf, Krstic & Basar (2012) as the paper uses it: u' = -gamma eps F.
+- ``frihauf-filtered``: the paper's filtered variant: u' = -gamma eps xi, xi' = gamma (F - xi).
+- ``stankovic``: Stankovic, Johansson & Stipanovic (2012), distributed NE seeking with a
+  high-pass filter on the measured cost: Frihauf's update on the washed-out measurement
+  (washout at a fifth of the agent's dither frequency). Their vehicles' kinematics are left
+  out: the action is the position.
+- ``krstic-wang``: the classic extremum-seeking loop of Krstic & Wang (2000) run by each
+  agent: high-pass filter on the cost, demodulation, low-pass filter (xi), integrator.
+- ``gradient``: the full-information baseline: each agent measures its own partial gradient
+  dJ_i/du_i (an output of every problem's FMU) and follows it with the NESC dynamics (the
+  best a payoff-based scheme could do: no dither, no estimation).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+ESC = ("nesc", "frihauf", "frihauf-filtered", "stankovic", "krstic-wang")
+ALGORITHMS = ESC + ("gradient",)
+SOURCES = {
+    "nesc": "Krilasevic & Grammatico, An extremum seeking algorithm for monotone Nash equilibrium problems",
+    "frihauf": "Frihauf, Krstic & Basar, Nash equilibrium seeking in noncooperative games, IEEE TAC 2012",
+    "frihauf-filtered": "the paper's filtered variant of Frihauf et al.",
+    "stankovic": "Stankovic, Johansson & Stipanovic, Distributed seeking of Nash equilibria with applications "
+                 "to mobile sensor networks, IEEE TAC 2012 (high-pass filtered cost)",
+    "krstic-wang": "Krstic & Wang, Stability of extremum seeking feedback for general nonlinear dynamic "
+                   "systems, Automatica 2000 (per agent: high-pass, demodulation, low-pass, integrator)",
+    "gradient": "full-information pseudogradient play (measures dJ_i/du_i)",
+}
+
+
+def kappas(n: int, base: float) -> list[float]:
+    """Distinct dither frequencies (Hz) with no two sums or differences equal to a third."""
+    ratios = [1.0, 1.36, 0.79, 1.17, 0.91, 1.53, 0.68, 1.26, 1.08, 0.84]
+    return [round(base * ratios[i % len(ratios)] * (1.0 + 0.013 * (i // len(ratios))), 6) for i in range(n)]
+
+
+def apply_algorithm(agent: dict, algorithm: str, gradient_var: str) -> dict:
+    """An ESC agent of a template turned into ``algorithm``."""
+    a = dict(agent)
+    if algorithm == "gradient":
+        for k in ("a", "kappa", "kind", "washout"):
+            a.pop(k, None)
+        a.update(algorithm="gradient", kind="gradient", measures=gradient_var)
+        return a
+    base = {"stankovic": "frihauf", "krstic-wang": "frihauf-filtered"}.get(algorithm, algorithm)
+    a["algorithm"] = base
+    if algorithm in ("stankovic", "krstic-wang"):
+        a["washout"] = round(a["kappa"] / 5.0, 6)
+    return a
+
+
+@dataclass(frozen=True)
+class Problem:
+    name: str
+    describe: str
+    template: Callable[..., dict]        # (N, **params) -> scenario dict with nesc agents
+    nash: Callable[..., list]            # (N, **params) -> the NE, one value per agent
+    defaults: dict
+
+
+# --------------------------------------------------------------- games --
+
+def _noisy(raw: dict, sigma: float) -> dict:
+    """Gaussian measurement noise of std sigma on the ESC agents' measured costs (one sample per
+    step, drawn from each member's seed): what makes the seeds of a cell differ."""
+    if sigma > 0:
+        raw["noise"] = {"sigma": sigma, "agents": [n for n, a in raw["agents"].items() if "_gradient" in a]}
+    return raw
+
+
+def _monotone(N: int, q: float = 0.0, k: float = 1.0, stop_time: float = 3000.0, gamma: float = 0.1,
+              epsilon: float = 0.2, a: float = 0.1, kappa: float = 0.61, sigma: float = 0.002) -> dict:
+    star = _monotone_ne(N)
+    raw = {"title": f"monotone game, N = {N}, q = {q:g}", "run": {"step": 0.01, "stop_time": stop_time},
+           "analysis": {"window": stop_time / 6.0, "spread": 0.05},
+           "fmus": {"game": {"fmu": "MonotoneGame", "build": {"N": N},
+                             "parameters": {"q": q, "k": k, **{f"a_{i + 1}": star[i] for i in range(N)}}}},
+           "agents": {}}
+    for i, kap in enumerate(kappas(N, kappa)):
+        raw["agents"][f"player{i + 1}"] = {"algorithm": "nesc", "drives": f"game.u_{i + 1}",
+                                           "measures": f"game.J_{i + 1}", "kind": "cost", "a": a, "gamma": gamma,
+                                           "epsilon": epsilon, "kappa": kap, "u0": 0.0,
+                                           "_gradient": f"game.g_{i + 1}"}
+    return _noisy(raw, sigma)
+
+
+def _monotone_ne(N: int, **_) -> list:
+    return [2.0 if i % 2 == 0 else -3.0 for i in range(N)]     # the paper's (2, -3), repeated
+
+
+def _market(N: int, stop_time: float = 3000.0, gamma: float = 0.02, epsilon: float = 1 / 3, a: float = 20.0,
+            kappa: float = 0.15, lag: float = 0.0, sigma: float = 250.0) -> dict:
+    U = _market_U(N)
+    raw = {"title": f"fixed-demand market, N = {N}" + (f", generators with lag {lag:g} s" if lag else ""),
+           "run": {"step": 0.01, "stop_time": stop_time}, "analysis": {"window": stop_time / 12.0, "spread": 0.05},
+           "fmus": {"market": {"fmu": "Market", "build": {"N": N}, "parameters": {"U_d": _market_demand(N)}}},
+           "agents": {}, "connections": []}
+    names = []
+    for i, kap in enumerate(kappas(N, kappa)):
+        p = f"producer{i + 1}"
+        names.append(p)
+        if lag:
+            raw["fmus"][p] = {"fmu": "LagGenerator", "parameters": {"Pref": U[i], "tau": lag}}
+            raw["connections"].append({"from": f"{p}.P", "to": f"market.u_{i + 1}"})
+            drives = [f"{p}.u"]
+        else:
+            raw["fmus"][p] = {"fmu": "Producer", "parameters": {"U": U[i]}}
+            drives = [f"{p}.u", f"market.u_{i + 1}"]
+        raw["agents"][p] = {"algorithm": "nesc", "drives": drives, "measures": f"{p}.J", "kind": "cost", "a": a,
+                            "gamma": gamma, "epsilon": epsilon, "kappa": kap, "_gradient": f"{p}.dJ"}
+    raw["agents"]["regulator"] = {"algorithm": "gradient", "kind": "gradient", "gamma": gamma, "epsilon": epsilon,
+                                  "drives": [f"{p}.lambda" for p in names] + ["market.lambda"],
+                                  "measures": "market.grad"}
+    if not raw["connections"]:
+        del raw["connections"]
+    else:       # the full-information solver waits for the generators to settle (5 time constants and more)
+        raw["solver"] = {"max_settle_time": 40.0 * lag}
+    return _noisy(raw, sigma)
+
+
+def _market_U(N: int) -> list:
+    base = [172.0, 47.0, 66.0]
+    return [base[i] if i < 3 else 50.0 + 7.0 * i for i in range(N)]
+
+
+def _market_demand(N: int) -> float:
+    return 350.0 if N == 3 else round(sum(_market_U(N)) + 65.0 * N / 3.0, 6)
+
+
+def _market_ne(N: int, **_) -> list:
+    """u_i = U_i + lambda/2 (each producer's best response), sum u_i = U_d (the regulator):
+    lambda* = 2 (U_d - sum U) / N."""
+    U = _market_U(N)
+    lam = 2.0 * (_market_demand(N) - sum(U)) / N
+    return [u + lam / 2.0 for u in U] + [lam]
+
+
+def _cournot(N: int, stop_time: float = 1500.0, gamma: float = 0.2, epsilon: float = 0.2, a: float = 0.2,
+             kappa: float = 0.6, sigma: float = 0.01) -> dict:
+    c = _cournot_costs(N)
+    raw = {"title": f"Cournot oligopoly, N = {N}", "run": {"step": 0.01, "stop_time": stop_time},
+           "analysis": {"window": stop_time / 8.0, "spread": 0.05},
+           "fmus": {"market": {"fmu": "Cournot", "build": {"N": N},
+                               "parameters": {"alpha": 12.0, "beta": 1.0, **{f"c_{i + 1}": c[i] for i in range(N)}}}},
+           "agents": {}}
+    for i, kap in enumerate(kappas(N, kappa)):
+        raw["agents"][f"firm{i + 1}"] = {"algorithm": "nesc", "drives": f"market.q_{i + 1}",
+                                         "measures": f"market.profit_{i + 1}", "kind": "payoff", "a": a,
+                                         "gamma": gamma, "epsilon": epsilon, "kappa": kap, "u0": 1.0,
+                                         "u_min": 0.0, "_gradient": f"market.g_{i + 1}"}
+    return _noisy(raw, sigma)
+
+
+def _cournot_costs(N: int) -> list:
+    """Unit costs; the last firm's is so high that it drops out (its NE quantity is 0)."""
+    return [2.0 + 0.5 * i for i in range(N - 1)] + [11.0]
+
+
+def _cournot_ne(N: int, **_) -> list:
+    """q_i* = (alpha - (m + 1) c_i + sum_{active} c_j) / ((m + 1) beta) over the m active firms;
+    a firm whose formula gives q < 0 is inactive (q* = 0, at its bound), and the rest solved again."""
+    alpha, beta, c = 12.0, 1.0, _cournot_costs(N)
+    active = list(range(N))
+    while True:
+        m = len(active)
+        s = sum(c[j] for j in active)
+        q = {i: (alpha - (m + 1) * c[i] + s) / ((m + 1) * beta) for i in active}
+        drop = [i for i, v in q.items() if v < 0]
+        if not drop:
+            return [max(0.0, q.get(i, 0.0)) for i in range(N)]
+        active = [i for i in active if i not in drop]
+
+
+def _source(N: int, c: float = 1.0, stop_time: float = 1500.0, gamma: float = 0.1, epsilon: float = 0.2,
+            a: float = 0.2, kappa: float = 0.55, sigma: float = 0.01) -> dict:
+    s = _sources(N)
+    raw = {"title": f"source seeking, N = {N} agents, coupling {c:g}", "run": {"step": 0.01, "stop_time": stop_time},
+           "analysis": {"window": stop_time / 6.0, "spread": 0.05},
+           "fmus": {"field": {"fmu": "SourceSeeking", "build": {"N": N},
+                              "parameters": {"c": c, **{f"s_{i + 1}": s[i] for i in range(N)}}}},
+           "agents": {}}
+    for i, kap in enumerate(kappas(N, kappa)):
+        raw["agents"][f"agent{i + 1}"] = {"algorithm": "nesc", "drives": f"field.x_{i + 1}",
+                                          "measures": f"field.J_{i + 1}", "kind": "cost", "a": a, "gamma": gamma,
+                                          "epsilon": epsilon, "kappa": kap, "u0": 0.0,
+                                          "_gradient": f"field.g_{i + 1}"}
+    return _noisy(raw, sigma)
+
+
+def _sources(N: int) -> list:
+    return [round(3.0 * math.cos(1.3 * i) + 1.0, 6) for i in range(N)]
+
+
+def _source_ne(N: int, c: float = 1.0, **_) -> list:
+    """sum x* = sum s, x_i* = (s_i + c/(N-1) sum s) / (1 + c + c/(N-1))."""
+    s = _sources(N)
+    w = c / (N - 1) if N > 1 else 0.0
+    return [(si + w * sum(s)) / (1.0 + c + w) for si in s]
+
+
+PROBLEMS = {
+    "bilinear": Problem("bilinear", "the paper's bilinear game for N players (merely monotone: q = 0)",
+                        lambda N, **p: _monotone(N, q=0.0, **p), _monotone_ne, {"N": 2}),
+    "quadratic": Problem("quadratic", "strongly monotone quadratic game, margin q (q -> 0: the bilinear game)",
+                         lambda N, q=1.0, **p: _monotone(N, q=q, **{"stop_time": 1000.0, **p}), _monotone_ne,
+                         {"N": 2, "q": 1.0}),
+    "market": Problem("market", "the paper's fixed-demand market (N producers, a regulator)", _market, _market_ne,
+                      {"N": 3}),
+    "lag-market": Problem("lag-market", "the market with generators of first-order dynamics (tau = lag)",
+                          lambda N, lag=1.0, **p: _market(N, lag=lag, **p), _market_ne, {"N": 3, "lag": 1.0}),
+    "cournot": Problem("cournot", "Cournot oligopoly with payoffs, quantities >= 0 (the last firm drops out)",
+                       _cournot, _cournot_ne, {"N": 3}),
+    "source-seeking": Problem("source-seeking", "source seeking by mobile agents with a coupling cost "
+                                                "(Stankovic, Johansson & Stipanovic)", _source, _source_ne,
+                              {"N": 3, "c": 1.0}),
+}
+
+
+def scenario_dict(problem: str, algorithm: str, params: dict, gain: float = 1.0) -> dict:
+    """The scenario of one cell: the problem's template with its ESC agents turned into
+    ``algorithm`` and their gamma scaled by ``gain``; the NE from the formula as [nash]."""
+    pr = PROBLEMS[problem]
+    p = {**pr.defaults, **params}
+    N = int(p.pop("N"))
+    raw = pr.template(N, **p)
+    ne = pr.nash(N, **p)
+    agents = {}
+    for name, a in raw["agents"].items():
+        grad = a.pop("_gradient", None)
+        if a["algorithm"] != "gradient" or grad is not None:        # the regulator is not a player here
+            a = apply_algorithm(a, algorithm, grad)
+            a["gamma"] = round(a["gamma"] * gain, 12)
+        agents[name] = a
+    raw["agents"] = agents
+    if algorithm == "gradient":
+        raw.pop("noise", None)         # the full-information baseline measures its gradient exactly
+    raw["nash"] = dict(zip(agents, ne))
+    raw["title"] += f", {algorithm}" + (f", gain {gain:g}" if gain != 1.0 else "")
+    return raw

@@ -1,0 +1,110 @@
+"""The benchmark matrix: every problem's NE formula against the full-information solver, every
+algorithm on the strongly monotone game, the paper's claim as one row, and a bench that is
+killed and resumed giving the same table byte for byte."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nesc_cosim import bench, nash, problems, scenario, sweep
+from conftest import run_cli
+
+
+def cell_scenario(tmp_path, problem, algorithm="nesc", **params):
+    raw = problems.scenario_dict(problem, algorithm, params)
+    f = tmp_path / f"{problem}_{algorithm}.toml"
+    f.write_text(scenario._dump_toml(raw))
+    return scenario.load(f)
+
+
+@pytest.mark.parametrize("problem,params", [("bilinear", {"N": 2}), ("bilinear", {"N": 4}), ("quadratic", {"q": 0.5}),
+                                            ("market", {"N": 3}), ("market", {"N": 5}), ("lag-market", {}),
+                                            ("cournot", {"N": 3}), ("cournot", {"N": 4}),
+                                            ("source-seeking", {"N": 4, "c": 2.0})])
+def test_each_problems_ne_formula_is_the_solvers(tmp_path, problem, params):
+    sc = cell_scenario(tmp_path, problem, **params)
+    start = np.array(sc.nash) * 1.1 + 0.5       # near, not at, the formula's NE
+    sol = nash.solve(sc, u0=start)
+    np.testing.assert_allclose(sol.u, sc.nash, rtol=1e-6, atol=1e-6)
+
+
+def test_the_paper_bilinear_game_is_the_n_player_games_n2_case(tmp_path):
+    """MonotoneGame with N = 2, q = 0 has the costs of BilinearGame: J1 = (u1 - 2)(u2 + 3), J2 = -J1."""
+    sc = cell_scenario(tmp_path, "bilinear")
+    ev = nash.SteadyStateEvaluator(sc)
+    try:
+        for u in ([0.0, 0.0], [1.5, -2.0], [3.0, 1.0]):
+            J = ev.measure(np.array(u))
+            assert J[0] == pytest.approx((u[0] - 2) * (u[1] + 3)) and J[1] == pytest.approx(-J[0])
+    finally:
+        ev.close()
+
+
+def small_spec(tmp_path, problems_toml: str, algorithms: list, seeds: int = 1) -> Path:
+    f = tmp_path / "spec.toml"
+    f.write_text(f"[bench]\nseeds = {seeds}\nseed = 5\nalgorithms = {algorithms!r}\n\n{problems_toml}".replace("'", '"'))
+    return f
+
+
+def test_every_algorithm_reaches_the_ne_of_the_strongly_monotone_game(tmp_path):
+    f = small_spec(tmp_path, "[problems.quadratic]\nq = 1.0\n", list(problems.ALGORITHMS))
+    spec = bench.load(f, out=tmp_path / "out")
+    res = bench.run(spec, sweep.LocalExecutor(2), progress=False)
+    for r in res.cells:
+        assert r.verdicts == {"converged": 1}, (r.cell.algorithm, r.verdicts)
+        assert all(np.isfinite(r.t_ne)) and max(r.final_error) < 0.01
+    assert (tmp_path / "out" / "bench.png").stat().st_size > 10_000
+    assert "| quadratic | nesc | 1 | 1 | 1 | 0 |" in (tmp_path / "out" / "bench.md").read_text()
+
+
+def test_the_papers_claim_as_one_row_nesc_converges_on_the_bilinear_game_frihauf_does_not(tmp_path):
+    f = small_spec(tmp_path, "[problems.bilinear]\nN = 2\n", ["nesc", "frihauf", "frihauf-filtered"], seeds=2)
+    res = bench.run(bench.load(f, out=tmp_path / "out"), sweep.LocalExecutor(2), progress=False)
+    by = {r.cell.algorithm: r for r in res.cells}
+    assert by["nesc"].verdicts == {"converged": 2}
+    assert by["frihauf"].verdicts == {"not converged": 2}
+    assert by["frihauf-filtered"].verdicts == {"not converged": 2}
+    assert all(t == float("inf") for t in by["frihauf"].t_ne + by["frihauf-filtered"].t_ne)
+    assert max(by["nesc"].final_error) < 0.02 < min(by["frihauf"].final_error)
+
+
+def test_a_killed_bench_resumes_to_the_same_table_byte_for_byte(tmp_path):
+    text = ("[problems.market]\nN = 3\nstop_time = 600.0\n\n[problems.source-seeking]\nN = 3\nstop_time = 600.0\n")
+    f = small_spec(tmp_path, text, ["nesc", "frihauf", "stankovic", "gradient"], seeds=3)
+    whole = tmp_path / "whole"
+    r = run_cli("bench", str(f), "--out", str(whole), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    cut = tmp_path / "cut"
+    cmd = [sys.executable, "-m", "nesc_cosim", "bench", str(f), "--out", str(cut), "--no-progress", "--workers", "1"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    end = time.monotonic() + 120
+    while time.monotonic() < end and len(list(cut.glob("cells/*/chunks/*.npz"))) < 2:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)          # the bench and its workers, mid-way
+    proc.wait()
+    stored = len(list(cut.glob("cells/*/chunks/*.npz")))
+    assert 2 <= stored < 8 and not (cut / "bench.csv").exists()
+    r = run_cli("bench", str(f), "--out", str(cut), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert f"({stored * 3} resumed)" in r.stdout              # a chunk per cell: its 3 seeds
+    for name in ("bench.csv", "members.csv", "bench.md"):
+        assert (cut / name).read_bytes() == (whole / name).read_bytes(), name
+
+
+def test_bad_bench_specs_are_one_line_naming_the_field(tmp_path):
+    f = tmp_path / "bad.toml"
+    for body, expect in (("[bench]\nalgorithms = [\"nope\"]\n[problems.market]\n", "bench.algorithms"),
+                         ("[problems.market]\nwhat = 1\n", "problems.market.what"),
+                         ("[problems.x]\nproblem = \"nope\"\n", "problems.x.problem"),
+                         ("[bench]\nseeds = 2\n", "problems")):
+        f.write_text(body)
+        r = run_cli("bench", str(f), "--out", str(tmp_path / "o"), "--no-progress")
+        assert r.returncode == 2 and expect in r.stderr and "Traceback" not in r.stderr, (body, r.stderr)
