@@ -113,7 +113,6 @@ def single(quick: bool) -> str:
                          ("fmpy loop, one variable per call", baseline_fmpy.run),
                          ("libcosim (libcosimpy), batched per FMU", baseline_fmpy.run_libcosim)):
             try:
-                c0 = time.process_time()
                 dt, steps, _ = fn(sc, stop_time=base_T)
                 rows.setdefault(name, (Sample(), steps))[0].add(dt, None)
             except ImportError as exc:
@@ -178,7 +177,7 @@ def study(quick: bool) -> str:
 
     runs = 20 if quick else 200
     cores = os.cpu_count() or 1
-    walls, cpus = Sample(), None
+    walls = Sample()
     res = None
     for rep in range(REPEATS if quick else 1):
         with tempfile.TemporaryDirectory() as tmp:

@@ -166,7 +166,7 @@ def member_scenarios(spec: SweepSpec, indices: tuple[int, ...]) -> list[scn.Scen
 
 def run_task(spec: SweepSpec, cid: int, indices: tuple[int, ...]) -> dict[str, Any]:
     """Run members ``indices`` as one lockstep ensemble; the unit of work of an executor."""
-    from .master import Ensemble, Samples, Trace, n_rows
+    from .master import Ensemble, Samples, Trace
 
     members = member_scenarios(spec, indices)
     K, n = len(members), len(members[0].agents)
