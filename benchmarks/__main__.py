@@ -1,4 +1,4 @@
-"""``python -m benchmarks [--quick] [--only single,startup,study,growth,kinds,memory]``
+"""``python -m benchmarks [--quick] [--only single,startup,study,growth,kinds,memory,matrix]``
 
 Speed as ratios against baselines and a limit measured in the same run (never a timed test).
 Every figure is the median, min and max of >= 3 repeats, with process CPU beside wall.
@@ -18,7 +18,8 @@ Every figure is the median, min and max of >= 3 repeats, with process CPU beside
 5. kinds: FMI 3.0 co-simulation against FMI 2.0, and model exchange against its C limit
    (benchmarks/me_loop.c);
 6. memory and streaming: peak RSS of a run 100x longer than another, and the cost of streaming
-   rows to a recording.
+   rows to a recording (and live to a rerun receiver beside it);
+7. matrix: the shipped benchmark matrix on 2 local workers against 1.
 """
 
 from __future__ import annotations
@@ -374,6 +375,30 @@ def kinds(quick: bool) -> str:
             "against the C limit\n" + table(rows) + "\n\n" + table(rows2))
 
 
+def matrix(quick: bool) -> str:
+    """The shipped benchmark matrix (scenarios/bench_matrix.toml) on 2 local workers and on 1,
+    each from scratch (no stored results), interleaved."""
+    from nesc_cosim import bench, sweep
+
+    seeds = 1 if quick else None
+    walls = {1: Sample(), 2: Sample()}
+    cells = members = 0
+    for _ in range(REPEATS):
+        for workers in (2, 1):
+            with tempfile.TemporaryDirectory() as tmp:
+                spec = bench.load(SCENARIOS / "bench_matrix.toml", out=tmp, seeds=seeds)
+                w, c, res = timed(lambda: bench.run(spec, sweep.LocalExecutor(workers), progress=False))
+                walls[workers].add(w, c)
+                cells, members = len(res.cells), sum(r.members for r in res.cells)
+    rows = [("local workers", "cells", "members", "wall s (median)", "min", "max", "CPU s (this process)",
+             "speed-up over 1 worker")]
+    for workers in (1, 2):
+        rows.append((workers, cells, members, *walls[workers].cells(fmt="{:.2f}"),
+                     f"{walls[1].med / walls[workers].med:.2f}"))
+    return (f"7. the benchmark matrix (scenarios/bench_matrix.toml{', 1 seed' if quick else ''}), from scratch "
+            "(target: 2 workers >= 1.8x faster than 1)\n" + table(rows))
+
+
 def _peak_rss(args: list[str]) -> float:
     """MB: the peak resident set of the largest process of a CLI run (measured in a fresh process)."""
     import json
@@ -460,7 +485,7 @@ def memory(quick: bool) -> str:
 def main() -> None:
     p = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="smaller sizes (about a minute)")
-    p.add_argument("--only", default="single,startup,study,growth,kinds,memory")
+    p.add_argument("--only", default="single,startup,study,growth,kinds,memory,matrix")
     args = p.parse_args()
     import numpy
 
@@ -468,7 +493,7 @@ def main() -> None:
           f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', '(unset)')} in this process "
           "(the CLI's processes start with 1 unless it is set)\n", flush=True)
     sections = {"single": single, "startup": startup, "study": study, "growth": growth, "kinds": kinds,
-                "memory": memory}
+                "memory": memory, "matrix": matrix}
     for name in args.only.split(","):
         print(sections[name](args.quick), flush=True)
         print(flush=True)

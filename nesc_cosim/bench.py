@@ -15,8 +15,8 @@ byte. Each member is sampled over its whole run; from the samples:
 - cost of getting there: the integral of the error over the run (error x seconds).
 
 Outputs in ``<out>``: ``bench.csv`` (a row per cell), ``bench.md`` (the same as a markdown
-table), ``members.csv`` (a row per member), ``bench.png`` (+ .pdf, .svg: heatmaps of the
-median time to the NE per problem x algorithm, one per gain) and ``summary.rrd``.
+table), ``members.csv`` (a row per member), ``bench.png`` (heatmaps of the median time to the NE per
+problem x algorithm, one per gain) and ``summary.rrd``.
 """
 
 from __future__ import annotations
@@ -142,10 +142,19 @@ def _sweep_of(spec: BenchSpec, cell: Cell) -> sweep.SweepSpec:
 
 
 def run(spec: BenchSpec, executor, *, progress: bool = True, fresh: bool = False) -> "BenchResult":
-    cs = cells(spec)
-    jobs = [(_sweep_of(spec, c), spec.out / "cells" / c.file.stem) for c in cs]
-    resumed = sweep.run_many(jobs, executor, progress=progress, fresh=fresh, desc=f"bench {spec.file.stem}")
-    result = aggregate(spec, cs, jobs)
+    from .sweep_outputs import Renderer
+
+    # the heatmaps and the summary recording are drawn by helpers that import while the cells run
+    renderer = Renderer({"nesc_cosim.bench:figure": "matplotlib", "nesc_cosim.bench:record": "rerun"})
+    try:
+        with scn.shared_fmus():      # the cells name the same few FMUs: each looked up once
+            cs = cells(spec)
+            jobs = [(_sweep_of(spec, c), spec.out / "cells" / c.file.stem) for c in cs]
+            resumed = sweep.run_many(jobs, executor, progress=progress, fresh=fresh,
+                                     desc=f"bench {spec.file.stem}")
+            result = aggregate(spec, cs, jobs, renderer)
+    finally:
+        renderer.close()
     result.resumed = resumed
     return result
 
@@ -238,7 +247,7 @@ def _fmt_t(x: float) -> str:
     return "not reached" if x == math.inf else ("" if x != x else f"{x:.1f}")
 
 
-def aggregate(spec: BenchSpec, cs: list[Cell], jobs: list) -> BenchResult:
+def aggregate(spec: BenchSpec, cs: list[Cell], jobs: list, renderer=None) -> BenchResult:
     results = []
     members_buf = io.StringIO()
     mw = csv.writer(members_buf, lineterminator="\n")
@@ -270,8 +279,11 @@ def aggregate(spec: BenchSpec, cs: list[Cell], jobs: list) -> BenchResult:
     _write(spec.out / "bench.csv", buf.getvalue())
     _write(spec.out / "members.csv", members_buf.getvalue())
     _write(spec.out / "bench.md", res.markdown())
-    figure(res, spec.out / "bench.png")
-    record(res, spec.out / "summary.rrd")
+    if renderer is not None:
+        renderer.finish(res, spec.out / "bench.png", spec.out / "summary.rrd")
+    else:
+        figure(res, spec.out / "bench.png")
+        record(res, spec.out / "summary.rrd")
     return res
 
 
@@ -305,6 +317,8 @@ def figure(res: BenchResult, path: Path) -> None:
                     med = r.median(r.t_ne)
                     M[i, j] = med if math.isfinite(med) else np.nan
         im = ax.imshow(M, cmap="viridis_r", aspect="auto")
+        finite = M[np.isfinite(M)]
+        mid = float(finite.min() + finite.max()) / 2 if finite.size else 0.0
         for i, p in enumerate(probs):
             for j, a in enumerate(algos):
                 r = by.get((p, a, g))
@@ -313,18 +327,17 @@ def figure(res: BenchResult, path: Path) -> None:
                 med = r.median(r.t_ne)
                 conv = r.verdicts.get("converged", 0)
                 txt = (f"{med:.0f} s" if math.isfinite(med) else "not\nreached") + f"\n{conv}/{r.members}"
-                ax.text(j, i, txt, ha="center", va="center", fontsize=7,
-                        color="white" if math.isfinite(med) else "black")
+                ax.text(j, i, txt, ha="center", va="center", fontsize=7,    # dark text on the light (short) end
+                        color="white" if math.isfinite(med) and med > mid else "black")
         ax.set_xticks(range(len(algos)), algos, rotation=30, ha="right", fontsize=8)
         ax.set_yticks(range(len(probs)), probs, fontsize=8)
         ax.set_title(f"median time to the NE (gain {g:g}); converged / members", fontsize=9)
         fig.colorbar(im, ax=ax, label="s", shrink=0.8)
-    for fmt in ("png", "pdf", "svg"):
-        tmp = path.with_name(f".{path.stem}.part.{fmt}")
-        fig.savefig(tmp, dpi=200, format=fmt)
-        import os
+    import os
 
-        os.replace(tmp, path.with_suffix(f".{fmt}"))
+    tmp = path.with_name(f".{path.stem}.part.png")
+    fig.savefig(tmp, dpi=150, format="png")
+    os.replace(tmp, path)
     plt.close(fig)
 
 

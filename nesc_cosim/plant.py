@@ -26,6 +26,7 @@ and print every message of instances whose scenario asks for ``logging``.
 from __future__ import annotations
 
 import atexit
+import os
 import collections
 import ctypes
 import shutil
@@ -122,6 +123,7 @@ class FmuLibrary:
 
     def __init__(self, path: Path, kind: str):
         self.path, self.kind = Path(path), kind
+        self.pid = os.getpid()          # the process that extracted it removes it
         self.md = read_model_description(str(self.path), validate=False)
         self.fmi = 3 if self.md.fmiVersion.startswith("3") else 2
         iface = self.md.coSimulation if kind == "cs" else self.md.modelExchange
@@ -168,7 +170,17 @@ def library(path: Path, kind: str = "cs") -> FmuLibrary:
 @atexit.register
 def _remove_extracted() -> None:
     for lib in _LIBS.values():
-        lib.close()
+        if lib.pid == os.getpid():
+            lib.close()
+
+
+def release_own() -> None:
+    """Remove the FMUs this process extracted (a forked worker ends with os._exit: no atexit;
+    the libraries it inherited belong to its parent)."""
+    for key, lib in list(_LIBS.items()):
+        if lib.pid == os.getpid():
+            lib.close()
+            del _LIBS[key]
 
 
 # --- parameters of any type -------------------------------------------------------

@@ -89,6 +89,9 @@ def _child(sc: Scenario, trace: Trace, conn, engine: str, mode: str, parent: int
     finally:
         if ens is not None:
             ens.close()
+        from . import plant
+
+        plant.release_own()   # the FMUs this child extracted (it ends without atexit)
 
 
 def crash_message(sc: Scenario, trace: Trace, exitcode: int | None) -> str:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import hashlib
 import io
 import itertools
@@ -243,6 +244,7 @@ def _file_digest(path: Path) -> bytes:
     return _DIGESTS[key]
 
 
+@functools.lru_cache(maxsize=1)
 def _engine_digest() -> bytes:
     """The code that computes a member's numbers: the master, its compiled loop and slaves, the
     controllers, the scenario reader and the summary; and the noise stream's version."""
@@ -292,6 +294,10 @@ def _entry(conn, fn, args, parent: int) -> None:
         conn.send(("ok", fn(*args)))
     except BaseException as exc:  # noqa: BLE001 - the parent reports it
         conn.send(("error", f"{type(exc).__name__}: {exc}"))
+    finally:
+        from . import plant
+
+        plant.release_own()   # the FMUs this chunk extracted (the process ends without atexit)
 
 
 class LocalExecutor:
@@ -465,12 +471,18 @@ def run_many(jobs: list[tuple[SweepSpec, Path]], executor, *, progress: bool = T
     per: dict[int, tuple] = {}
     tasks: list[tuple] = []
     resumed = total = 0
+    cost: dict[int, float] = {}
     for spec, out in jobs:
         chunk_dir, t, r, keys, chunk_len = _prepare(spec, Path(out), fresh, retry_failed)
         per[id(spec)] = (chunk_dir, keys, chunk_len)
         tasks += t
         resumed += r
         total += spec.n_members
+        if len(jobs) > 1:
+            base = scn.load(spec.scenario, list(spec.sets))
+            cost[id(spec)] = base.n_steps * (len(base.agents) + len(base.fmus))
+    if cost:   # the longest chunks first: no worker is left waiting on one long last chunk
+        tasks.sort(key=lambda task: -cost[id(task[0])] * len(task[2]))
     bar = None
     if progress:
         import sys
@@ -481,10 +493,13 @@ def run_many(jobs: list[tuple[SweepSpec, Path]], executor, *, progress: bool = T
                    mininterval=0.5 if sys.stderr.isatty() else 30.0)
     attempts: dict[tuple, int] = {}
     not_run: dict[tuple, str] = {}
-    if isinstance(executor, LocalExecutor):
-        from . import fastpath, master  # noqa: F401 - loaded once here, inherited by every forked chunk
+    if isinstance(executor, LocalExecutor) and tasks:
+        from . import fastpath, master, plant  # noqa: F401 - loaded once here, inherited by every forked chunk
 
         fastpath.available()
+        for spec in {id(t[0]): t[0] for t in tasks}.values():   # each FMU extracted and loaded once, here
+            for f in member_scenarios(spec, (0,))[0].fmus:
+                plant.library(f.path, f.kind)
     try:
         while tasks:
             retry: list[tuple] = []

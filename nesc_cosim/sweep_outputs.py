@@ -3,9 +3,10 @@ helper process that the sweep starts at its beginning: the helpers import matplo
 (about 0.5 s each) while the chunks run, so a sweep's fixed cost is the drawing alone. Without
 a helper (it failed to start or died) its output is drawn in this process.
 
-``python -m nesc_cosim.sweep_outputs figure|record`` is a helper: it imports, then reads one
-pickled job (the sweep's result and the path) from stdin, draws, and exits; at EOF (the sweep
-ended without a result) it exits quietly."""
+``python -m nesc_cosim.sweep_outputs WHAT PREPARE`` is a helper: it imports PREPARE
+(matplotlib or rerun), then reads one pickled job (a result and a path) from stdin, draws it
+with WHAT ('figure', 'record' or 'module:function'), and exits; at EOF (the run ended without
+a result) it exits quietly. The bench draws its heatmaps and summary the same way."""
 
 from __future__ import annotations
 
@@ -92,43 +93,57 @@ def record(result, path: Path) -> None:
 
 
 DRAW = {"figure": figure, "record": record}
+# what each helper imports while it waits: matplotlib for figures, rerun for recordings
+PREPARE = {"figure": "matplotlib", "record": "rerun"}
+
+
+def _resolve(what: str):
+    """A drawing function by name: 'figure', 'record', or 'module:function'."""
+    if what in DRAW:
+        return DRAW[what]
+    import importlib
+
+    mod, _, fn = what.partition(":")
+    return getattr(importlib.import_module(mod), fn)
 
 
 class Renderer:
-    """The helpers, started early; ``finish`` hands them the result and waits."""
+    """The helpers, started early; ``finish`` hands them the result and waits. ``jobs`` maps a
+    drawing function's name to what its helper imports ("matplotlib" or "rerun")."""
 
-    def __init__(self) -> None:
+    def __init__(self, jobs: dict[str, str] | None = None) -> None:
+        self.jobs = dict(PREPARE if jobs is None else jobs)
         self.procs: dict[str, subprocess.Popen] = {}
-        for what in DRAW:
+        for what, prepare in self.jobs.items():
             try:
-                self.procs[what] = subprocess.Popen([sys.executable, "-m", "nesc_cosim.sweep_outputs", what],
+                self.procs[what] = subprocess.Popen([sys.executable, "-m", "nesc_cosim.sweep_outputs", what, prepare],
                                                     stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
                                                     stderr=subprocess.PIPE)
             except OSError:
                 pass
 
-    def finish(self, result, png: Path, rrd: Path) -> None:
-        paths = {"figure": png, "record": rrd}
+    def finish(self, result, *paths: Path) -> None:
+        """Draw ``result``: the i-th job to ``paths[i]``."""
+        targets = dict(zip(self.jobs, paths))
         procs, self.procs = self.procs, {}
         for what, proc in procs.items():
             try:
-                pickle.dump((result, str(paths[what])), proc.stdin)
+                pickle.dump((result, str(targets[what])), proc.stdin)
                 proc.stdin.close()
             except (OSError, pickle.PicklingError):
                 pass
-        for what in DRAW:
+        for what in self.jobs:
             proc = procs.get(what)
             if proc is not None:
                 err = proc.stderr.read().decode("utf-8", "replace").strip()
                 if proc.wait() == 0:
                     continue
                 last = err.splitlines()[-1] if err else f"exit code {proc.returncode}"
-                print(f"nesc-cosim: note: the sweep's {what} helper failed ({last}); drawing it here",
-                      file=sys.stderr)
-            DRAW[what](result, paths[what])
+                print(f"nesc-cosim: note: the {what} helper failed ({last}); drawing it here", file=sys.stderr)
+            _resolve(what)(result, Path(targets[what]))
 
     def close(self) -> None:
-        """No result (the sweep failed): the helpers see EOF and end."""
+        """No result (the run failed): the helpers see EOF and end."""
         procs, self.procs = self.procs, {}
         for proc in procs.values():
             try:
@@ -149,12 +164,17 @@ def _die_with_parent() -> None:
 
 
 def main(argv: list[str]) -> int:
-    what = argv[0] if argv else ""
-    if what not in DRAW:
-        print(f"usage: python -m nesc_cosim.sweep_outputs {'|'.join(DRAW)}", file=sys.stderr)
+    if len(argv) != 2 or argv[1] not in ("matplotlib", "rerun"):
+        print("usage: python -m nesc_cosim.sweep_outputs figure|record|module:function matplotlib|rerun",
+              file=sys.stderr)
         return 2
+    what, prepare = argv
     _die_with_parent()
-    if what == "figure":
+    try:   # the chunks come first: the helper's imports take the CPU they leave idle
+        os.nice(10)
+    except OSError:
+        pass
+    if prepare == "matplotlib":
         import matplotlib
 
         matplotlib.use("Agg")
@@ -171,7 +191,7 @@ def main(argv: list[str]) -> int:
         result, path = pickle.load(sys.stdin.buffer)
     except EOFError:
         return 0
-    DRAW[what](result, Path(path))
+    _resolve(what)(result, Path(path))
     return 0
 
 

@@ -17,7 +17,7 @@ import pytest
 from rerun.chunk import RrdReader
 
 from nesc_cosim import recording
-from conftest import ROOT, SCENARIOS
+from conftest import ROOT, SCENARIOS, run_cli
 
 LONG = ["--set", "record.every=1", "--stop-time", "3000", "--engine", "plain"]   # 300 000 rows over ~ 8 s
 
@@ -239,3 +239,20 @@ def test_a_recording_at_out_is_replaced_and_said_so(cli, tmp_path):
         r = cli("run", str(SCENARIOS / "quadratic_nesc.toml"), "--stop-time", "10", "--no-progress", "--out", str(out))
         assert r.returncode == 0, r.stderr
     assert f"recording: {out} (replaced the earlier recording there)" in r.stdout
+
+
+def test_runs_and_sweeps_leave_no_extracted_fmus_behind(tmp_path):
+    """Each process that extracts an FMU removes it; forked workers and the supervised child end
+    without atexit, so they remove theirs themselves (8 000 directories had piled up in /tmp)."""
+    import os
+
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = {**os.environ, "TMPDIR": str(tmp)}
+    r = run_cli("run", str(SCENARIOS / "fixed_demand.toml"), "--stop-time", "100", "--no-progress", "--out",
+                str(tmp_path / "r.rrd"), env=env)
+    assert r.returncode == 0, r.stderr
+    r = run_cli("sweep", str(SCENARIOS / "fixed_demand_noise.toml"), "--runs", "2", "--stop-time", "30", "--window",
+                "10", "--chunk", "1", "--out", str(tmp_path / "sw"), "--no-progress", env=env)
+    assert r.returncode == 0, r.stderr
+    assert sorted(p.name for p in tmp.iterdir() if p.name.startswith("nesc-fmu-")) == []

@@ -50,6 +50,7 @@ COMMANDS = {
     "nesc-cosim run scenarios/fixed_demand.toml --spawn": None,      # a viewer needs a screen: tests/test_live.py
     "nesc-cosim run scenarios/fixed_demand.toml --connect 127.0.0.1:9876": None,   # tests/test_live.py
     "nesc-cosim run scenarios/fixed_demand.toml --serve 9877": "",
+    "nesc-cosim bench scenarios/bench_matrix.toml": "nesc-cosim bench scenarios/bench_matrix.toml --seeds 1",
     "nesc-cosim fmus info LagGenerator --fmi 3": "",
     "python examples/python/api_example.py": "",
     "nesc-cosim export runs/fixed_demand.rrd --to runs/fixed_demand.parquet": "",
