@@ -16,10 +16,8 @@ from fmpy.fmi2 import FMU2Slave
 from nesc_cosim import controllers
 
 
-def run(sc, stop_time: float | None = None) -> tuple[float, int, list[float]]:
-    """Steps ``sc`` (a loaded Scenario) to ``stop_time``; returns (seconds, steps, final u)."""
-    h = sc.step
-    n_steps = int(round(((stop_time or sc.stop_time) - sc.start_time) / h))
+def _open(sc) -> tuple[dict, list]:
+    """fmpy FMU2Slave instances of the scenario's FMUs, initialised with its parameters."""
     slaves, dirs = {}, []
     for f in sc.fmus:
         md = read_model_description(str(f.path))
@@ -34,6 +32,14 @@ def run(sc, stop_time: float | None = None) -> tuple[float, int, list[float]]:
         s.enterInitializationMode()
         s.exitInitializationMode()
         slaves[f.name] = s
+    return slaves, dirs
+
+
+def run(sc, stop_time: float | None = None) -> tuple[float, int, list[float]]:
+    """Steps ``sc`` (a loaded Scenario) to ``stop_time``; returns (seconds, steps, final u)."""
+    h = sc.step
+    n_steps = int(round(((stop_time or sc.stop_time) - sc.start_time) / h))
+    slaves, dirs = _open(sc)
     agents = []
     for a in sc.agents:
         T = controllers.transition(a, h, sc.integrator)
@@ -96,20 +102,7 @@ def _update(ags, y, mus):
 def run_batched(sc, stop_time: float | None = None) -> tuple[float, int, list[float]]:
     h = sc.step
     n_steps = int(round(((stop_time or sc.stop_time) - sc.start_time) / h))
-    slaves, dirs = {}, []
-    for f in sc.fmus:
-        md = read_model_description(str(f.path))
-        d = extract(str(f.path))
-        dirs.append(d)
-        s = FMU2Slave(guid=md.guid, unzipDirectory=d, modelIdentifier=md.coSimulation.modelIdentifier,
-                      instanceName=f.name)
-        s.instantiate()
-        s.setupExperiment(startTime=sc.start_time)
-        for name, vr, vtype, value in f.parameters:
-            s.setReal([vr], [value])
-        s.enterInitializationMode()
-        s.exitInitializationMode()
-        slaves[f.name] = s
+    slaves, dirs = _open(sc)
     ins, outs = _wiring(sc)
     plan = [(slaves[f.name], [vr for vr, _ in ins[f.name]], [j for _, j in ins[f.name]],
              [vr for vr, _ in outs[f.name]], [j for _, j in outs[f.name]]) for f in sc.fmus]

@@ -305,6 +305,26 @@ def cmd_fmus(args) -> int:
     return 0
 
 
+def _executor(args):
+    """Local processes, or the Dask scheduler of --scheduler; a string says why not."""
+    from . import sweep
+
+    if args.scheduler:
+        try:
+            return sweep.DaskExecutor(args.scheduler)
+        except Exception as exc:  # noqa: BLE001 - any failure to connect is the user's address
+            return f"cannot reach the Dask scheduler {args.scheduler}: {type(exc).__name__}: {exc}"
+    return sweep.LocalExecutor(args.workers)
+
+
+def _close(executor) -> None:
+    if hasattr(executor, "close"):
+        try:
+            executor.close()
+        except Exception:  # noqa: BLE001 - a client whose scheduler is gone may fail to close
+            pass
+
+
 def cmd_sweep(args) -> int:
     from . import sweep
 
@@ -321,25 +341,16 @@ def cmd_sweep(args) -> int:
                            chunk=args.chunk, quantity=args.quantity, window=args.window,
                            record_members=args.record_members,
                            out=str(out))
-    if args.scheduler:
-        try:
-            executor = sweep.DaskExecutor(args.scheduler)
-        except Exception as exc:  # noqa: BLE001 - any failure to connect is the user's address
-            return _fail(f"cannot reach the Dask scheduler {args.scheduler}: {type(exc).__name__}: {exc}",
-                         EXIT_BAD_INPUT)
-    else:
-        executor = sweep.LocalExecutor(args.workers)
+    executor = _executor(args)
+    if isinstance(executor, str):
+        return _fail(executor, EXIT_BAD_INPUT)
     try:
         result = sweep.run(spec, out, executor, progress=not args.no_progress, fresh=args.fresh,
                            retry_failed=args.retry_failed)
     except sweep.SweepIncomplete as exc:
         return _fail(f"{args.scenario}: {exc}", EXIT_FAILED)
     finally:
-        if hasattr(executor, "close"):
-            try:
-                executor.close()
-            except Exception:  # noqa: BLE001 - a client whose scheduler is gone may fail to close
-                pass
+        _close(executor)
     print(result.table())
     print(f"{spec.n_members} members ({result.resumed} resumed) on {executor.name} in {result.wall:.1f} s; "
           f"results in {out}/ (members.csv, histograms.csv, histograms.png, summary.rrd)")
@@ -352,25 +363,16 @@ def cmd_bench(args) -> int:
     from . import bench, sweep
 
     spec = bench.load(args.spec, out=args.out, seeds=args.seeds)
-    if args.scheduler:
-        try:
-            executor = sweep.DaskExecutor(args.scheduler)
-        except Exception as exc:  # noqa: BLE001 - any failure to connect is the user's address
-            return _fail(f"cannot reach the Dask scheduler {args.scheduler}: {type(exc).__name__}: {exc}",
-                         EXIT_BAD_INPUT)
-    else:
-        executor = sweep.LocalExecutor(args.workers)
+    executor = _executor(args)
+    if isinstance(executor, str):
+        return _fail(executor, EXIT_BAD_INPUT)
     t0 = time.monotonic()
     try:
         result = bench.run(spec, executor, progress=not args.no_progress, fresh=args.fresh)
     except sweep.SweepIncomplete as exc:
         return _fail(f"{args.spec}: {exc}", EXIT_FAILED)
     finally:
-        if hasattr(executor, "close"):
-            try:
-                executor.close()
-            except Exception:  # noqa: BLE001
-                pass
+        _close(executor)
     print(result.table())
     n = sum(r.members for r in result.cells)
     print(f"{len(result.cells)} cells, {n} members ({result.resumed} resumed) on {executor.name} in "
