@@ -376,7 +376,7 @@ def kinds(quick: bool) -> str:
 
 
 def matrix(quick: bool) -> str:
-    """The shipped benchmark matrix (scenarios/bench_matrix.toml) on 2 local workers and on 1,
+    """The shipped benchmark matrix (scenarios/bench/matrix.toml) on 2 local workers and on 1,
     each from scratch (no stored results), interleaved."""
     from nesc_cosim import bench, sweep
 
@@ -386,7 +386,7 @@ def matrix(quick: bool) -> str:
     for _ in range(REPEATS):
         for workers in (2, 1):
             with tempfile.TemporaryDirectory() as tmp:
-                spec = bench.load(SCENARIOS / "bench_matrix.toml", out=tmp, seeds=seeds)
+                spec = bench.load(SCENARIOS / "bench" / "matrix.toml", out=tmp, seeds=seeds)
                 w, c, res = timed(lambda: bench.run(spec, sweep.LocalExecutor(workers), progress=False))
                 walls[workers].add(w, c)
                 cells, members = len(res.cells), sum(r.members for r in res.cells)
@@ -395,7 +395,7 @@ def matrix(quick: bool) -> str:
     for workers in (1, 2):
         rows.append((workers, cells, members, *walls[workers].cells(fmt="{:.2f}"),
                      f"{walls[1].med / walls[workers].med:.2f}"))
-    return (f"7. the benchmark matrix (scenarios/bench_matrix.toml{', 1 seed' if quick else ''}), from scratch "
+    return (f"7. the benchmark matrix (scenarios/bench/matrix.toml{', 1 seed' if quick else ''}), from scratch "
             "(target: 2 workers >= 1.8x faster than 1)\n" + table(rows))
 
 

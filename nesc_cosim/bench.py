@@ -75,7 +75,9 @@ def load(path: str | Path, out: str | Path | None = None, seeds: int | None = No
         raise scn.ScenarioError(path, None, f"not valid TOML: {exc}") from None
     top = scn._Table(path, "", raw)
     b = top.table("bench", {})
-    n_seeds = seeds if seeds is not None else b.integer("seeds", 3, minimum=1)
+    n_seeds = b.integer("seeds", 3, minimum=1)
+    if seeds is not None:                # the command line's --seeds
+        n_seeds = seeds
     seed = b.integer("seed", 0, minimum=0)
     chunk = b.integer("chunk", 10, minimum=1)
     tol = b.number("tolerance", 0.01, positive=True)

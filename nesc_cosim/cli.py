@@ -431,7 +431,7 @@ def parser() -> argparse.ArgumentParser:
                         "open it with: rerun rerun+http://127.0.0.1:PORT/proxy")
     r.set_defaults(func=cmd_run)
     bn = sub.add_parser("bench", help="a benchmark matrix: problems x algorithms x gains x seeds, with verdicts")
-    bn.add_argument("spec", help="the bench spec (TOML), e.g. scenarios/bench_matrix.toml")
+    bn.add_argument("spec", help="the bench spec (TOML), e.g. scenarios/bench/matrix.toml")
     bn.add_argument("--out", help="result folder (default: [bench] out, or bench/<spec name>)")
     bn.add_argument("--seeds", type=int, help="members per cell (default: [bench] seeds)")
     bn.add_argument("--workers", type=int, help="local worker processes (default: all cores)")

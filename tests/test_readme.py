@@ -50,7 +50,7 @@ COMMANDS = {
     "nesc-cosim run scenarios/fixed_demand.toml --spawn": None,      # a viewer needs a screen: tests/test_live.py
     "nesc-cosim run scenarios/fixed_demand.toml --connect 127.0.0.1:9876": None,   # tests/test_live.py
     "nesc-cosim run scenarios/fixed_demand.toml --serve 9877": "",
-    "nesc-cosim bench scenarios/bench_matrix.toml": "nesc-cosim bench scenarios/bench_matrix.toml --seeds 1",
+    "nesc-cosim bench scenarios/bench/matrix.toml": "nesc-cosim bench scenarios/bench/matrix.toml --seeds 1",
     "nesc-cosim fmus info LagGenerator --fmi 3": "",
     "python examples/python/api_example.py": "",
     "nesc-cosim export runs/fixed_demand.rrd --to runs/fixed_demand.parquet": "",
@@ -136,8 +136,7 @@ def test_readme_command_runs(cmd, workdir):
     if "oligopoly_untuned" in short:
         assert ("verdict: not converged" in r.stdout) if " run " in short else ("leaks through the filter" in r.stdout)
     if short.startswith("python -m benchmarks"):
-        assert "1. one run" in r.stdout and "2. the noise study" in r.stdout and "3. growth" in r.stdout
-        assert "4. FMU kinds" in r.stdout
+        assert "1. one run" in r.stdout and "x limit" in r.stdout and "bit-identical: yes" in r.stdout
 
 
 def test_web_viewer(workdir):
