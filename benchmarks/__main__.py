@@ -243,7 +243,9 @@ def market_raw(N: int, K: int, steps: int, sigma: float = 0.0) -> dict:
         raw["agents"][f"producer{i}"] = {"algorithm": "nesc", "drives": [f"producer{i}.u", f"market.u_{i}"],
                                          "measures": f"producer{i}.J", "a": 20.0, "gamma": 0.02,
                                          "epsilon": 1 / 3, "kappa": 0.1 + 0.0013 * i}
-    raw["agents"]["regulator"] = {"algorithm": "gradient", "kind": "gradient", "gamma": 0.02, "epsilon": 1 / 3,
+    # the regulator's gradient sum u - U_d grows with N: its gain shrinks with N (stable at N = 1000)
+    raw["agents"]["regulator"] = {"algorithm": "gradient", "kind": "gradient", "gamma": 0.02 * min(1.0, 3.0 / N),
+                                  "epsilon": 1 / 3,
                                   "drives": [f"producer{i}.lambda" for i in range(1, N + 1)] + ["market.lambda"],
                                   "measures": "market.grad"}
     if sigma:
