@@ -343,24 +343,56 @@ class Writer:
         except Exception as exc:  # noqa: BLE001 - the writer's own errors, worded once
             raise RecordingError(f"cannot write the recording {self.path}: {exc}") from None
 
+    BATCH_ROWS, BATCH_SECONDS = 4096, 0.25
+
     def add(self, t: np.ndarray, data: np.ndarray, rec: np.ndarray | None = None) -> None:
-        """Rows: times (r,), data (r, K, agents, FIELDS) and the recorded FMU variables (r, K, R);
-        copies are sent (rerun keeps references)."""
+        """Rows: times (r,), data (r, K, agents, FIELDS) and the recorded FMU variables (r, K, R).
+        A supervised run hands rows on in many small batches as it drains them: they are gathered
+        and sent together (at most BATCH_ROWS rows or BATCH_SECONDS of wall time apart), so the
+        cost of a send (some twenty entity columns, twice with a live stream) is paid rarely."""
+        import time
+
+        if self.stopped or not len(t):
+            return
+        pending = self.__dict__.setdefault("_pending", [])
+        pending.append((t, data, rec))
+        self._pending_rows = getattr(self, "_pending_rows", 0) + len(t)
+        now = time.monotonic()
+        if self._pending_rows >= self.BATCH_ROWS or now - getattr(self, "_last_send", 0.0) >= self.BATCH_SECONDS:
+            self._send_pending()
+
+    def _send_pending(self) -> None:
+        import time
+
+        pending = self.__dict__.get("_pending")
+        if not pending:
+            return
+        self._pending, self._pending_rows, self._last_send = [], 0, time.monotonic()
+        if len(pending) == 1:
+            t, data, rec = pending[0]
+        else:
+            t = np.concatenate([p[0] for p in pending])
+            data = np.concatenate([p[1] for p in pending])
+            rec = None if pending[0][2] is None else np.concatenate([p[2] for p in pending])
+        self._send(t, data, rec)
+
+    def _send(self, t: np.ndarray, data: np.ndarray, rec: np.ndarray | None = None) -> None:
+        """Rows to the stream(s); copies are sent (rerun keeps references)."""
         import time
 
         if self.stopped or not len(t):
             return
         if len(t) > self.FLUSH_ROWS:          # in slices, each flushed: rerun's buffers stay small
             for a in range(0, len(t), self.FLUSH_ROWS):
-                self.add(t[a: a + self.FLUSH_ROWS], data[a: a + self.FLUSH_ROWS],
-                         None if rec is None else rec[a: a + self.FLUSH_ROWS])
+                self._send(t[a: a + self.FLUSH_ROWS], data[a: a + self.FLUSH_ROWS],
+                           None if rec is None else rec[a: a + self.FLUSH_ROWS])
             return
         rr, m = self.rr, self.member
         try:
             fit = self._rows_that_fit(len(t))
             if fit < len(t):                   # what fits goes in, then the file is closed cleanly
                 if fit:
-                    self.add(t[:fit], data[:fit], None if rec is None else rec[:fit])
+                    self._send(t[:fit], data[:fit], None if rec is None else rec[:fit])
                 self._stop(self._full_message)
                 return
             for fi, f in enumerate(FIELDS):
@@ -418,6 +450,9 @@ class Writer:
 
         if self.stopped:
             return
+        self._send_pending()
+        if self.stopped:
+            return
         self.rec.flush()
         self.last_flush = time.monotonic()
         size = self.partial.stat().st_size if self.partial.exists() else 0
@@ -438,6 +473,7 @@ class Writer:
         """The summary documents, the file closed and renamed into place; returns the final path."""
         import os
 
+        self._send_pending()
         rr = self.rr
         try:
             if self.sc.nash is not None and not self.stopped:
