@@ -514,5 +514,21 @@ def main(argv: list[str] | None = None) -> int:
         return _fail("interrupted", EXIT_INTERRUPTED)
 
 
+def entry() -> None:
+    """The console script: ``main``, then an exit that skips the interpreter's teardown (about
+    0.1 s with rerun loaded). Everything is already flushed and closed by then: the recording
+    finished and renamed, helpers and children waited for, shared memory unlinked; what is left
+    is done here (the streams flushed, FMUs this process extracted removed)."""
+    rc = main()
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except Exception:  # noqa: BLE001 - a closed pipe: nothing more to say
+        pass
+    if "nesc_cosim.plant" in sys.modules:
+        sys.modules["nesc_cosim.plant"].release_own()
+    os._exit(rc if isinstance(rc, int) else 1)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()
