@@ -15,6 +15,18 @@
 /* numpy's normal sampler, from numpy/random/lib/libnpyrandom.a: Generator.standard_normal's numbers */
 extern double random_standard_normal(bitgen_t *bitgen_state);
 
+/* Built as is, the loop reads the ensemble's structure from its Ctx. Built with -DNESC_SPEC and
+ * a generated header (fastpath.specialized), the structure - agents, signal columns, flags and
+ * index tables - is compile-time constants: gcc unrolls the loops over the agents and folds the
+ * index tables (measured: 1.35x -> 1.2x the hand-written limit on the market). */
+#ifdef NESC_SPEC
+#define SPEC(name, dyn) ((int64_t)SPEC_##name)
+#define SPEC_TAB(name, dyn) (spec_##name)
+#else
+#define SPEC(name, dyn) (dyn)
+#define SPEC_TAB(name, dyn) (dyn)
+#endif
+
 typedef int (*set_real_t)(void *, const unsigned *, size_t, const double *);
 typedef int (*do_step_t)(void *, double, double, int);
 typedef int (*get_real_t)(void *, const unsigned *, size_t, double *);
@@ -102,13 +114,15 @@ static void quiet(Ctx *x, int64_t m) {
  * Every field the loop reads is copied into a local first: the FMU calls are
  * opaque to the compiler, which would otherwise reload each one after every call. */
 int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
-    const int64_t K = x->K, n = x->n, W = x->W, KN = x->K * x->n, S = x->S;
-    const int64_t ncomp = x->ncomp, nheld = x->nheld, nusrc = x->nusrc, every = x->every;
-    const int64_t strict = x->strict, retries = x->retries, bounded = x->bounded, washed = x->washed;
-    const int64_t noisy = x->noisy, sample_steps = x->sample_steps;
-    const int64_t *const held_src = x->held_src, *const held_dst = x->held_dst;
-    const int64_t *const u_src = x->u_src, *const u_dst = x->u_dst, *const meas_idx = x->meas_idx;
-    const int64_t *const slot = x->slot, *const draw = x->draw;
+    const int64_t K = x->K, n = SPEC(N, x->n), W = SPEC(W, x->W), KN = K * n, S = SPEC(S, x->S);
+    const int64_t ncomp = x->ncomp, nheld = SPEC(NHELD, x->nheld), nusrc = SPEC(NUSRC, x->nusrc);
+    const int64_t every = x->every, strict = x->strict, retries = x->retries;
+    const int64_t bounded = SPEC(BOUNDED, x->bounded), washed = SPEC(WASHED, x->washed);
+    const int64_t noisy = SPEC(NOISY, x->noisy), sample_steps = x->sample_steps;
+    const int64_t *const held_src = SPEC_TAB(held_src, x->held_src), *const held_dst = SPEC_TAB(held_dst, x->held_dst);
+    const int64_t *const u_src = SPEC_TAB(u_src, x->u_src), *const u_dst = SPEC_TAB(u_dst, x->u_dst);
+    const int64_t *const meas_idx = SPEC_TAB(meas, x->meas_idx);
+    const int64_t *const slot = SPEC_TAB(slot, x->slot), *const draw = x->draw;
     const double t0 = x->t0, h = x->h;
     const Comp *const comps = x->comps;
     double *const SIG = x->SIG, *const Y = x->Y, *const mc = x->mc, *const ms = x->ms;
@@ -118,8 +132,8 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
     double *const trace_t = x->trace_t, *const trace_data = x->trace_data, *const sample_u = x->sample_u;
     bitgen_t **const bg = x->bg;
     int64_t *const header = x->header, *const failed = x->failed;
-    const int64_t nchk = x->nchk, nrec = x->nrec;
-    const int64_t *const chk = x->chk, *const rec_cols = x->rec_cols;
+    const int64_t nchk = SPEC(NCHK, x->nchk), nrec = SPEC(NREC, x->nrec);
+    const int64_t *const chk = SPEC_TAB(chk, x->chk), *const rec_cols = SPEC_TAB(rec, x->rec_cols);
     double *const trace_vars = x->trace_vars;
     int64_t next_sample = x->next_sample, js = x->js, cur = x->cur;
     int64_t k, j, m, a, i, done = k1 - k0;

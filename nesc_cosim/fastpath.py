@@ -64,11 +64,14 @@ class Ctx(ctypes.Structure):
                 ("trace_vars", c_void_p)]
 
 
-def _build() -> Path:
-    src = b"\0".join(p.read_bytes() for p in SOURCES)
+def _build(header: str | None = None) -> Path:
+    """The generic library (the step loop and the slaves' compiled forms), or with ``header`` a
+    loop specialised to one ensemble structure (the step loop alone); cached by content."""
+    sources = SOURCES if header is None else (SOURCE,)
+    src = b"\0".join(p.read_bytes() for p in sources) + (header or "").encode()
     cflags, libs = _numpy_random()
     key = hashlib.sha256(src + repr((CFLAGS, cflags, libs, np.__version__)).encode()).hexdigest()[:16]
-    target = cache_dir() / f"stepper-{key}.so"
+    target = cache_dir() / (f"stepper-{key}.so" if header is None else f"stepper-spec-{key}.so")
     if target.is_file():
         return target
     cc = shutil.which(os.environ.get("CC", "gcc"))
@@ -81,14 +84,58 @@ def _build() -> Path:
             return target
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "stepper.so"
-            proc = subprocess.run([cc, *CFLAGS, *cflags, "-o", str(out), *map(str, SOURCES), *libs, "-lm"], capture_output=True,
-                                  text=True)
+            spec = []
+            if header is not None:
+                h = Path(tmp) / "nesc_spec.h"
+                h.write_text(header)
+                spec = ["-DNESC_SPEC", "-include", str(h)]
+            proc = subprocess.run([cc, *CFLAGS, *cflags, *spec, "-o", str(out), *map(str, sources), *libs, "-lm"],
+                                  capture_output=True, text=True)
             if proc.returncode != 0:
-                raise RuntimeError(f"compiling {', '.join(p.name for p in SOURCES)} failed: {proc.stderr.strip()}")
+                raise RuntimeError(f"compiling {', '.join(p.name for p in sources)} failed: {proc.stderr.strip()}")
             part = target.with_suffix(".part")
             shutil.copyfile(out, part)
             os.replace(part, target)
     return target
+
+
+def spec_header(ens) -> str:
+    """The ensemble's structure as C constants (what _stepper.c's SPEC macros read)."""
+    def table(name: str, values) -> str:
+        vals = [int(v) for v in values] or [0]           # C has no empty arrays; the count is 0 then
+        return f"static const int64_t spec_{name}[{len(vals)}] = {{{', '.join(map(str, vals))}}};"
+
+    consts = {"N": ens.n, "W": ens.W, "S": ens.n_slots, "NHELD": len(ens.held_src), "NUSRC": len(ens.u_src),
+              "BOUNDED": int(ens.bounded), "WASHED": int(ens.washed), "NOISY": int(ens.noisy),
+              "NCHK": len(ens.chk_cols), "NREC": len(ens.rec_cols)}
+    lines = ["#include <stdint.h>"] + [f"#define SPEC_{k} {v}" for k, v in consts.items()]
+    lines += [table("held_src", ens.held_src), table("held_dst", ens.held_dst), table("u_src", ens.u_src),
+              table("u_dst", ens.u_dst), table("meas", ens.meas_idx), table("slot", ens.noise_slot),
+              table("chk", ens.chk_cols), table("rec", ens.rec_cols)]
+    return "\n".join(lines) + "\n"
+
+
+_specs: dict[str, object] = {}
+
+
+def specialized(ens):
+    """The step loop built for this ensemble's structure (compiled once per structure, then
+    cached), or None: then the generic loop runs (NESC_COSIM_SPECIALIZE=0 asks for that)."""
+    if os.environ.get("NESC_COSIM_SPECIALIZE", "1") == "0" or not available():
+        return None
+    header = spec_header(ens)
+    lib = _specs.get(header)
+    if lib is None:
+        try:
+            lib = ctypes.CDLL(str(_build(header)))
+            lib.nesc_run.argtypes = [POINTER(Ctx), c_int64, c_int64]
+            lib.nesc_run.restype = c_int64
+        except Exception as exc:  # noqa: BLE001 - the generic loop does the same, a little slower
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            print(f"nesc-cosim: note: no specialised step loop ({first}); the generic one runs", file=sys.stderr)
+            lib = False
+        _specs[header] = lib
+    return lib or None
 
 
 def available() -> bool:
@@ -115,8 +162,8 @@ def why_not() -> str:
     return _why or ""
 
 
-def run(ctx: Ctx, k0: int, k1: int) -> int:
-    return _lib.nesc_run(ctypes.byref(ctx), k0, k1)
+def run(ctx: Ctx, k0: int, k1: int, lib=None) -> int:
+    return (lib or _lib).nesc_run(ctypes.byref(ctx), k0, k1)
 
 
 def _p(a: np.ndarray) -> int:

@@ -538,11 +538,12 @@ class Ensemble:
         sc = self.sc
         N = sc.n_steps
         ctx, keep = fastpath.context(self, trace, samples)
+        lib = fastpath.specialized(self)      # the loop built for this structure, or None: the generic one
         k, status, message = 0, "ok", ""
         try:
             while k < N:
                 k1 = min(N, k + NOISE_BLOCK)
-                done = fastpath.run(ctx, k, k1)
+                done = fastpath.run(ctx, k, k1, lib)
                 stopped = k + done < k1      # a strict fault stopped the slice
                 k = k + done
                 self._compiled_faults(ctx)   # raises FMUError for a strict fault

@@ -498,8 +498,17 @@ def run_many(jobs: list[tuple[SweepSpec, Path]], executor, *, progress: bool = T
 
         fastpath.available()
         for spec in {id(t[0]): t[0] for t in tasks}.values():   # each FMU extracted and loaded once, here
-            for f in member_scenarios(spec, (0,))[0].fmus:
+            first = member_scenarios(spec, (0,))[0]
+            for f in first.fmus:
                 plant.library(f.path, f.kind)
+            try:   # and the step loop built for the structure (the chunks would each wait for the build)
+                ens = master.Ensemble([first], strict=False)
+            except Exception:  # noqa: BLE001 - a member that cannot start fails in its chunk, worded there
+                continue
+            try:
+                fastpath.specialized(ens)
+            finally:
+                ens.close()
     try:
         while tasks:
             retry: list[tuple] = []

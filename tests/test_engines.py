@@ -140,3 +140,29 @@ def test_no_blas_thread_spins_after_an_ensemble_build():
         time.sleep(0.3)
         spent.append(cpu() - c1)
     assert min(spent) < 0.03, spent
+
+
+def test_the_loop_built_for_a_structure_equals_the_generic_one(monkeypatch):
+    """fastpath.specialized compiles the step loop with the ensemble's structure as constants;
+    its trajectories are the generic loop's, bit for bit (noise, bounds and washout included)."""
+    from nesc_cosim import fastpath
+
+    sets = [("run.stop_time", 100.0), ("noise.sigma", 300.0), ("record.every", 3),
+            ("agents.producer1.u_min", 0.0), ("agents.producer2.washout", 0.02)]
+    members = [scenario.load(SCENARIOS / "fixed_demand.toml", sets + [("run.seed", 11 + k)]) for k in range(3)]
+    ens = master.Ensemble(members, engine="compiled")
+    try:
+        lib = fastpath.specialized(ens)
+        header = fastpath.spec_header(ens)
+    finally:
+        ens.close()
+    assert lib is not None and "#define SPEC_N 4" in header and "#define SPEC_BOUNDED 1" in header
+    (_, ts) = master.simulate(members, engine="compiled")
+    monkeypatch.setenv("NESC_COSIM_SPECIALIZE", "0")
+    other = master.Ensemble(members[:1], engine="compiled")
+    try:
+        assert fastpath.specialized(other) is None
+    finally:
+        other.close()
+    (_, tg) = master.simulate(members, engine="compiled")
+    assert ts.rows == tg.rows and np.array_equal(ts.data[: ts.rows], tg.data[: tg.rows], equal_nan=True)
