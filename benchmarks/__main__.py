@@ -373,7 +373,7 @@ def kinds(quick: bool) -> str:
              ("nesc-cosim (compiled engine, one NESC agent)", evals, ns(o), ns(ours[0]), ns(ours[-1]),
               f"{o / li:.2f}"),
              ("hand-written C loop, same FMI calls (the limit)", evals, ns(li), ns(limit[0]), ns(limit[-1]), "1.00")]
-    return ("4. FMU kinds: FMI 3.0 co-simulation against FMI 2.0 (target: within 20 %), and model exchange "
+    return ("5. FMU kinds: FMI 3.0 co-simulation against FMI 2.0 (target: within 20 %), and model exchange "
             "against the C limit\n" + table(rows) + "\n\n" + table(rows2))
 
 
@@ -480,7 +480,7 @@ def memory(quick: bool) -> str:
             receiver.wait()
     rows2.insert(0, ("supervised run of fixed_demand", "rows", "steps/s dropped (median of 3)",
                      "steps/s to the file", "ratio", "steps/s to the file and live", "ratio"))
-    return ("5. memory and streaming (targets: peak RSS of the 100x longer run within 1.2x; streaming to the file "
+    return ("6. memory and streaming (targets: peak RSS of the 100x longer run within 1.2x; streaming to the file "
             ">= 0.9x; streaming live as well >= 0.8x)\n" + table(rows) + "\n\n" + table(rows2))
 
 
