@@ -108,3 +108,23 @@ def test_bad_bench_specs_are_one_line_naming_the_field(tmp_path):
         f.write_text(body)
         r = run_cli("bench", str(f), "--out", str(tmp_path / "o"), "--no-progress")
         assert r.returncode == 2 and expect in r.stderr and "Traceback" not in r.stderr, (body, r.stderr)
+
+
+def test_a_bench_on_a_real_dask_cluster_gives_the_local_table(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    f = small_spec(tmp_path, "[problems.quadratic]\nq = 1.0\nstop_time = 300.0\n\n[problems.source-seeking]\n"
+                             "N = 3\nstop_time = 300.0\n", ["nesc", "frihauf", "gradient"], seeds=2)
+    local = bench.run(bench.load(f, out=tmp_path / "local"), sweep.LocalExecutor(2), progress=False)
+    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                       dashboard_address=None)
+    try:
+        ex = sweep.DaskExecutor(cluster.scheduler_address)
+        try:
+            bench.run(bench.load(f, out=tmp_path / "dask"), ex, progress=False)
+        finally:
+            ex.close()
+    finally:
+        cluster.close()
+    for name in ("bench.csv", "members.csv", "bench.md"):
+        assert (tmp_path / "dask" / name).read_bytes() == (tmp_path / "local" / name).read_bytes(), name
+    assert len(local.cells) == 6
