@@ -147,13 +147,13 @@ def run(spec: BenchSpec, executor, *, progress: bool = True, fresh: bool = False
     from .sweep_outputs import Renderer
 
     # the heatmaps and the summary recording are drawn by helpers that import while the cells run
-    renderer = Renderer({"nesc_cosim.bench:figure": "matplotlib", "nesc_cosim.bench:record": "rerun"})
+    renderer = Renderer({"nesc_cosim.bench:figure": "matplotlib", "nesc_cosim.bench:record": "rerun"}, start=False)
     try:
         with scn.shared_fmus():      # the cells name the same few FMUs: each looked up once
             cs = cells(spec)
             jobs = [(_sweep_of(spec, c), spec.out / "cells" / c.file.stem) for c in cs]
             resumed = sweep.run_many(jobs, executor, progress=progress, fresh=fresh,
-                                     desc=f"bench {spec.file.stem}")
+                                     desc=f"bench {spec.file.stem}", on_tail=renderer.start)
             result = aggregate(spec, cs, jobs, renderer)
     finally:
         renderer.close()

@@ -465,7 +465,7 @@ def _prepare(spec: SweepSpec, out: Path, fresh: bool, retry_failed: bool):
 
 
 def run_many(jobs: list[tuple[SweepSpec, Path]], executor, *, progress: bool = True, fresh: bool = False,
-             retry_failed: bool = False, desc: str = "") -> int:
+             retry_failed: bool = False, desc: str = "", on_tail=None) -> int:
     """The chunks of several sweeps through one executor (so that all workers stay busy across
     them), each stored in its own folder as it finishes. Returns the members resumed."""
     per: dict[int, tuple] = {}
@@ -498,21 +498,26 @@ def run_many(jobs: list[tuple[SweepSpec, Path]], executor, *, progress: bool = T
 
         fastpath.available()
         for spec in {id(t[0]): t[0] for t in tasks}.values():   # each FMU extracted and loaded once, here
-            first = member_scenarios(spec, (0,))[0]
-            for f in first.fmus:
+            for f in member_scenarios(spec, (0,))[0].fmus:
                 plant.library(f.path, f.kind)
-            try:   # and the step loop built for the structure (the chunks would each wait for the build)
-                ens = master.Ensemble([first], strict=False)
-            except Exception:  # noqa: BLE001 - a member that cannot start fails in its chunk, worded there
-                continue
-            try:
-                fastpath.specialized(ens)
-            finally:
-                ens.close()
+            # (the step loop built for the structure is compiled by the first chunk that needs it,
+            # under a lock; the others wait for it and then load it from the cache)
+    workers = getattr(executor, "workers", 2)
+    finished = 0
+
+    def tail() -> None:                  # fewer chunks left than workers: a core is (about to be) idle
+        if on_tail is not None and len(tasks) - finished <= workers:
+            on_tail()
+
+    if on_tail is not None and len(tasks) <= 2 * workers:
+        on_tail()                        # a short sweep: its helpers import from the start
+    tail()
     try:
         while tasks:
             retry: list[tuple] = []
             for task, value in executor.run(run_task, tasks):
+                finished += 1
+                tail()
                 spec, cid, idx = task
                 chunk_dir, keys, chunk_len = per[id(spec)]
                 akey = (id(spec), cid, idx)
@@ -539,10 +544,12 @@ def run_many(jobs: list[tuple[SweepSpec, Path]], executor, *, progress: bool = T
                     _save(chunk_dir / f"{name}.npz", {**value, "content": np.array(keys[cid])})
                     if bar is not None:
                         bar.update(len(idx))
-            tasks = retry
+            tasks, finished = retry, 0
     finally:
         if bar is not None:
             bar.close()
+        if on_tail is not None:
+            on_tail()
     if not_run:
         members = sum(len(k[2]) for k in not_run)
         first = next(iter(not_run.values()))
@@ -558,9 +565,12 @@ def run(spec: SweepSpec, out: Path, executor, *, progress: bool = True, fresh: b
     t_start = _time.monotonic()
     from .sweep_outputs import Renderer
 
-    renderer = Renderer()      # imports matplotlib and rerun in its own process while the chunks run
+    # the drawing helpers import matplotlib and rerun in processes of their own, started when a
+    # core falls idle at the sweep's tail (at once for a small sweep)
+    renderer = Renderer(start=False)
     try:
-        resumed = run_many([(spec, out)], executor, progress=progress, fresh=fresh, retry_failed=retry_failed)
+        resumed = run_many([(spec, out)], executor, progress=progress, fresh=fresh, retry_failed=retry_failed,
+                           on_tail=renderer.start)
         result = aggregate(spec, out, renderer)
     finally:
         renderer.close()

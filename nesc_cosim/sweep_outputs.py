@@ -111,9 +111,19 @@ class Renderer:
     """The helpers, started early; ``finish`` hands them the result and waits. ``jobs`` maps a
     drawing function's name to what its helper imports ("matplotlib" or "rerun")."""
 
-    def __init__(self, jobs: dict[str, str] | None = None) -> None:
+    def __init__(self, jobs: dict[str, str] | None = None, *, start: bool = True) -> None:
         self.jobs = dict(PREPARE if jobs is None else jobs)
         self.procs: dict[str, subprocess.Popen] = {}
+        self.started = False
+        if start:
+            self.start()
+
+    def start(self) -> None:
+        """Start the helpers (once). A sweep starts them when a core falls idle: at its tail,
+        when fewer chunks remain than workers (or at once for a sweep that small)."""
+        if self.started:
+            return
+        self.started = True
         for what, prepare in self.jobs.items():
             try:
                 self.procs[what] = subprocess.Popen([sys.executable, "-m", "nesc_cosim.sweep_outputs", what, prepare],

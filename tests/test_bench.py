@@ -116,7 +116,7 @@ def test_a_bench_on_a_real_dask_cluster_gives_the_local_table(tmp_path):
                              "N = 3\nstop_time = 300.0\n", ["nesc", "frihauf", "gradient"], seeds=2)
     local = bench.run(bench.load(f, out=tmp_path / "local"), sweep.LocalExecutor(2), progress=False)
     cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                       dashboard_address=None)
+                                       dashboard_address="127.0.0.1:0")
     try:
         ex = sweep.DaskExecutor(cluster.scheduler_address)
         try:
