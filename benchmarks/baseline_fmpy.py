@@ -16,6 +16,10 @@ from fmpy.fmi2 import FMU2Slave
 from nesc_cosim import controllers
 
 
+def _steps(sc, stop_time: float | None) -> int:
+    return int(round(((stop_time or sc.stop_time) - sc.start_time) / sc.step))
+
+
 def _open(sc) -> tuple[dict, list]:
     """fmpy FMU2Slave instances of the scenario's FMUs, initialised with its parameters."""
     slaves, dirs = {}, []
@@ -38,7 +42,7 @@ def _open(sc) -> tuple[dict, list]:
 def run(sc, stop_time: float | None = None) -> tuple[float, int, list[float]]:
     """Steps ``sc`` (a loaded Scenario) to ``stop_time``; returns (seconds, steps, final u)."""
     h = sc.step
-    n_steps = int(round(((stop_time or sc.stop_time) - sc.start_time) / h))
+    n_steps = _steps(sc, stop_time)
     slaves, dirs = _open(sc)
     agents = []
     for a in sc.agents:
@@ -91,6 +95,14 @@ def _wiring(sc):
     return ins, outs
 
 
+def _plan(sc, handles: dict) -> list[tuple]:
+    """Per FMU: (its handle, the value references it is driven on and the agents that drive them,
+    the value references measured on it and the agents that measure them)."""
+    ins, outs = _wiring(sc)
+    return [(handles[f.name], [vr for vr, _ in ins[f.name]], [j for _, j in ins[f.name]],
+             [vr for vr, _ in outs[f.name]], [j for _, j in outs[f.name]]) for f in sc.fmus]
+
+
 def _update(ags, y, mus):
     for ag, yj, mu in zip(ags, y, mus):
         F = ag["c"] * yj * mu
@@ -101,11 +113,9 @@ def _update(ags, y, mus):
 
 def run_batched(sc, stop_time: float | None = None) -> tuple[float, int, list[float]]:
     h = sc.step
-    n_steps = int(round(((stop_time or sc.stop_time) - sc.start_time) / h))
+    n_steps = _steps(sc, stop_time)
     slaves, dirs = _open(sc)
-    ins, outs = _wiring(sc)
-    plan = [(slaves[f.name], [vr for vr, _ in ins[f.name]], [j for _, j in ins[f.name]],
-             [vr for vr, _ in outs[f.name]], [j for _, j in outs[f.name]]) for f in sc.fmus]
+    plan = _plan(sc, slaves)
     ags = _controllers(sc, h)
     n = len(ags)
     y = [0.0] * n
@@ -142,7 +152,7 @@ def run_libcosim(sc, stop_time: float | None = None) -> tuple[float, int, list[f
 
     log_output_level(CosimLogLevel.ERROR)
     h = sc.step
-    n_steps = int(round(((stop_time or sc.stop_time) - sc.start_time) / h))
+    n_steps = _steps(sc, stop_time)
     execution = CosimExecution.from_step_size(step_size=int(round(h * 1e9)))   # nanoseconds
     manipulator = CosimManipulator.create_override()
     observer = CosimObserver.create_last_value()
@@ -154,9 +164,7 @@ def run_libcosim(sc, stop_time: float | None = None) -> tuple[float, int, list[f
                                                                            instance_name=f.name))
         for name, vr, vtype, value in f.parameters:
             execution.real_initial_value(slave_index=idx[f.name], variable_reference=vr, value=value)
-    ins, outs = _wiring(sc)
-    plan = [(idx[f.name], [vr for vr, _ in ins[f.name]], [j for _, j in ins[f.name]],
-             [vr for vr, _ in outs[f.name]], [j for _, j in outs[f.name]]) for f in sc.fmus]
+    plan = _plan(sc, idx)
     ags = _controllers(sc, h)
     n = len(ags)
     y = [0.0] * n

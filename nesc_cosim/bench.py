@@ -36,6 +36,7 @@ from . import scenario as scn
 from . import sweep
 
 SAMPLES = 400                   # per member, over the whole run
+TUNABLE = ("stop_time", "gamma", "epsilon", "a", "kappa", "sigma")   # what every problem's template takes
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,9 +102,9 @@ def load(path: str | Path, out: str | Path | None = None, seeds: int | None = No
             if k == "problem":
                 continue
             v = t.raw(k)
-            if k not in pb.PROBLEMS[kind].defaults and k not in ("stop_time", "gamma", "epsilon", "a", "kappa", "sigma"):
-                raise t.err(k, f"not a parameter of '{kind}' (it has: "
-                               f"{', '.join([*pb.PROBLEMS[kind].defaults, 'stop_time', 'gamma', 'epsilon', 'a', 'kappa', 'sigma'])})")
+            known = [*pb.PROBLEMS[kind].defaults, *TUNABLE]
+            if k not in known:
+                raise t.err(k, f"not a parameter of '{kind}' (it has: {', '.join(known)})")
             if not isinstance(v, (int, float)) or isinstance(v, bool):
                 raise t.err(k, f"must be a number, got {v!r}")
             params[k] = v
@@ -166,7 +167,7 @@ def run(spec: BenchSpec, executor, *, progress: bool = True, fresh: bool = False
 def member_metrics(sc, t: np.ndarray, u: np.ndarray, status: str, tol: float) -> dict[str, Any]:
     """The verdict, time to the NE, final error and integrated error of one member from its
     samples (t: times, u: samples x agents)."""
-    from .summary import judge
+    from .summary import judge, trailing_mean
 
     ne = np.array(sc.nash, dtype=float)
     scale = max(1.0, float(np.abs(ne).max()))
@@ -178,11 +179,7 @@ def member_metrics(sc, t: np.ndarray, u: np.ndarray, status: str, tol: float) ->
     periods = [1.0 / a.kappa for a in sc.agents if a.algorithm != "gradient" and a.kappa > 0]
     dt = float(t[1] - t[0]) if len(t) > 1 else 1.0
     k = max(4, int(round(max(periods, default=dt) / dt)))   # and at least 4 samples (a sample may alias the ripple)
-    c = np.cumsum(np.vstack([np.zeros((1, u.shape[1])), u]), axis=0)
-    idx = np.arange(1, len(u) + 1)
-    lo = np.maximum(0, idx - k)
-    smooth = (c[idx] - c[lo]) / (idx - lo)[:, None]
-    err = np.abs(smooth - ne).max(axis=1) / scale
+    err = np.abs(trailing_mean(u, k) - ne).max(axis=1) / scale
     raw_err = np.abs(u - ne).max(axis=1) / scale
     bad = np.nonzero(~(err <= tol))[0]
     if status != "ok" or not np.all(np.isfinite(err)):

@@ -115,17 +115,11 @@ def figure1_2(out: Path, runs: list[tuple]) -> list[Path]:
 
 def _running_mean(t, v, width: float):
     """The mean of v over the last ``width`` seconds at every sample (a dither period or more)."""
-    import numpy as np
+    from .summary import trailing_mean
 
     if len(t) < 2:
         return v
-    k = max(1, int(round(width / float(t[1] - t[0]))))
-    c = np.cumsum(np.insert(v, 0, 0.0))
-    out = np.empty_like(v)
-    idx = np.arange(1, len(v) + 1)
-    lo = np.maximum(0, idx - k)
-    out[:] = (c[idx] - c[lo]) / (idx - lo)
-    return out
+    return trailing_mean(v, max(1, int(round(width / float(t[1] - t[0])))))
 
 
 def figure3(out: Path, sc: scenario.Scenario, rec: dict) -> Path:

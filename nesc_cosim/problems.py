@@ -80,20 +80,29 @@ def _noisy(raw: dict, sigma: float) -> dict:
     return raw
 
 
+def _one_fmu_game(title: str, inst: str, fmu: str, N: int, parameters: dict, *, player: str, drive: str,
+                  measure: str, gradient: str, kind: str, stop_time: float, window: float, a: float, gamma: float,
+                  epsilon: float, kappa: float, sigma: float, u0: float, extra: dict | None = None) -> dict:
+    """A game in one FMU of N players: player i drives ``inst.<drive>_i``, measures
+    ``inst.<measure>_i`` (its cost or payoff) and, as the baseline, ``inst.<gradient>_i``."""
+    raw = {"title": title, "run": {"step": 0.01, "stop_time": stop_time},
+           "analysis": {"window": window, "spread": 0.05},
+           "fmus": {inst: {"fmu": fmu, "build": {"N": N}, "parameters": parameters}}, "agents": {}}
+    for i, kap in enumerate(kappas(N, kappa)):
+        raw["agents"][f"{player}{i + 1}"] = {"algorithm": "nesc", "drives": f"{inst}.{drive}_{i + 1}",
+                                             "measures": f"{inst}.{measure}_{i + 1}", "kind": kind, "a": a,
+                                             "gamma": gamma, "epsilon": epsilon, "kappa": kap, "u0": u0,
+                                             **(extra or {}), "_gradient": f"{inst}.{gradient}_{i + 1}"}
+    return _noisy(raw, sigma)
+
+
 def _monotone(N: int, q: float = 0.0, k: float = 1.0, stop_time: float = 3000.0, gamma: float = 0.1,
               epsilon: float = 0.2, a: float = 0.1, kappa: float = 0.61, sigma: float = 0.002) -> dict:
     star = _monotone_ne(N)
-    raw = {"title": f"monotone game, N = {N}, q = {q:g}", "run": {"step": 0.01, "stop_time": stop_time},
-           "analysis": {"window": stop_time / 6.0, "spread": 0.05},
-           "fmus": {"game": {"fmu": "MonotoneGame", "build": {"N": N},
-                             "parameters": {"q": q, "k": k, **{f"a_{i + 1}": star[i] for i in range(N)}}}},
-           "agents": {}}
-    for i, kap in enumerate(kappas(N, kappa)):
-        raw["agents"][f"player{i + 1}"] = {"algorithm": "nesc", "drives": f"game.u_{i + 1}",
-                                           "measures": f"game.J_{i + 1}", "kind": "cost", "a": a, "gamma": gamma,
-                                           "epsilon": epsilon, "kappa": kap, "u0": 0.0,
-                                           "_gradient": f"game.g_{i + 1}"}
-    return _noisy(raw, sigma)
+    return _one_fmu_game(f"monotone game, N = {N}, q = {q:g}", "game", "MonotoneGame", N,
+                         {"q": q, "k": k, **{f"a_{i + 1}": star[i] for i in range(N)}}, player="player", drive="u",
+                         measure="J", gradient="g", kind="cost", stop_time=stop_time, window=stop_time / 6.0, a=a,
+                         gamma=gamma, epsilon=epsilon, kappa=kappa, sigma=sigma, u0=0.0)
 
 
 def _monotone_ne(N: int, **_) -> list:
@@ -150,17 +159,11 @@ def _market_ne(N: int, **_) -> list:
 def _cournot(N: int, stop_time: float = 1500.0, gamma: float = 0.2, epsilon: float = 0.2, a: float = 0.2,
              kappa: float = 0.6, sigma: float = 0.01) -> dict:
     c = _cournot_costs(N)
-    raw = {"title": f"Cournot oligopoly, N = {N}", "run": {"step": 0.01, "stop_time": stop_time},
-           "analysis": {"window": stop_time / 8.0, "spread": 0.05},
-           "fmus": {"market": {"fmu": "Cournot", "build": {"N": N},
-                               "parameters": {"alpha": 12.0, "beta": 1.0, **{f"c_{i + 1}": c[i] for i in range(N)}}}},
-           "agents": {}}
-    for i, kap in enumerate(kappas(N, kappa)):
-        raw["agents"][f"firm{i + 1}"] = {"algorithm": "nesc", "drives": f"market.q_{i + 1}",
-                                         "measures": f"market.profit_{i + 1}", "kind": "payoff", "a": a,
-                                         "gamma": gamma, "epsilon": epsilon, "kappa": kap, "u0": 1.0,
-                                         "u_min": 0.0, "_gradient": f"market.g_{i + 1}"}
-    return _noisy(raw, sigma)
+    return _one_fmu_game(f"Cournot oligopoly, N = {N}", "market", "Cournot", N,
+                         {"alpha": 12.0, "beta": 1.0, **{f"c_{i + 1}": c[i] for i in range(N)}}, player="firm",
+                         drive="q", measure="profit", gradient="g", kind="payoff", stop_time=stop_time,
+                         window=stop_time / 8.0, a=a, gamma=gamma, epsilon=epsilon, kappa=kappa, sigma=sigma,
+                         u0=1.0, extra={"u_min": 0.0})
 
 
 def _cournot_costs(N: int) -> list:
@@ -186,17 +189,10 @@ def _cournot_ne(N: int, **_) -> list:
 def _source(N: int, c: float = 1.0, stop_time: float = 1500.0, gamma: float = 0.1, epsilon: float = 0.2,
             a: float = 0.2, kappa: float = 0.55, sigma: float = 0.01) -> dict:
     s = _sources(N)
-    raw = {"title": f"source seeking, N = {N} agents, coupling {c:g}", "run": {"step": 0.01, "stop_time": stop_time},
-           "analysis": {"window": stop_time / 6.0, "spread": 0.05},
-           "fmus": {"field": {"fmu": "SourceSeeking", "build": {"N": N},
-                              "parameters": {"c": c, **{f"s_{i + 1}": s[i] for i in range(N)}}}},
-           "agents": {}}
-    for i, kap in enumerate(kappas(N, kappa)):
-        raw["agents"][f"agent{i + 1}"] = {"algorithm": "nesc", "drives": f"field.x_{i + 1}",
-                                          "measures": f"field.J_{i + 1}", "kind": "cost", "a": a, "gamma": gamma,
-                                          "epsilon": epsilon, "kappa": kap, "u0": 0.0,
-                                          "_gradient": f"field.g_{i + 1}"}
-    return _noisy(raw, sigma)
+    return _one_fmu_game(f"source seeking, N = {N} agents, coupling {c:g}", "field", "SourceSeeking", N,
+                         {"c": c, **{f"s_{i + 1}": s[i] for i in range(N)}}, player="agent", drive="x", measure="J",
+                         gradient="g", kind="cost", stop_time=stop_time, window=stop_time / 6.0, a=a, gamma=gamma,
+                         epsilon=epsilon, kappa=kappa, sigma=sigma, u0=0.0)
 
 
 def _sources(N: int) -> list:
