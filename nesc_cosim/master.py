@@ -210,7 +210,6 @@ class Ensemble:
         self.IN = [np.zeros((K, len(v))) for v in in_vars]
         self.in_idx = [np.array([s for _, s in v], dtype=np.intp) for v in in_vars]
         self.meas_idx = np.array([col[str(a.measures)] for a in sc.agents], dtype=np.intp)
-        self.out_cols = (n, n + sum(len(v) for v in out_vars))   # the FMU outputs
         # the exchanged outputs (measured, connected) are checked for finiteness each step; a variable
         # that is only recorded may be what it likes
         self.chk_cols = np.array(sorted({col[str(r)] for r in exchanged}), dtype=np.intp)

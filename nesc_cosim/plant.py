@@ -124,6 +124,7 @@ class FmuLibrary:
     def __init__(self, path: Path, kind: str):
         self.path, self.kind = Path(path), kind
         self.pid = os.getpid()          # the process that extracted it removes it
+        self._addresses: dict[str, int] = {}
         self.md = read_model_description(str(self.path), validate=False)
         self.fmi = 3 if self.md.fmiVersion.startswith("3") else 2
         iface = self.md.coSimulation if kind == "cs" else self.md.modelExchange
@@ -146,10 +147,9 @@ class FmuLibrary:
 
     def address(self, name: str) -> int:
         """A function's address, looked up once per library (an ensemble asks for it per instance)."""
-        cache = self.__dict__.setdefault("_addresses", {})
-        if name not in cache:
-            cache[name] = ctypes.cast(self.dll[name], c_void_p).value
-        return cache[name]
+        if name not in self._addresses:
+            self._addresses[name] = ctypes.cast(self.dll[name], c_void_p).value
+        return self._addresses[name]
 
     def close(self) -> None:
         shutil.rmtree(self.unzip_dir, ignore_errors=True)

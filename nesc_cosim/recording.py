@@ -308,6 +308,8 @@ class Writer:
         self.bytes_per_row = 0.0
         self.unflushed = 0
         self._full_message = ""
+        self._pending: list = []      # rows gathered since the last send (see add)
+        self._pending_rows, self._last_send = 0, 0.0
         try:
             rid = uuid.uuid4()
             self.rec = rr.RecordingStream(APP_ID, recording_id=rid)
@@ -354,17 +356,15 @@ class Writer:
 
         if self.stopped or not len(t):
             return
-        pending = self.__dict__.setdefault("_pending", [])
-        pending.append((t, data, rec))
-        self._pending_rows = getattr(self, "_pending_rows", 0) + len(t)
-        now = time.monotonic()
-        if self._pending_rows >= self.BATCH_ROWS or now - getattr(self, "_last_send", 0.0) >= self.BATCH_SECONDS:
+        self._pending.append((t, data, rec))
+        self._pending_rows += len(t)
+        if self._pending_rows >= self.BATCH_ROWS or time.monotonic() - self._last_send >= self.BATCH_SECONDS:
             self._send_pending()
 
     def _send_pending(self) -> None:
         import time
 
-        pending = self.__dict__.get("_pending")
+        pending = self._pending
         if not pending:
             return
         self._pending, self._pending_rows, self._last_send = [], 0, time.monotonic()

@@ -116,7 +116,7 @@ def crash_message(sc: Scenario, trace: Trace, exitcode: int | None) -> str:
 def run(sc: Scenario, *, progress: bool = True, engine: str = "auto", on_start=None, on_rows=None,
         capacity: int | None = None, on_spawn=None) -> tuple[Result, Scenario, str]:
     """Run one scenario (K = 1) in a child process, which first solves for the NE when the scenario
-    gives none. ``on_start(sc_with_ne, note)`` is called once the NE is known, ``on_rows(t, data)``
+    gives none. ``on_start(sc_with_ne, note)`` is called once the NE is known, ``on_rows(t, data, recorded)``
     with the rows as they come. Returns the result, the scenario with its NE, and a line about it."""
     import dataclasses
 
