@@ -246,13 +246,15 @@ def _file_digest(path: Path) -> bytes:
 
 @functools.lru_cache(maxsize=1)
 def _engine_digest() -> bytes:
-    """The code that computes a member's numbers: the master, its compiled loop and slaves, the
-    controllers, the scenario reader and the summary; and the noise stream's version."""
+    """The code that computes a member's numbers: the master, its compiled loop and slaves and
+    how they are built (fastpath: flags, the per-structure loop), the controllers, the scenario
+    reader and the summary; and the noise stream's version."""
     from . import master
 
     here = Path(__file__).parent
     h = hashlib.sha256(f"noise-stream-{master.NOISE_STREAM}".encode())
-    for name in ("master.py", "_stepper.c", "_slaves.c", "plant.py", "controllers.py", "scenario.py", "summary.py"):
+    for name in ("master.py", "_stepper.c", "_slaves.c", "fastpath.py", "plant.py", "controllers.py", "scenario.py",
+                 "summary.py"):
         h.update((here / name).read_bytes())
     return h.digest()
 
@@ -472,8 +474,9 @@ def run_many(jobs: list[tuple[SweepSpec, Path]], executor, *, progress: bool = T
     tasks: list[tuple] = []
     resumed = total = 0
     cost: dict[int, float] = {}
-    for spec, out in jobs:
-        chunk_dir, t, r, keys, chunk_len = _prepare(spec, Path(out), fresh, retry_failed)
+    with scn.shared_fmus():   # every chunk's content key and member looks the same few FMUs up: once each
+        prepared = [(spec, _prepare(spec, Path(out), fresh, retry_failed)) for spec, out in jobs]
+    for spec, (chunk_dir, t, r, keys, chunk_len) in prepared:
         per[id(spec)] = (chunk_dir, keys, chunk_len)
         tasks += t
         resumed += r
@@ -716,9 +719,3 @@ def aggregate(spec: SweepSpec, out: Path, renderer=None) -> SweepResult:
         figure(result, out / "histograms.png")
         record(result, out / "summary.rrd")
     return result
-
-
-def _figure(result: SweepResult, path: Path) -> None:
-    from .sweep_outputs import figure
-
-    figure(result, path)
