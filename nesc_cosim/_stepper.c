@@ -143,6 +143,7 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
         double *X = x->X[cur], *Xn = x->X[1 - cur];
         double *Z = X, *U = X + KN, *XI = X + 2 * KN, *F = X + 3 * KN;
         int64_t nf0 = x->nfaults;
+        const int anyfail = nf0 != 0;
         header[1] = k;
         /* 1. applied actions u + a mu_1 into each member's SIG row */
         if (bounded)
@@ -173,7 +174,7 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
             const int64_t mem = cp->member;
             const int64_t crumb = 3 * j;
             int st;
-            if (failed[mem]) continue;
+            if (anyfail && failed[mem]) continue;
             {
                 const int64_t nin = cp->nin;
                 const int64_t *const src = cp->in_src;
@@ -212,10 +213,18 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
             if (st > 1) { fault(x, k, j, 2, st, -1); if (strict) { done = k - k0; goto out; } continue; }
         }
         header[2] = -1;
-        /* non-finite outputs: a branch-free test of each member's row (exponent bits all ones),
-         * then the first bad column of a bad row */
+        if (x->nfaults > nf0) {   /* an FMU call failed */
+            if (strict) { done = k - k0; goto out; }
+            for (i = nf0; i < x->nfaults; i++) {
+                const int64_t *f = x->faults + 5 * i;
+                quiet(x, f[1] >= 0 ? comps[f[1]].member : f[4] / W);
+            }
+        }
+        /* 3. measurements (+ noise), demodulation, and the non-finite test of the member's exchanged
+         * outputs (exponent bits all ones; branch-free), fused per member */
         for (m = 0; m < K; m++) {
             const double *row = SIG + m * W;
+            double *Ym = Y + m * n;
             uint64_t bad = 0;
             int64_t q;
             for (q = 0; q < nchk; q++) {
@@ -223,30 +232,20 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
                 memcpy(&b, &row[chk[q]], sizeof b);
                 bad |= (uint64_t)((b & 0x7ff0000000000000ULL) == 0x7ff0000000000000ULL);
             }
-            if (!bad) continue;
-            for (q = 0; q < nchk; q++)
-                if (!isfinite(row[chk[q]])) {
-                    int64_t bits;
-                    memcpy(&bits, &row[chk[q]], sizeof bits); /* the value itself, for the message */
-                    fault(x, k, -1, 3, bits, m * W + chk[q]);
-                    break;
-                }
-        }
-        if (x->nfaults > nf0) {
-            if (strict) { done = k - k0; goto out; }
-            for (i = nf0; i < x->nfaults; i++) {
-                const int64_t *f = x->faults + 5 * i;
-                quiet(x, f[1] >= 0 ? comps[f[1]].member : f[4] / W);
+            if (__builtin_expect(bad != 0, 0)) {   /* the first bad column, for the message */
+                for (q = 0; q < nchk; q++)
+                    if (!isfinite(row[chk[q]])) {
+                        int64_t bits;
+                        memcpy(&bits, &row[chk[q]], sizeof bits); /* the value itself, for the message */
+                        fault(x, k, -1, 3, bits, m * W + chk[q]);
+                        break;
+                    }
+                if (strict) { done = k - k0; goto out; }
+                quiet(x, m);   /* its row is zeros now: it measures zero, as a dropped member does */
             }
-        }
-        /* 3. measurements (+ noise), demodulation (fused per member where there is no washout) */
-        for (m = 0; m < K; m++) {
-            const double *row = SIG + m * W;
-            double *Ym = Y + m * n;
             if (noisy) {   /* the stream of Generator.standard_normal, member by member, step by step */
                 double *zm = zs + m * S;
                 const int64_t *on = draw + m * S;
-                int64_t q;
                 for (q = 0; q < S; q++) zm[q] = on[q] ? random_standard_normal(bg[m]) : 0.0;
                 for (a = 0; a < n; a++) {
                     double d = sigma[m * n + a] * zm[slot[a]];

@@ -22,7 +22,9 @@ from .fmu_build import cache_dir
 
 SOURCE = Path(__file__).with_name("_stepper.c")
 SOURCES = (SOURCE, Path(__file__).with_name("_slaves.c"))   # the step loop and the slaves' compiled forms
-CFLAGS = ("-std=gnu11", "-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math", "-Wall")
+# -O3: measured 1.19x -> 1.10x the hand-written limit on the market (the limit is fastest at -O2);
+# -ffp-contract=off and no fast-math keep every rounding the plain path makes (bit-identical)
+CFLAGS = ("-std=gnu11", "-O3", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math", "-Wall")
 
 
 def _numpy_random() -> tuple[list[str], list[str]]:
