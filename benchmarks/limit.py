@@ -63,7 +63,7 @@ def market(members) -> tuple[float, np.ndarray, np.ndarray]:
         Xn = np.zeros_like(X)
         mc, ms = ens.mu[0].copy(), ens.mu[1].copy()
         buf = np.zeros((K, N + 2))
-        bg = (c_void_p * K)(*[r.bit_generator.ctypes.bit_generator.value for r in ens.rngs]) if ens.noisy else None
+        bg = (c_void_p * K)(*fastpath.bitgen_pointers(ens.rngs)) if ens.noisy else None
         keep = [prod, mark, X, Xn, mc, ms, buf, bg, ens.rngs]
         L = Limit()
         L.K, L.N, L.t0, L.h = K, N, sc.start_time, sc.step

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import plant
 from .fmu_build import cache_dir
 
 SOURCE = Path(__file__).with_name("_stepper.c")
@@ -168,9 +169,43 @@ def run(ctx: Ctx, k0: int, k1: int, lib=None) -> int:
     return (lib or _lib).nesc_run(ctypes.byref(ctx), k0, k1)
 
 
+_capsule_pointer = ctypes.pythonapi.PyCapsule_GetPointer
+_capsule_pointer.restype, _capsule_pointer.argtypes = c_void_p, [ctypes.py_object, ctypes.c_char_p]
+
+
+def bitgen_pointers(rngs) -> list[int]:
+    """Each Generator's bitgen_t * (what numpy's C random API draws from), read from the bit
+    generator's capsule: its .ctypes view builds ctypes callbacks first (7 us a Generator)."""
+    return [_capsule_pointer(r.bit_generator.capsule, b"BitGenerator") for r in rngs]
+
+
 def _p(a: np.ndarray) -> int:
     assert a.flags.c_contiguous or a.ndim == 0, "compiled engine needs contiguous arrays"
     return a.ctypes.data
+
+
+# Comp's layout as a numpy record (every field 8 bytes, no padding): the table of a large ensemble
+# is filled a column at a time (one ctypes Comp per instance cost 5 us each: 20 ms at K = 1000)
+COMP = np.dtype([(name, np.int64 if t is c_int64 else np.uint64) for name, t in Comp._fields_])
+assert COMP.itemsize == ctypes.sizeof(Comp)
+
+
+def _comp_table(ens, keep: list) -> np.ndarray:
+    """One Comp per instance in stepping order (group-major, member-minor)."""
+    rows = []
+    for g, (idx, _, comps) in enumerate(ens.groups):
+        if not comps:
+            continue
+        src = np.ascontiguousarray(idx, dtype=np.int64)
+        keep.append(src)
+        _, _, _, _, _, _, _, vin, nin, _, vout, nout, _, _, _ = comps[0]   # a group shares its variables
+        vin, src, vout = ctypes.addressof(vin), src.ctypes.data, ctypes.addressof(vout)
+        addr = plant.compiled_all([c[14] for c in comps], _lib)
+        rows += [(h, set_real, do_step, get_real, vin, nin, c[9], src, vout, nout, c[12], c[2], g, term or 0)
+                 for c, (h, set_real, do_step, get_real, term) in zip(comps, addr)]
+    table = np.array(rows or [(0,) * len(COMP.names)], dtype=COMP)
+    keep.append(table)
+    return table
 
 
 def context(ens, trace, samples) -> tuple[Ctx, list]:
@@ -178,15 +213,7 @@ def context(ens, trace, samples) -> tuple[Ctx, list]:
     sc, K, n = ens.sc, ens.K, ens.n
     keep: list = []
     flat = [c for _, _, comps in ens.groups for c in comps]
-    group_of = [g for g, (_, _, comps) in enumerate(ens.groups) for _ in comps]
-    comps = (Comp * max(1, len(flat)))()
-    for j, (c, g) in enumerate(zip(flat, group_of)):
-        code, name, m, _, _, _, _, vin, nin, pin, vout, nout, pout, _, inst = c
-        src = np.ascontiguousarray(ens.groups[g][0], dtype=np.int64)
-        keep.append(src)
-        handle, set_real, do_step, get_real, term = inst.compiled(_lib)
-        comps[j] = Comp(handle, set_real, do_step, get_real, ctypes.addressof(vin), nin, pin, _p(src),
-                        ctypes.addressof(vout), nout, pout, m, g, term or None)
+    comps = _comp_table(ens, keep)
     ens._comp_list = flat
     meas = np.ascontiguousarray(ens.meas_idx, dtype=np.int64)
     Y, tmp, tmp3 = np.zeros((K, n)), np.zeros((K, n)), np.zeros((3, K, n))
@@ -201,7 +228,7 @@ def context(ens, trace, samples) -> tuple[Ctx, list]:
     ctx.nheld, ctx.held_src, ctx.held_dst = len(held_src), _p(held_src), _p(held_dst)
     ctx.strict, ctx.retries = int(ens.strict), sc.max_discard_retries
     ctx.t0, ctx.h = sc.start_time, sc.step
-    ctx.comps, ctx.SIG, ctx.meas_idx = ctypes.addressof(comps), _p(ens.SIG), _p(meas)
+    ctx.comps, ctx.SIG, ctx.meas_idx = comps.ctypes.data, _p(ens.SIG), _p(meas)
     ctx.X[0], ctx.X[1] = _p(ens.X[0]), _p(ens.X[1])
     ctx.T = _p(ens.T)
     ctx.mc, ctx.ms = _p(ens.mu[0]), _p(ens.mu[1])
@@ -209,7 +236,7 @@ def context(ens, trace, samples) -> tuple[Ctx, list]:
     ctx.amp, ctx.coef, ctx.sigma = _p(ens.amp), _p(ens.coef), _p(ens.sigma)
     ctx.Y = _p(Y)
     ctx.noisy, ctx.S = int(ens.noisy), ens.n_slots
-    bg = (c_void_p * K)(*[rng.bit_generator.ctypes.bit_generator.value for rng in ens.rngs])
+    bg = (c_void_p * K)(*bitgen_pointers(ens.rngs))
     slot = np.ascontiguousarray(ens.noise_slot, dtype=np.int64)
     draw = np.ascontiguousarray(ens.draw, dtype=np.int64)
     zs = np.zeros((K, ens.n_slots))
