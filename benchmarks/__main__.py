@@ -71,12 +71,15 @@ def timed(fn):
 
 def _ours(members, engine: str = "compiled"):
     """A function giving (wall, CPU, result) of stepping the members (the ensemble is built and
-    closed outside the timing, as the limit's set-up is)."""
-    from nesc_cosim import master
+    closed outside the timing, as the limit's set-up is; so is the one-off build of the step loop
+    for a new structure, which is cached on disk: see the start-up table)."""
+    from nesc_cosim import fastpath, master
 
     def go():
         ens = master.Ensemble(members, engine=engine)
         try:
+            if engine == "compiled":
+                fastpath.specialized(ens)
             w, c, res = timed(ens.run)
         finally:
             ens.close()
@@ -144,6 +147,31 @@ def _cli_wall(args: list[str]) -> tuple[float, float]:
     return wall, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
 
 
+def _spec_build() -> Sample:
+    """gcc building the step loop specialised to fixed_demand's structure, made new each time
+    (what the first run of a new structure pays once; runs after it load the cached library)."""
+    import resource
+    import uuid
+
+    from nesc_cosim import fastpath, master, scenario
+
+    ens = master.Ensemble([scenario.load(SCENARIOS / "fixed_demand.toml")], engine="compiled")
+    try:
+        header = fastpath.spec_header(ens)
+    finally:
+        ens.close()
+    smp = Sample()
+    for _ in range(REPEATS):
+        fresh = header + f"/* {uuid.uuid4()} */\n"
+        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        w, c, lib = timed(lambda: fastpath._build(fresh))
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        smp.add(w, c + (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime))   # gcc's CPU too
+        lib.unlink()
+        lib.with_suffix(".lock").unlink(missing_ok=True)
+    return smp
+
+
 def startup(quick: bool) -> str:
     py = sys.executable
     cli = [py, "-m", "nesc_cosim"]
@@ -163,6 +191,8 @@ def startup(quick: bool) -> str:
     out = [("command", "wall s (median)", "min", "max", "CPU s", "minus the import floor")]
     for name, smp in rows.items():
         out.append((name, *smp.cells(fmt="{:.3f}"), f"{smp.med - floor:+.3f}"))
+    out.append(("once per new ensemble structure: its step loop compiled (then cached)",
+                *_spec_build().cells(fmt="{:.3f}"), ""))
     return (f"2. start-up and a whole single run, {REPEATS + 2} repeats interleaved (targets: the run <= the floor "
             "+ 0.15 s; --help <= 0.1 s; check <= 0.4 s)\n" + table(out))
 

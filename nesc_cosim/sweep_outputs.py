@@ -39,7 +39,11 @@ def figure(result, path: Path, dpi: int = 200) -> None:
     import matplotlib.pyplot as plt
 
     pts = result.points
-    fig, axes = plt.subplots(1, len(pts), figsize=(4.2 * len(pts), 3.4), squeeze=False, layout="constrained")
+    w, h = 4.2 * len(pts), 3.4
+    # margins fixed in inches (constrained layout cost 0.1-0.2 s of a sweep's 0.9 s fixed cost)
+    fig, axes = plt.subplots(1, len(pts), figsize=(w, h), squeeze=False,
+                             gridspec_kw=dict(left=0.75 / w, right=1 - 0.15 / w, bottom=0.5 / h, top=1 - 0.62 / h,
+                                              wspace=0.32))
     for ax, p in zip(axes[0], pts):
         total = max(1, int(p.counts.sum()))
         if p.counts.size:   # one artist per panel (a bar per bin costs ~0.3 ms each to draw)
