@@ -453,7 +453,7 @@ def memory(quick: bool) -> str:
     rows = [("run (quadratic_nesc, recording every 10 steps)", "steps", "peak RSS MB", "ratio")]
     with tempfile.TemporaryDirectory() as tmp:
         rss = {}
-        for T in (base_T, 100 * base_T):
+        for T in (base_T, 10 * base_T, 100 * base_T):     # 10x and 100x alike: what stays in memory is bounded
             args = ["run", str(SCENARIOS / "quadratic_nesc.toml"), "--stop-time", str(T), "--set", "record.every=10",
                     "--no-progress", "--out", str(Path(tmp) / f"r{int(T)}.rrd")]
             rss[T] = _peak_rss(args)
@@ -479,7 +479,7 @@ def memory(quick: bool) -> str:
                 sc = scenario.load(SCENARIOS / "fixed_demand.toml", sets)
                 modes = ("dropped", "streamed", "streamed + live")
                 rates = {m: [] for m in modes}
-                for _ in range(3):
+                for _ in range(5):   # runs of a quarter second: the medians of 5
                     for mode in modes:
                         state = {}
 
@@ -499,7 +499,7 @@ def memory(quick: bool) -> str:
                         if "w" in state:
                             state["w"].finish(state["a"].finish(res))
                         rates[mode].append(sc.n_steps / (time.perf_counter() - t0))
-                med = {k: sorted(v)[1] for k, v in rates.items()}
+                med = {k: statistics.median(v) for k, v in rates.items()}
                 label = ("default decimation (record.max_rows = 10000)" if every is None
                          else f"a row every {every} steps")
                 rows2.append((label, f"{(sc.n_steps - 1) // sc.record.every + 2:,}", f"{med['dropped']:,.0f}",
@@ -508,7 +508,7 @@ def memory(quick: bool) -> str:
         finally:
             os.killpg(receiver.pid, signal.SIGTERM)
             receiver.wait()
-    rows2.insert(0, ("supervised run of fixed_demand", "rows", "steps/s dropped (median of 3)",
+    rows2.insert(0, ("supervised run of fixed_demand", "rows", "steps/s dropped (median of 5)",
                      "steps/s to the file", "ratio", "steps/s to the file and live", "ratio"))
     return ("6. memory and streaming (targets: peak RSS of the 100x longer run within 1.2x; streaming to the file "
             ">= 0.9x; streaming live as well >= 0.8x)\n" + table(rows) + "\n\n" + table(rows2))

@@ -310,6 +310,9 @@ class Writer:
         self._full_message = ""
         self._pending: list = []      # rows gathered since the last send (see add)
         self._pending_rows, self._last_send = 0, 0.0
+        # a live viewer gets rows every BATCH_SECONDS; a file alone when it is flushed: every send is a
+        # chunk per entity, and the file's footer keeps each chunk's metadata in memory (~1 KB) to the end
+        self._send_every = self.BATCH_SECONDS if live is not None else flush_every
         try:
             rid = uuid.uuid4()
             self.rec = rr.RecordingStream(APP_ID, recording_id=rid)
@@ -345,20 +348,21 @@ class Writer:
         except Exception as exc:  # noqa: BLE001 - the writer's own errors, worded once
             raise RecordingError(f"cannot write the recording {self.path}: {exc}") from None
 
-    BATCH_ROWS, BATCH_SECONDS = 4096, 0.25
+    BATCH_ROWS, BATCH_SECONDS = 16384, 0.25
 
     def add(self, t: np.ndarray, data: np.ndarray, rec: np.ndarray | None = None) -> None:
         """Rows: times (r,), data (r, K, agents, FIELDS) and the recorded FMU variables (r, K, R).
         A supervised run hands rows on in many small batches as it drains them: they are gathered
-        and sent together (at most BATCH_ROWS rows or BATCH_SECONDS of wall time apart), so the
-        cost of a send (some twenty entity columns, twice with a live stream) is paid rarely."""
+        and sent together (at most BATCH_ROWS rows apart, and BATCH_SECONDS of wall time with a live
+        stream, flush_every without), so the cost of a send (some twenty entity columns, twice with
+        a live stream) is paid rarely and the file holds few, large chunks."""
         import time
 
         if self.stopped or not len(t):
             return
         self._pending.append((t, data, rec))
         self._pending_rows += len(t)
-        if self._pending_rows >= self.BATCH_ROWS or time.monotonic() - self._last_send >= self.BATCH_SECONDS:
+        if self._pending_rows >= self.BATCH_ROWS or time.monotonic() - self._last_send >= self._send_every:
             self._send_pending()
 
     def _send_pending(self) -> None:

@@ -131,3 +131,23 @@ def test_applied_and_measured_are_drawn_as_min_max_bands(bilinear_run):
     minmax = int(rr.components.AggregationPolicy.MinMax.value)
     assert policy["/applied/player1"] == [minmax] and policy["/measured/player2"] == [minmax]
     assert policy.get("/u/player1") in (None, [])
+
+
+def test_a_streamed_file_holds_few_large_chunks_and_every_row(tmp_path):
+    """A supervised run hands rows on in many small drains. Each send to rerun is a chunk per entity,
+    and a file's footer keeps every chunk's metadata in memory to the end: a file-only writer sends
+    when it flushes (or when BATCH_ROWS are pending), not per drain."""
+    from nesc_cosim.summary import summarize
+
+    sc = scenario.load(SCENARIOS / "quadratic_nesc.toml", [("run.stop_time", 100.0), ("record.every", 1)])
+    result, trace = master.simulate(sc)
+    t, data, _ = trace.take(0, trace.rows)
+    w = recording.Writer(tmp_path / "s.rrd", sc)
+    drains = np.array_split(np.arange(len(t)), 400)          # 400 drains of about 25 rows, well within 2 s
+    for idx in drains:
+        w.add(t[idx], data[idx])
+    path = w.finish(summarize(sc, trace, result))
+    chunks = [c for c in RrdReader(str(path)).stream() if c.entity_path == "/u/player1"]
+    assert 1 <= len(chunks) <= 3, len(chunks)
+    tu, u = recording.read(path)["/u/player1"]
+    assert len(tu) == len(t) and np.array_equal(u, data[:, 0, 0, FIELDS.index("u")])
