@@ -121,8 +121,9 @@ def test_without_a_compiler_the_plain_path_runs_with_one_warning(tmp_path):
 
 
 def test_no_blas_thread_spins_after_an_ensemble_build():
-    """scipy's expm builds the controllers; OpenBLAS worker threads used to spin ~0.1 s of CPU
-    after every build (process CPU well above wall). Held to one thread, nothing runs after it."""
+    """scipy's expm used to build the controllers, and OpenBLAS worker threads then spun ~0.1 s of
+    CPU after every build (process CPU well above wall); the exponentials are plain numpy now
+    (controllers.expm4, no BLAS), whatever OPENBLAS_NUM_THREADS says: nothing runs after a build."""
     import resource
     import time
 
