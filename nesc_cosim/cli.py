@@ -193,14 +193,18 @@ def check_sizes(sc, out: Path | None, in_process: bool = False) -> None:
                                                    "--in-process) or set record.every")
 
 
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}" if n == 1 else f"{n} {noun}s"
+
+
 def cmd_check(args) -> int:
     from . import advice
 
     sc = load(args.scenario, _sets(args))
     check_sizes(sc, sc.record.path)
-    print(f"{args.scenario}: ok: {len(sc.fmus)} FMU instances, {len(sc.agents)} agents, "
-          f"{len(sc.connections)} connections, {sc.n_steps} steps of {sc.step:g} s, "
-          f"recording every {sc.record.every} steps")
+    print(f"{args.scenario}: ok: {_count(len(sc.fmus), 'FMU instance')}, {_count(len(sc.agents), 'agent')}, "
+          f"{_count(len(sc.connections), 'connection')}, {_count(sc.n_steps, 'step')} of {sc.step:g} s, "
+          f"recording every {_count(sc.record.every, 'step')}")
     for w in advice.static(sc).warnings:   # the rules that need no FMU; nesc-cosim tune probes the plants
         print(f"warning: {w}")
     return 0
