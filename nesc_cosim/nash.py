@@ -23,6 +23,8 @@ message, not the end of the CLI; ``header`` is the breadcrumb it leaves there.
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -203,20 +205,30 @@ def solve(sc: Scenario, u0: np.ndarray | None = None, *, tol: float = 1e-10, hea
             ev.measure(x0)                     # settles the plants once and tells whether they are dynamic
             if ev.dynamic:
                 rel_step = 1e-4                # settled values carry ~1e-12 relative error: larger differences
-            sol = root(residual_map, x0, method="hybr", tol=tol)
-            u = sol.x
-            if bounded:
-                u = np.clip(u, lo, hi)
-            G = residual_map(u)
-            scale = max(1.0, float(np.linalg.norm(residual_map(x0))))
+            G0 = residual_map(x0)
+            scale = max(1.0, float(np.linalg.norm(G0)))
+            # hybr from u0; where it stalls (a kink of the plant, e.g. a generator that cannot produce
+            # below zero, makes its Jacobian singular) again from one and a tenth of a step of the
+            # natural map, x - G(x), from u0 and from the best point so far
+            starts = [x0, x0 - G0, x0 - 0.1 * G0]
+            best = None
+            for i in range(len(starts) + 1):
+                start = starts[i] if i < len(starts) else best[1] - residual_map(best[1])
+                sol = root(residual_map, np.clip(start, lo, hi), method="hybr", tol=tol)
+                u = np.clip(sol.x, lo, hi) if bounded else sol.x
+                G = residual_map(u)
+                residual = float(np.linalg.norm(G)) if np.all(np.isfinite(u)) else math.inf
+                if best is None or residual < best[0]:
+                    best = (residual, u, G, sol)
+                if residual <= 1e-6 * scale:       # judged by the residual, not by the root finder's flag
+                    break
+            residual, u, G, sol = best
         except FMUError as exc:
             raise NashError(f"an FMU failed while the solver evaluated it: {_one_line(exc)}") from None
-        residual = float(np.linalg.norm(G))
-        # judged by the residual, not by the root finder's flag
-        if not np.all(np.isfinite(u)) or not residual <= 1e-6 * scale:
+        if not residual <= 1e-6 * scale:
             raise NashError(f"the root solve of the {'natural map' if bounded else 'pseudogradient'} did not "
-                            f"converge (|F| = {residual:.3g} at u = {np.array2string(u, precision=4)}; the root "
-                            f"finder said: {_one_line(sol.message)})")
+                            f"converge from u0 nor from {len(starts)} restarts (best |F| = {residual:.3g} at u = "
+                            f"{np.array2string(u, precision=4)}; the root finder said: {_one_line(sol.message)})")
         # monotonicity at the solution: the symmetric part of dF/du
         n = len(u)
         Jf = np.empty((n, n))

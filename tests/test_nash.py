@@ -65,3 +65,19 @@ def test_run_without_a_known_ne_reports_the_solved_one(cli, tmp_path):
     assert "NE error" in r.stdout
     r = cli("nash", str(SCENARIOS / "fixed_demand.toml"))
     assert r.returncode == 0 and "regulator = 43.3333" in r.stdout and "differs from the solution by at most" in r.stdout
+
+
+def test_solver_restarts_where_a_kink_of_the_plant_stalls_it():
+    """Generators with first-order lag, started at u = 0: a generator's output cannot go below zero,
+    so the Jacobian there is singular and hybr stalls (|F| = 399 before restarts were added); a
+    restart from one step of the natural map finds the NE of the market's formula."""
+    from pathlib import Path
+
+    from nesc_cosim import problems
+
+    raw = problems.scenario_dict("lag-market", "nesc", {"lag": 0.2})
+    raw.pop("nash")
+    sc = scenario.from_dict(raw, Path("lag-market.toml"))
+    assert all(a.u0 == 0.0 for a in sc.agents)
+    sol = nash.solve(sc)
+    assert np.allclose(sol.u, problems._market_ne(3), rtol=1e-8, atol=1e-8)
