@@ -37,6 +37,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = ROOT / "scenarios"
 REPEATS = 3
+PAIRED = 5      # repeats of the rows set against the limit: each repeat runs the limit and ours back to back
+
+
+def paired_ratio(ours: "Sample", limit: "Sample") -> float:
+    """The median over repeats of ours / limit, each pair measured back to back: a burst of load
+    on this noisy VM (seconds long) hits both of a pair, where it would skew one median alone."""
+    return statistics.median(o / li for o, li in zip(ours.wall, limit.wall))
 
 from nesc_cosim.summary import format_table as table
 
@@ -103,7 +110,7 @@ def single(quick: bool) -> str:
     plain_sc = scenario.load(SCENARIOS / "fixed_demand.toml", [("run.stop_time", base_T * 10), ("record.every", 10 ** 9)])
     rows: dict[str, tuple[Sample, int]] = {}
     same = True
-    for _ in range(REPEATS):    # interleaved, so that the machine's load hits every row alike
+    for rep in range(PAIRED):    # interleaved, so that the machine's load hits every row alike
         dt, u, _z = limit.market([sc])
         rows.setdefault("limit: hand-written C loop, same FMI calls and arithmetic", (Sample(), sc.n_steps))[0].add(dt)
         w, c, res = _ours([sc])()
@@ -111,6 +118,8 @@ def single(quick: bool) -> str:
         same = same and bool(np.array_equal(u, res.final["u"]))
         w, c, _ = _ours([sc_rec])()
         rows.setdefault("nesc-cosim compiled engine (default decimation, 10^4 rows)", (Sample(), sc.n_steps))[0].add(w, c)
+        if rep >= REPEATS:       # the slow rows: REPEATS are enough
+            continue
         w, c, _ = _ours([plain_sc], "plain")()
         rows.setdefault("nesc-cosim plain engine (numpy + ctypes)", (Sample(), plain_sc.n_steps))[0].add(w, c)
         for name, fn in (("fmpy loop, batched per FMU (baseline)", baseline_fmpy.run_batched),
@@ -125,11 +134,14 @@ def single(quick: bool) -> str:
     lim_ns = lim[0].med / lim[1]
     base = rows["fmpy loop, batched per FMU (baseline)"]
     base_ns = base[0].med / base[1]
-    out = [("implementation", "steps", "ns/step (median)", "min", "max", "CPU ns/step", "x limit", "x faster than baseline")]
+    out = [("implementation", "steps", "ns/step (median)", "min", "max", "CPU ns/step", "x limit",
+            "x faster than baseline")]
     for name, (smp, steps) in rows.items():
         med = smp.med / steps
-        out.append((name, f"{steps:,}", *smp.cells(per=steps, scale=1e9), f"{med / lim_ns:.2f}", f"{base_ns / med:,.1f}"))
-    return (f"1. one run of fixed_demand.toml (4 FMUs, 4 agents), {REPEATS} repeats interleaved "
+        ratio = paired_ratio(smp, lim[0]) if len(smp.wall) == PAIRED and steps == lim[1] else med / lim_ns
+        out.append((name, f"{steps:,}", *smp.cells(per=steps, scale=1e9), f"{ratio:.2f}", f"{base_ns / med:,.1f}"))
+    return (f"1. one run of fixed_demand.toml (4 FMUs, 4 agents), {PAIRED} repeats interleaved ({REPEATS} of the "
+            f"slow rows); x limit: the median of the repeats' ratios, each pair back to back "
             f"(target: the compiled engine <= 1.15x the limit); trajectories of limit and engine bit-identical: "
             f"{'yes' if same else 'NO'}\n" + table(out))
 
@@ -229,7 +241,7 @@ def study(quick: bool) -> str:
                                                                    ("noise.sigma", 250.0)]) for m in chunk]
     lim, ours = Sample(), Sample()
     same = True
-    for _ in range(REPEATS):
+    for _ in range(PAIRED):
         dt, u, _ = limit.market(chunk)
         lim.add(dt)
         w, c, r = _ours(chunk)()
@@ -254,7 +266,8 @@ def study(quick: bool) -> str:
     rows2 = [("one chunk: 25 members, noise sigma 250", "member-steps", "ns per member-step (median)", "min", "max",
               "CPU", "x limit"),
              ("limit: hand-written C loop, same noise stream", f"{ms:,}", *lim.cells(per=ms, scale=1e9), "1.00"),
-             ("nesc-cosim compiled engine", f"{ms:,}", *ours.cells(per=ms, scale=1e9), f"{ours.med / lim.med:.2f}")]
+             ("nesc-cosim compiled engine", f"{ms:,}", *ours.cells(per=ms, scale=1e9),
+              f"{paired_ratio(ours, lim):.2f}")]
     means = ", ".join(f"{p.mean:.4f}" for p in res.points)
     return (f"3. the noise study, 3 sigma x {runs} runs x {steps:,} steps (targets: <= 15 s wall on 2 cores at 200 "
             f"runs; <= 1.15x the limit per member-step; fixed cost <= 1 s); limit and engine bit-identical: "
@@ -299,15 +312,16 @@ def growth(quick: bool) -> str:
         members = [scenario.from_dict(scenario.apply_sets(raw, [("run.seed", 1 + k)], Path("growth.toml")),
                                       Path("growth.toml")) for k in range(K)]
         ours, lim = Sample(), Sample()
-        for _ in range(REPEATS):
+        for _ in range(PAIRED):
             lim.add(limit.market(members)[0])
             w, c, _ = _ours(members)()
             ours.add(w, c)
         per = steps * K * (N + 1)
         rows.append((N, K, "sigma 250" if sigma else "none", steps, *ours.cells(per=per, scale=1e9),
-                     f"{lim.med / per * 1e9:.1f}", f"{ours.med / lim.med:.2f}"))
-    return ("4. growth: cost per agent-step, N + 1 agents and N + 1 FMUs per member, beside the limit "
-            "(target: flat in N and K, <= 1.15x the limit)\n" + table(rows))
+                     f"{lim.med / per * 1e9:.1f}", f"{paired_ratio(ours, lim):.2f}"))
+    return (f"4. growth: cost per agent-step, N + 1 agents and N + 1 FMUs per member, beside the limit, {PAIRED} "
+            "repeats (x limit: the median of the repeats' ratios; target: flat in N and K, <= 1.15x the limit)\n"
+            + table(rows))
 
 
 LAG_ME = {"title": "lag generator, model exchange", "run": {"step": 0.01, "stop_time": 1000.0},
