@@ -514,11 +514,13 @@ def memory(quick: bool) -> str:
                             state["w"].finish(state["a"].finish(res))
                         rates[mode].append(sc.n_steps / (time.perf_counter() - t0))
                 med = {k: statistics.median(v) for k, v in rates.items()}
+                # ratios: the median over repeats of each pair's (the modes of a repeat run back to back)
+                ratio = {k: statistics.median(r / d for r, d in zip(v, rates["dropped"])) for k, v in rates.items()}
                 label = ("default decimation (record.max_rows = 10000)" if every is None
                          else f"a row every {every} steps")
                 rows2.append((label, f"{(sc.n_steps - 1) // sc.record.every + 2:,}", f"{med['dropped']:,.0f}",
-                              f"{med['streamed']:,.0f}", f"{med['streamed'] / med['dropped']:.2f}",
-                              f"{med['streamed + live']:,.0f}", f"{med['streamed + live'] / med['dropped']:.2f}"))
+                              f"{med['streamed']:,.0f}", f"{ratio['streamed']:.2f}",
+                              f"{med['streamed + live']:,.0f}", f"{ratio['streamed + live']:.2f}"))
         finally:
             os.killpg(receiver.pid, signal.SIGTERM)
             receiver.wait()
