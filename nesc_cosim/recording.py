@@ -348,7 +348,7 @@ class Writer:
         except Exception as exc:  # noqa: BLE001 - the writer's own errors, worded once
             raise RecordingError(f"cannot write the recording {self.path}: {exc}") from None
 
-    BATCH_ROWS, BATCH_SECONDS = 16384, 0.25
+    BATCH_ROWS, BATCH_SECONDS = 4096, 0.25
 
     def add(self, t: np.ndarray, data: np.ndarray, rec: np.ndarray | None = None) -> None:
         """Rows: times (r,), data (r, K, agents, FIELDS) and the recorded FMU variables (r, K, R).

@@ -135,19 +135,23 @@ def test_applied_and_measured_are_drawn_as_min_max_bands(bilinear_run):
 
 def test_a_streamed_file_holds_few_large_chunks_and_every_row(tmp_path):
     """A supervised run hands rows on in many small drains. Each send to rerun is a chunk per entity,
-    and a file's footer keeps every chunk's metadata in memory to the end: a file-only writer sends
-    when it flushes (or when BATCH_ROWS are pending), not per drain."""
+    and a file's footer keeps every chunk's metadata in memory to the end (~0.8 KB each): a writer
+    without a live stream sends when it flushes (every 2 s) or when BATCH_ROWS are pending, not
+    every 0.25 s as it does for a viewer."""
+    import time
+
     from nesc_cosim.summary import summarize
 
-    sc = scenario.load(SCENARIOS / "quadratic_nesc.toml", [("run.stop_time", 100.0), ("record.every", 1)])
+    sc = scenario.load(SCENARIOS / "quadratic_nesc.toml", [("run.stop_time", 20.0), ("record.every", 1)])
     result, trace = master.simulate(sc)
     t, data, _ = trace.take(0, trace.rows)
     w = recording.Writer(tmp_path / "s.rrd", sc)
-    drains = np.array_split(np.arange(len(t)), 400)          # 400 drains of about 25 rows, well within 2 s
-    for idx in drains:
+    for idx in np.array_split(np.arange(len(t)), 20):     # 20 drains of 100 rows over 1.2 s
         w.add(t[idx], data[idx])
+        time.sleep(0.06)
     path = w.finish(summarize(sc, trace, result))
-    chunks = [c for c in RrdReader(str(path)).stream() if c.entity_path == "/u/player1"]
-    assert 1 <= len(chunks) <= 3, len(chunks)
+    chunks = [c for c in RrdReader(str(path)).stream() if c.entity_path == "/u/player1"
+              and "Scalars:scalars" in c.to_record_batch().schema.names]   # the static SeriesLines aside
+    assert len(chunks) == 2, len(chunks)                  # the first drain at once, the rest at the end
     tu, u = recording.read(path)["/u/player1"]
     assert len(tu) == len(t) and np.array_equal(u, data[:, 0, 0, FIELDS.index("u")])
