@@ -185,7 +185,7 @@ def _p(a: np.ndarray) -> int:
 
 
 # Comp's layout as a numpy record (every field 8 bytes, no padding): the table of a large ensemble
-# is filled a column at a time (one ctypes Comp per instance cost 5 us each: 20 ms at K = 1000)
+# is made from plain tuples in one call (a ctypes Comp per instance cost 5 us each: 20 ms at K = 1000)
 COMP = np.dtype([(name, np.int64 if t is c_int64 else np.uint64) for name, t in Comp._fields_])
 assert COMP.itemsize == ctypes.sizeof(Comp)
 
