@@ -478,11 +478,8 @@ def memory(quick: bool) -> str:
         rows2 = []
         # a live stream beside the file: to a real rerun gRPC receiver (rerun --save) on loopback
         import signal
-        import socket
 
-        with socket.socket() as so:
-            so.bind(("127.0.0.1", 0))
-            port = so.getsockname()[1]
+        port = recording.free_port()
         receiver = subprocess.Popen([str(Path(sys.executable).with_name("rerun")), "--save", f"{tmp}/live.rrd",
                                      "--port", str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                     start_new_session=True)

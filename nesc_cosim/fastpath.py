@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 
-from . import plant
 from .fmu_build import cache_dir
 
 SOURCE = Path(__file__).with_name("_stepper.c")
@@ -130,9 +129,7 @@ def specialized(ens):
     lib = _specs.get(header)
     if lib is None:
         try:
-            lib = ctypes.CDLL(str(_build(header)))
-            lib.nesc_run.argtypes = [POINTER(Ctx), c_int64, c_int64]
-            lib.nesc_run.restype = c_int64
+            lib = _load(_build(header))
         except Exception as exc:  # noqa: BLE001 - the generic loop does the same, a little slower
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             print(f"nesc-cosim: note: no specialised step loop ({first}); the generic one runs", file=sys.stderr)
@@ -141,14 +138,18 @@ def specialized(ens):
     return lib or None
 
 
+def _load(path: Path):
+    lib = ctypes.CDLL(str(path))
+    lib.nesc_run.argtypes = [POINTER(Ctx), c_int64, c_int64]
+    lib.nesc_run.restype = c_int64
+    return lib
+
+
 def available() -> bool:
     global _lib, _why
     if _lib is None and _why is None:
         try:
-            lib = ctypes.CDLL(str(_build()))
-            lib.nesc_run.argtypes = [POINTER(Ctx), c_int64, c_int64]
-            lib.nesc_run.restype = c_int64
-            _lib = lib
+            _lib = _load(_build())
         except Exception as exc:  # noqa: BLE001 - any failure means: use the plain path
             _why = str(exc)
             print(f"nesc-cosim: warning: compiled engine unavailable ({_why}); using the plain Python path",
@@ -200,7 +201,7 @@ def _comp_table(ens, keep: list) -> np.ndarray:
         keep.append(src)
         _, _, _, _, _, _, _, vin, nin, _, vout, nout, _, _, _ = comps[0]   # a group shares its variables
         vin, src, vout = ctypes.addressof(vin), src.ctypes.data, ctypes.addressof(vout)
-        addr = plant.compiled_all([c[14] for c in comps], _lib)
+        addr = [c[14].compiled(_lib) for c in comps]
         rows += [(h, set_real, do_step, get_real, vin, nin, c[9], src, vout, nout, c[12], c[2], g, term or 0)
                  for c, (h, set_real, do_step, get_real, term) in zip(comps, addr)]
     table = np.array(rows or [(0,) * len(COMP.names)], dtype=COMP)

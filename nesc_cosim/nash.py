@@ -24,7 +24,6 @@ message, not the end of the CLI; ``header`` is the breadcrumb it leaves there.
 from __future__ import annotations
 
 import math
-
 from dataclasses import dataclass
 
 import numpy as np
@@ -213,7 +212,7 @@ def solve(sc: Scenario, u0: np.ndarray | None = None, *, tol: float = 1e-10, hea
             starts = [x0, x0 - G0, x0 - 0.1 * G0]
             best = None
             for i in range(len(starts) + 1):
-                start = starts[i] if i < len(starts) else best[1] - residual_map(best[1])
+                start = starts[i] if i < len(starts) else best[1] - best[2]   # best: (|G|, u, G, sol)
                 sol = root(residual_map, np.clip(start, lo, hi), method="hybr", tol=tol)
                 u = np.clip(sol.x, lo, hi) if bounded else sol.x
                 G = residual_map(u)

@@ -261,9 +261,6 @@ class Slave:
         """(handle, set_real, do_step, get_real, terminated) as addresses, for _stepper.c."""
         raise NotImplementedError
 
-    def _compiled_of(self, insts: list, clib) -> list:
-        return [i.compiled(clib) for i in insts]
-
     def function_name(self, which: int) -> str:
         return self.fn_names[which]
 
@@ -351,11 +348,6 @@ class Fmi2Slave(Slave):
         lib = self.lib
         return (self.c, lib.address("fmi2SetReal"), lib.address("fmi2DoStep"), lib.address("fmi2GetReal"),
                 lib.address("fmi2GetBooleanStatus"))
-
-    def _compiled_of(self, insts: list, clib) -> list:
-        first = self.compiled(clib)
-        return [(i.c, *first[1:]) if type(i) is Fmi2Slave and i.lib is self.lib else i.compiled(clib)
-                for i in insts]
 
     def free(self) -> None:
         if self.alive:
@@ -453,12 +445,6 @@ class Fmi3Slave(Slave):
             finally:
                 self.lib.bind("fmi3FreeInstance", [c_void_p], None)(self.inst)
                 _ENV_NAMES.pop(self.env, None)
-
-
-def compiled_all(insts: list, clib) -> list:
-    """compiled() of many instances of one FMU (an ensemble's group); the instances of one FMI 2.0
-    co-simulation library share its function addresses (K calls cost 20 us each at K = 1000)."""
-    return insts[0]._compiled_of(insts, clib) if insts else []
 
 
 def _addr(f) -> int:

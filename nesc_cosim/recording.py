@@ -208,7 +208,7 @@ class Live:
             self.url = url
             rec.connect_grpc(url, default_blueprint=blueprint)
         elif self.how == "spawn":
-            port = _free_port()
+            port = free_port()
             self.url = f"rerun+http://127.0.0.1:{port}/proxy"
             import shutil
             import sys
@@ -229,7 +229,8 @@ class Live:
                 "serve": f"served at {self.url} while it ran"}[self.how]
 
 
-def _free_port() -> int:
+def free_port() -> int:
+    """A TCP port free on 127.0.0.1 now."""
     import socket
 
     with socket.socket() as s:
@@ -311,7 +312,7 @@ class Writer:
         self._pending: list = []      # rows gathered since the last send (see add)
         self._pending_rows, self._last_send = 0, 0.0
         # a live viewer gets rows every BATCH_SECONDS; a file alone when it is flushed: every send is a
-        # chunk per entity, and the file's footer keeps each chunk's metadata in memory (~1 KB) to the end
+        # chunk per entity, and the file's footer keeps each chunk's metadata in memory (~0.8 KB) to the end
         self._send_every = self.BATCH_SECONDS if live is not None else flush_every
         try:
             rid = uuid.uuid4()
@@ -401,19 +402,10 @@ class Writer:
                 return
             for fi, f in enumerate(FIELDS):
                 for j, a in enumerate(self.sc.agents):
-                    col = data[:, m, j, fi]
-                    ok = ~np.isnan(col)
-                    if ok.any():
-                        self.rec.send_columns(f"/{f}/{a.name}", indexes=[rr.TimeColumn("sim_time", duration=t[ok].copy())],
-                                              columns=rr.Scalars.columns(scalars=col[ok].copy()))
+                    self._series(f"/{f}/{a.name}", t, data[:, m, j, fi])
             if rec is not None:
                 for q, ref in enumerate(self.sc.record.variables):
-                    col = rec[:, m, q]
-                    ok = ~np.isnan(col)
-                    if ok.any():
-                        self.rec.send_columns(_fmu_entity(rr, ref),
-                                              indexes=[rr.TimeColumn("sim_time", duration=t[ok].copy())],
-                                              columns=rr.Scalars.columns(scalars=col[ok].copy()))
+                    self._series(_fmu_entity(rr, ref), t, rec[:, m, q])
             u = data[:, m, :, FIELDS.index("u")]
             if self.sc.nash is not None:
                 self.rec.send_columns("/ne_error", indexes=[rr.TimeColumn("sim_time", duration=t.copy())],
@@ -436,6 +428,15 @@ class Writer:
             raise
         except Exception as exc:  # noqa: BLE001
             self._stop(f"writing the recording failed: {exc}")
+
+    def _series(self, entity: str, t: np.ndarray, col: np.ndarray) -> None:
+        """A scalar series' recorded samples (NaN: not recorded at that row, e.g. the final row's
+        applied action)."""
+        ok = ~np.isnan(col)
+        if ok.any():
+            rr = self.rr
+            self.rec.send_columns(entity, indexes=[rr.TimeColumn("sim_time", duration=t[ok].copy())],
+                                  columns=rr.Scalars.columns(scalars=col[ok].copy()))
 
     def _rows_that_fit(self, rows: int) -> int:
         """How many of the next rows fit on the disk (twice their expected size, and the margin)."""

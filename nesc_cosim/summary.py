@@ -21,7 +21,6 @@ def format_table(rows: list[tuple]) -> str:
     return "\n".join(lines)
 
 
-
 def trailing_mean(v, k: int) -> np.ndarray:
     """At every sample, the mean of the last k samples (fewer at the start), along axis 0: u over
     a dither period, so that an ESC's ripple does not count as its error."""
@@ -30,6 +29,7 @@ def trailing_mean(v, k: int) -> np.ndarray:
     idx = np.arange(1, len(v) + 1)
     lo = np.maximum(0, idx - k)
     return (c[idx] - c[lo]) / (idx - lo).reshape((-1,) + (1,) * (v.ndim - 1))
+
 
 @dataclass
 class AgentSummary:
