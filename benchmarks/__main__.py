@@ -498,17 +498,16 @@ def memory(quick: bool) -> str:
                             if mode != "dropped":
                                 live = recording.Live("connect", f"127.0.0.1:{port}") if "live" in mode else None
                                 state["w"] = recording.Writer(Path(tmp) / "s.rrd", sc_ne, live=live)
-                                state["a"] = summary.Accumulator(sc_ne)
+                                state["sc"] = sc_ne
 
                         def on_rows(t, data, rec, state=state):
                             if "w" in state:
                                 state["w"].add(t, data, rec)
-                                state["a"].add(t, data[:, 0, :, 0])
 
                         t0 = time.perf_counter()
                         res, _, _ = supervise.run(sc, progress=False, on_start=on_start, on_rows=on_rows)
                         if "w" in state:
-                            state["w"].finish(state["a"].finish(res))
+                            state["w"].finish(summary.summarize(state["sc"], None, res))
                         rates[mode].append(sc.n_steps / (time.perf_counter() - t0))
                 med = {k: statistics.median(v) for k, v in rates.items()}
                 # ratios: the median over repeats of each pair's (the modes of a repeat run back to back)

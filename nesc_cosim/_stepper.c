@@ -91,7 +91,93 @@ typedef struct {
     int64_t nrec;          /* recorded FMU variables ([record] variables) */
     const int64_t *rec_cols; /* their SIG columns */
     double *trace_vars;    /* rows x K x nrec */
+    /* the full-rate analysis (nesc_cosim/metrics.py says what each is) */
+    int64_t band, nd, kw, LKN, wpos, L;
+    double *ring, *psum, *avg, *old;  /* L x K x n; K x n */
+    int64_t *rpos;         /* K x n: flat index of u_{k-m} in the ring */
+    const int64_t *mlen, *Mmax; /* K x n, K */
+    const double *f, *inv_p, *ne, *inv_scale, *Q; /* K x n; Q: K x nd x n */
+    double tol;
+    double *r, *c;         /* K x n, K scratch */
+    int64_t *last_out;     /* K */
+    double *ierr, *dmax, *dlast; /* K */
+    double *ref, *Ws, *Ws2, *As, *Rs2, *Rmax, *Rmin; /* K x n */
 } Ctx;
+
+/* The analysis update at step k with the state U = u_k: the same operations, in the same order,
+ * as metrics.Metrics.step (bit-identical results). */
+static void metrics_step(Ctx *x, int64_t k, const double *U) {
+    const int64_t K = x->K, n = SPEC(N, x->n), KN = K * n, LKN = x->LKN, L = x->L;
+    const int64_t band = SPEC(BAND, x->band), nd = SPEC(ND, x->nd), kw = x->kw;
+    double *const ring = x->ring, *const S = x->psum, *const avg = x->avg;
+    int64_t *const rpos = x->rpos;
+    const int64_t *const mlen = x->mlen;
+    const double *const f = x->f, *const inv_p = x->inv_p;
+    double *const wrow = ring + x->wpos * KN;
+    int64_t i, m, a;
+    for (i = 0; i < KN; i++) {
+        const double old = ring[rpos[i]];
+        double v, p;
+        wrow[i] = U[i];
+        v = S[i] + U[i];
+        v = v - old;
+        S[i] = v;
+        p = f[i] * old;
+        v = v + p;
+        v = v * inv_p[i];
+        if (k < mlen[i]) v = U[i];
+        avg[i] = v;
+        rpos[i] = rpos[i] + KN >= LKN ? rpos[i] + KN - LKN : rpos[i] + KN;
+    }
+    x->wpos = x->wpos + 1 < L ? x->wpos + 1 : 0;
+    if (band) {
+        const double *const ne = x->ne, *const inv_scale = x->inv_scale, *const Q = x->Q;
+        const double tol = x->tol;
+        double *const r = x->r;
+        for (m = 0; m < K; m++) {
+            double *rm = r + m * n, dist = 0.0;
+            int64_t j;
+            for (a = 0; a < n; a++) {
+                double d = avg[m * n + a] - ne[m * n + a];
+                rm[a] = d * inv_scale[m * n + a];
+            }
+            for (j = 0; j < nd; j++) {
+                const double *q = Q + (m * nd + j) * n;
+                double c = 0.0;
+                for (a = 0; a < n; a++) { double p = q[a] * rm[a]; c = c + p; }
+                for (a = 0; a < n; a++) { double p = q[a] * c; rm[a] = rm[a] - p; }
+            }
+            for (a = 0; a < n; a++) {
+                double v = fabs(rm[a]);
+                if (v != v) v = INFINITY;
+                if (v > dist) dist = v;
+            }
+            if (!(dist <= tol) || k < x->Mmax[m]) x->last_out[m] = k;
+            x->ierr[m] = x->ierr[m] + dist;
+            x->dlast[m] = dist;
+            if (k >= kw && dist > x->dmax[m]) x->dmax[m] = dist;
+        }
+    }
+    if (k >= kw) {
+        double *const ref = x->ref, *const Ws = x->Ws, *const Ws2 = x->Ws2, *const As = x->As, *const Rs2 = x->Rs2;
+        double *const Rmax = x->Rmax, *const Rmin = x->Rmin;
+        if (k == kw)
+            for (i = 0; i < KN; i++) ref[i] = U[i];
+        for (i = 0; i < KN; i++) {
+            double e = U[i] - ref[i];
+            Ws[i] = Ws[i] + e;
+            e = e * e;
+            Ws2[i] = Ws2[i] + e;
+            e = U[i] - avg[i];
+            if (e > Rmax[i]) Rmax[i] = e;
+            if (e < Rmin[i]) Rmin[i] = e;
+            e = e * e;
+            Rs2[i] = Rs2[i] + e;
+            e = avg[i] - ref[i];
+            As[i] = As[i] + e;
+        }
+    }
+}
 
 static void fault(Ctx *x, int64_t k, int64_t j, int64_t fn, int64_t status, int64_t col) {
     int64_t m = j >= 0 ? x->comps[j].member : col / x->W;
@@ -163,6 +249,37 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
                 }
         for (m = 0; m < K; m++)
             for (i = 0; i < nusrc; i++) SIG[m * W + u_dst[i]] = U[m * n + u_src[i]];
+        /* the row of t_k: the state, the applied action, and the outputs and the measurement as they are
+         * at t_k (read at the end of the previous step, or after initialisation); a ring trace waits
+         * until its consumer has taken the row it reuses */
+        if (k == next_row) {
+            int64_t r = header[0], cap = header[5];
+            next_row += every;
+            double *row;
+            while (r - __atomic_load_n(&header[4], __ATOMIC_ACQUIRE) >= cap) {
+                struct timespec pause = {0, 1000000};
+                nanosleep(&pause, NULL);
+            }
+            row = trace_data + (r % cap) * KN * 5;
+            trace_t[r % cap] = t;
+            for (m = 0; m < K; m++)
+                for (a = 0; a < n; a++) {
+                    i = m * n + a;
+                    row[i * 5 + 0] = U[i];
+                    row[i * 5 + 1] = Z[i];
+                    row[i * 5 + 2] = XI[i];
+                    row[i * 5 + 3] = SIG[m * W + a];
+                    row[i * 5 + 4] = Y[i];
+                }
+            if (nrec) {
+                double *vr = trace_vars + (r % cap) * K * nrec;
+                int64_t q;
+                for (m = 0; m < K; m++)
+                    for (q = 0; q < nrec; q++) vr[m * nrec + q] = SIG[m * W + rec_cols[q]];
+            }
+            __atomic_store_n(&header[0], r + 1, __ATOMIC_RELEASE);
+        }
+        metrics_step(x, k, U);
         /* 2. inputs, doStep, outputs, in stepping order; delayed connections read the start of the step */
         for (m = 0; m < K; m++)
             for (i = 0; i < nheld; i++) SIG[m * W + held_dst[i]] = SIG[m * W + held_src[i]];
@@ -269,34 +386,6 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
                 eta[i] = eta[i] + d;
             }
             for (i = 0; i < KN; i++) { double d = coef[i] * Yw[i]; F[i] = d * mc[i]; }
-        }
-        /* 4. trace and samples; a ring trace waits until its consumer has taken the row it reuses */
-        if (k == next_row) {
-            int64_t r = header[0], cap = header[5];
-            next_row += every;
-            double *row;
-            while (r - __atomic_load_n(&header[4], __ATOMIC_ACQUIRE) >= cap) {
-                struct timespec pause = {0, 1000000};
-                nanosleep(&pause, NULL);
-            }
-            row = trace_data + (r % cap) * KN * 5;
-            trace_t[r % cap] = t;
-            for (m = 0; m < K; m++)
-                for (a = 0; a < n; a++) {
-                    i = m * n + a;
-                    row[i * 5 + 0] = U[i];
-                    row[i * 5 + 1] = Z[i];
-                    row[i * 5 + 2] = XI[i];
-                    row[i * 5 + 3] = SIG[m * W + a];
-                    row[i * 5 + 4] = Y[i];
-                }
-            if (nrec) {
-                double *vr = trace_vars + (r % cap) * K * nrec;
-                int64_t q;
-                for (m = 0; m < K; m++)
-                    for (q = 0; q < nrec; q++) vr[m * nrec + q] = SIG[m * W + rec_cols[q]];
-            }
-            __atomic_store_n(&header[0], r + 1, __ATOMIC_RELEASE);
         }
         if (k == next_sample) {
             double *sm = sample_u + js * KN;

@@ -53,11 +53,14 @@ class RunResult:
     summary: Any = None              # summary.Summary for a run; None when read back
     summary_text: str = ""           # the summary as the recording holds it
     variables: dict[str, np.ndarray] = field(default_factory=dict)   # [record] variables: "inst.var" -> values
+    units: dict[str, str] = field(default_factory=dict)   # column name -> unit, from the FMUs' model descriptions
+    summary_data: dict = field(default_factory=dict)      # the summary as plain data (summary.Summary.as_dict)
 
     def columns(self) -> dict[str, np.ndarray]:
-        """A wide table: t, then ``<field>.<agent>`` for every field and agent, then each
-        recorded FMU variable by its name ``instance.variable``."""
-        out = {"t": self.t}
+        """A wide table: time (s, the name fmpy and OMSimulator give it), then ``<field>.<agent>``
+        for every field and agent, then each recorded FMU variable by its name ``instance.variable``.
+        Each row holds the values at its time (see README, "What a row holds")."""
+        out = {"time": self.t}
         for f in FIELDS:
             for a in self.agents:
                 out[f"{f}.{a}"] = getattr(self, f)[a]
@@ -82,9 +85,14 @@ class RunResult:
 
 def _from_trace(sc: Scenario, trace, summ) -> RunResult:
     rows = trace.rows
+    import json
+
+    from .recording import summary_data
+
+    data = json.loads(summary_data(sc, summ))
     res = RunResult(t=trace.t[:rows].copy(), agents=sc.agent_names, status=summ.status, message=summ.message,
                     verdict=summ.verdict, verdict_reason=summ.verdict_reason, summary=summ,
-                    summary_text=summ.markdown())
+                    summary_text=summ.markdown(), units=data["units"], summary_data=data)
     for fi, f in enumerate(FIELDS):
         getattr(res, f).update({a: trace.data[:rows, 0, j, fi].copy() for j, a in enumerate(sc.agent_names)})
     if sc.nash is not None:
@@ -111,13 +119,25 @@ def run(scenario: str | Path | Scenario, *, engine: str = "auto", out: str | Pat
 
 def read(path: str | Path) -> RunResult:
     """A recording read back: the same result type as ``run`` (times of the u series)."""
+    import json
+
     from . import recording
 
     rec = recording.read(path)
+    try:
+        data = json.loads(rec["/summary_data"]) if isinstance(rec.get("/summary_data"), str) else {}
+    except ValueError:
+        data = {}
+    if "step" in data:     # the times on the run's own grid, start_time + k step, exactly (rerun keeps whole ns)
+        t0, h = float(data["start_time"]), float(data["step"])
+        for key, v in list(rec.items()):
+            if isinstance(v, tuple):
+                rec[key] = (t0 + np.round((v[0] - t0) / h) * h, v[1])
     agents = sorted({k.split("/", 2)[2] for k in rec if k.startswith("/u/")},
                     key=lambda a: list(rec).index(f"/u/{a}"))
     t = rec[f"/u/{agents[0]}"][0] if agents else np.zeros(0)
-    res = RunResult(t=t, agents=agents)
+    res = RunResult(t=t, agents=agents, summary_data=data, units=dict(data.get("units", {})))
+    res.nash = {a: float(v) for a, v in data.get("nash", {}).items() if v is not None}
 
     def on_t(key: str) -> np.ndarray:
         """A series on the u series' time axis (NaN where it has no row)."""
@@ -138,7 +158,9 @@ def read(path: str | Path) -> RunResult:
             res.variables[f"{recording.unescape(inst)}.{recording.unescape(var)}"] = on_t(key)
     text = rec.get("/summary", "")
     res.summary_text = text if isinstance(text, str) else ""
-    for line in res.summary_text.splitlines():
+    res.verdict, res.verdict_reason, res.status = (data.get("verdict", ""), data.get("verdict_reason", ""),
+                                                   data.get("status", ""))
+    for line in ([] if data else res.summary_text.splitlines()):     # a recording from before summary_data
         if line.startswith("verdict: "):
             v = line[len("verdict: "):]
             res.verdict, _, reason = v.partition(" (")
@@ -162,10 +184,15 @@ def export(recording_path: str | Path, to: str | Path) -> Path:
         import pyarrow.parquet as pq
 
         pq.write_table(res.to_arrow(), to)
-    elif suffix == ".csv":
+    elif suffix == ".csv":     # every number written as repr writes it: the shortest text that reads back exactly
+        import csv
+
         names = list(cols)
         data = np.column_stack([cols[n] for n in names]) if names else np.zeros((0, 0))
-        np.savetxt(to, data, delimiter=",", header=",".join(names), comments="", fmt="%.17g")
+        with open(to, "w", newline="") as fh:
+            w = csv.writer(fh, lineterminator="\n")
+            w.writerow(names)
+            w.writerows([["" if x != x else repr(x) for x in row] for row in data.tolist()])
     elif suffix == ".mat":
         from scipy.io import savemat
 
@@ -173,6 +200,8 @@ def export(recording_path: str | Path, to: str | Path) -> Path:
     else:
         raise ValueError(f"{to}: export writes .parquet, .csv or .mat files")
     meta = {"recording": str(recording_path), "agents": res.agents, "status": res.status, "verdict": res.verdict,
-            "verdict_reason": res.verdict_reason, "summary": res.summary_text}
+            "verdict_reason": res.verdict_reason, "nash": res.nash,
+            "units": {k: v for k, v in res.units.items() if k in cols}, "summary_data": res.summary_data,
+            "summary": res.summary_text}
     to.with_suffix(to.suffix + ".json").write_text(json.dumps(meta, indent=1))
     return to

@@ -5,14 +5,17 @@ Every cell (problem, algorithm, gain) becomes a scenario file under ``<out>/scen
 sweep over seeds under ``<out>/cells/``; all cells' chunks run through one executor (local
 processes or a Dask scheduler), are stored as they finish and are keyed on what produced them
 (the sweeps' machinery), so an interrupted bench resumes and gives the same table, byte for
-byte. Each member is sampled over its whole run; from the samples:
+byte. Every number comes from the members' full-rate metrics (nesc_cosim/metrics.py: every
+communication step, not samples), judged as ``run`` judges (``summary.verdict``):
 
-- verdict: the run's ``summary.judge`` on the samples of the analysis window;
-- time to the NE: the first time after which the error (of u averaged over one period of the
-  slowest dither and at least 4 samples, in the max norm, relative to max(|u*|, 1)) stays
-  within the tolerance to the end (not reached: infinite);
-- final error: |u(T) - u*| in the same measure;
-- cost of getting there: the integral of the error over the run (error x seconds).
+- verdict: the dither-period average of u within the tolerance of the NE (set) over the whole
+  analysis window (per coordinate, over max(|u*_i|, 1));
+- time to the NE: the first time after which it stays within (censored, "not reached": still
+  outside at the end); a member that converged has one by construction;
+- final distance: that distance at the stop time; ripple: half the peak-to-peak of u about its
+  period average, bias: the window mean of the period average minus u* (both relative, the
+  largest agent's); integrated distance: over the run (distance x seconds); NE gap: the natural
+  map's residual at the window mean, from the problem's pseudogradient formula.
 
 Outputs in ``<out>``: ``bench.csv`` (a row per cell), ``bench.md`` (the same as a markdown
 table), ``members.csv`` (a row per member), ``bench.png`` (heatmaps of the median time to the NE per
@@ -125,7 +128,7 @@ def cells(spec: BenchSpec) -> list[Cell]:
     for name, kind, params in spec.problems:
         for algo in spec.algorithms:
             for gain in spec.gains:
-                raw = pb.scenario_dict(kind, algo, dict(params), gain)
+                raw = pb.scenario_dict(kind, algo, dict(params), gain, spec.tolerance)
                 raw["title"] = f"bench cell: {name}, " + raw["title"]
                 text = ("# written by nesc-cosim bench from " + spec.file.name + "; run it with nesc-cosim run\n"
                         + scn._dump_toml(raw))
@@ -164,35 +167,30 @@ def run(spec: BenchSpec, executor, *, progress: bool = True, fresh: bool = False
 
 # ------------------------------------------------------------ analysis --
 
-def member_metrics(sc, t: np.ndarray, u: np.ndarray, status: str, tol: float) -> dict[str, Any]:
-    """The verdict, time to the NE, final error and integrated error of one member from its
-    samples (t: times, u: samples x agents)."""
-    from .summary import judge, trailing_mean
+def member_metrics(sc, mm: dict | None, status: str, problem: str = "", params: dict | None = None) -> dict[str, Any]:
+    """One member's row, from its full-rate metrics (summary.verdict, the definition ``run`` uses):
+    the verdict, the time to the NE (inf: censored, still outside at the end), the final distance
+    of the period average to the NE (set), the ripple (half the peak-to-peak of u about its period
+    average) and the bias (the window mean of the period average minus u*), both the largest over
+    the agents relative to each one's scale, the distance integrated over the run and the NE gap
+    at the window mean."""
+    from .summary import time_to_ne, verdict
 
-    ne = np.array(sc.nash, dtype=float)
-    scale = max(1.0, float(np.abs(ne).max()))
-    win = t >= sc.stop_time - sc.analysis_window - 1e-9
-    s = u[win]
-    mean = s.mean(axis=0) if len(s) else np.full(len(ne), np.nan)
-    verdict, _ = judge(sc, status, s, mean, ne)
-    # u averaged over one period of the slowest dither (the ESC's ripple is not its error)
-    periods = [1.0 / a.kappa for a in sc.agents if a.algorithm != "gradient" and a.kappa > 0]
-    dt = float(t[1] - t[0]) if len(t) > 1 else 1.0
-    k = max(4, int(round(max(periods, default=dt) / dt)))   # and at least 4 samples (a sample may alias the ripple)
-    err = np.abs(trailing_mean(u, k) - ne).max(axis=1) / scale
-    raw_err = np.abs(u - ne).max(axis=1) / scale
-    bad = np.nonzero(~(err <= tol))[0]
-    if status != "ok" or not np.all(np.isfinite(err)):
-        t_ne = math.inf
-    elif len(bad) == 0:
-        t_ne = float(t[0])
-    elif bad[-1] == len(err) - 1:
-        t_ne = math.inf
-    else:
-        t_ne = float(t[bad[-1] + 1])
-    integ = float(np.trapezoid(np.nan_to_num(raw_err, nan=0.0), t)) if len(t) > 1 else math.nan
-    return {"verdict": verdict, "t_ne": t_ne, "final_error": float(raw_err[-1]) if len(raw_err) else math.nan,
-            "integrated_error": integ}
+    v, _ = verdict(sc, status, mm)
+    if mm is None or status != "ok":
+        return {"verdict": "failed" if status != "ok" else v, "t_ne": math.inf, "final_error": math.nan,
+                "ripple": math.nan, "bias": math.nan, "integrated_error": math.nan, "gap": math.nan}
+    t = time_to_ne(sc, mm)
+    with np.errstate(all="ignore"):
+        scale = np.asarray(mm["scale"], dtype=float)
+        ripple = float(np.max(np.asarray(mm["ripple_pp"]) / 2.0 / scale))
+        bias = float(np.nanmax(np.abs(np.asarray(mm["bias"])) / scale))
+    gap = pb.ne_gap(problem, params or {}, [float(x) for x in mm["mean"]]) if problem else math.nan
+    return {"verdict": v, "t_ne": math.inf if t is None else float(t), "final_error": float(mm["dist_final"]),
+            "ripple": ripple, "bias": bias, "integrated_error": float(mm["dist_integral"]), "gap": gap}
+
+
+COLUMNS = ("final_error", "ripple", "bias", "integrated_error", "gap")
 
 
 @dataclasses.dataclass
@@ -200,12 +198,23 @@ class CellResult:
     cell: Cell
     members: int
     verdicts: dict
-    t_ne: list                  # per member
+    t_ne: list                  # per member (inf: not reached, censored)
     final_error: list
     integrated_error: list
+    ripple: list = dataclasses.field(default_factory=list)
+    bias: list = dataclasses.field(default_factory=list)
+    gap: list = dataclasses.field(default_factory=list)
 
     def median(self, xs: list) -> float:
         return float(np.median(xs)) if xs else math.nan
+
+    def quartiles(self, xs: list) -> tuple[float, float, float]:
+        """Lower quartile, median, upper quartile (inf where censored members push them there)."""
+        if not xs:
+            return math.nan, math.nan, math.nan
+        with np.errstate(all="ignore"):
+            q = np.quantile(np.asarray(xs, dtype=float), [0.25, 0.5, 0.75], method="lower")
+        return float(q[0]), float(q[1]), float(q[2])
 
 
 @dataclasses.dataclass
@@ -214,63 +223,71 @@ class BenchResult:
     cells: list
     resumed: int = 0
 
-    def rows(self) -> list[list[str]]:
-        from .summary import CONVERGED, NO_NE, NOT_CONVERGED
+    HEAD = ("problem", "algorithm", "gain", "members", "converged", "not converged", "no NE known", "cannot judge",
+            "failed", "time to NE q1 s", "time to NE median s", "time to NE q3 s", "censored",
+            "final distance median", "ripple median", "bias median", "integrated distance median",
+            "NE gap median")
 
-        out = [["problem", "algorithm", "gain", "members", CONVERGED, NOT_CONVERGED, NO_NE, "failed",
-                "time to NE median s", "time to NE min s", "time to NE max s", "final error median",
-                "integrated error median"]]
+    def rows(self) -> list[list[str]]:
+        """A row per cell, numbers only (empty where there is none, e.g. a median time to the NE
+        that half the seeds or more did not reach: the censored column counts those)."""
+        from .summary import CANNOT_JUDGE, CONVERGED, NO_NE, NOT_CONVERGED
+
+        out = [list(self.HEAD)]
         for r in self.cells:
             v = r.verdicts
-            t = sorted(r.t_ne)
+            q1, med, q3 = r.quartiles(r.t_ne)
             out.append([r.cell.problem, r.cell.algorithm, f"{r.cell.gain:g}", str(r.members),
                         str(v.get(CONVERGED, 0)), str(v.get(NOT_CONVERGED, 0)), str(v.get(NO_NE, 0)),
-                        str(v.get("failed", 0)), _fmt_t(r.median(t)), _fmt_t(t[0] if t else math.nan),
-                        _fmt_t(t[-1] if t else math.nan), f"{r.median(r.final_error):.3g}",
-                        f"{r.median(r.integrated_error):.4g}"])
+                        str(v.get(CANNOT_JUDGE, 0)), str(v.get("failed", 0)), _fmt_t(q1), _fmt_t(med), _fmt_t(q3),
+                        str(sum(1 for t in r.t_ne if t == math.inf)),
+                        *[_fmt(r.median(getattr(r, c))) for c in COLUMNS]])
         return out
 
     def markdown(self) -> str:
         rows = self.rows()
         head = "| " + " | ".join(rows[0]) + " |\n|" + "---|" * len(rows[0]) + "\n"
-        return head + "".join("| " + " | ".join(r) + " |\n" for r in rows[1:])
+        return head + "".join("| " + " | ".join(c or "—" for c in r) + " |\n" for r in rows[1:])
 
     def table(self) -> str:
         from .summary import format_table
 
-        keep = [0, 1, 2, 3, 4, 5, 8, 11]
-        return format_table([tuple(r[i] for i in keep) for r in self.rows()])
+        keep = [0, 1, 2, 3, 4, 5, 10, 12, 13, 14, 15]
+        return format_table([tuple((r[i] or "—") for i in keep) for r in self.rows()])
 
 
 def _fmt_t(x: float) -> str:
-    return "not reached" if x == math.inf else ("" if x != x else f"{x:.1f}")
+    return "" if x != x or x == math.inf else f"{x:.1f}"
+
+
+def _fmt(x: float) -> str:
+    return "" if x != x else f"{x:.3g}"
 
 
 def aggregate(spec: BenchSpec, cs: list[Cell], jobs: list, renderer=None) -> BenchResult:
     results = []
     members_buf = io.StringIO()
     mw = csv.writer(members_buf, lineterminator="\n")
-    mw.writerow(["problem", "algorithm", "gain", "index", "seed", "status", "verdict", "time_to_ne",
-                 "final_error", "integrated_error"])
+    mw.writerow(["problem", "algorithm", "gain", "index", "seed", "status", "verdict", "time_to_ne", "censored",
+                 *COLUMNS])
     for cell, (sw, out) in zip(cs, jobs):
         done = sweep._load_done(Path(out) / "chunks")
         sc = scn.load(cell.file)
+        kind = next(k for n, k, _ in spec.problems if n == cell.problem)
         verdicts: dict[str, int] = {}
-        t_ne, fin, integ = [], [], []
+        cols: dict[str, list] = {c: [] for c in ("t_ne", *COLUMNS)}
         for i in range(sw.n_members):
             d = done[i]
             status = str(d["status"])
-            t = np.asarray(d["t"], dtype=float)
-            u = np.asarray(d["samples"], dtype=float)
-            m = member_metrics(sc, t, u, status, spec.tolerance) if status == "ok" else \
-                {"verdict": "failed", "t_ne": math.inf, "final_error": math.nan, "integrated_error": math.nan}
+            m = member_metrics(sc, sweep.member_metrics(d), status, kind, dict(cell.params))
             verdicts[m["verdict"]] = verdicts.get(m["verdict"], 0) + 1
-            t_ne.append(m["t_ne"])
-            fin.append(m["final_error"])
-            integ.append(m["integrated_error"])
+            for c in cols:
+                cols[c].append(m[c])
             mw.writerow([cell.problem, cell.algorithm, f"{cell.gain:g}", i, int(d["seed"]), status, m["verdict"],
-                         repr(m["t_ne"]), repr(m["final_error"]), repr(m["integrated_error"])])
-        results.append(CellResult(cell, sw.n_members, verdicts, t_ne, fin, integ))
+                         "" if m["t_ne"] == math.inf else repr(m["t_ne"]), int(m["t_ne"] == math.inf),
+                         *["" if m[c] != m[c] else repr(m[c]) for c in COLUMNS]])
+        results.append(CellResult(cell, sw.n_members, verdicts, cols["t_ne"], cols["final_error"],
+                                  cols["integrated_error"], cols["ripple"], cols["bias"], cols["gap"]))
     res = BenchResult(spec, results)
     spec.out.mkdir(parents=True, exist_ok=True)
     buf = io.StringIO()

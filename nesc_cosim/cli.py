@@ -80,7 +80,7 @@ def cmd_run(args) -> int:
 
         def on_start(sc_ne, note) -> None:
             state["sc"], state["note"] = sc_ne, note
-            state["writer"], state["acc"] = recording.Writer(out, sc_ne, live=live), summary.Accumulator(sc_ne)
+            state["writer"] = recording.Writer(out, sc_ne, live=live)
             if live is not None and live.how == "serve":
                 print(f"serving the run at {live.url} (open it with: rerun {live.url})", file=sys.stderr, flush=True)
 
@@ -88,7 +88,7 @@ def cmd_run(args) -> int:
             if "writer" not in state:
                 on_start(sc, "")
             state["writer"].add(t, data, rec)
-            state["acc"].add(t, data[:, 0, :, 0])
+            state["last_u"] = data[-1, 0, :, 0]
 
         def prepare() -> None:   # rerun's import (~0.5 s) while the child loads and steps the FMUs
             import rerun  # noqa: F401
@@ -102,7 +102,7 @@ def cmd_run(args) -> int:
             on_start(sc, ne_note)
         writer = state["writer"]
         sc, ne_note = state["sc"], state["note"] or ne_note
-        summ = state["acc"].finish(result)
+        summ = summary.summarize(sc, None, result, last_u=state.get("last_u"))
     try:
         out = writer.finish(summ)
     except recording.RecordingError as exc:

@@ -63,7 +63,14 @@ class Ctx(ctypes.Structure):
                 ("nusrc", c_int64), ("u_src", c_void_p), ("u_dst", c_void_p), ("washed", c_int64), ("wc", c_void_p),
                 ("eta", c_void_p), ("Yw", c_void_p),
                 ("nchk", c_int64), ("chk", c_void_p), ("nrec", c_int64), ("rec_cols", c_void_p),
-                ("trace_vars", c_void_p)]
+                ("trace_vars", c_void_p),
+                ("band", c_int64), ("nd", c_int64), ("kw", c_int64), ("LKN", c_int64), ("wpos", c_int64),
+                ("L", c_int64), ("ring", c_void_p), ("psum", c_void_p), ("avg", c_void_p), ("old", c_void_p),
+                ("rpos", c_void_p), ("mlen", c_void_p), ("Mmax", c_void_p), ("f", c_void_p), ("inv_p", c_void_p),
+                ("ne", c_void_p), ("inv_scale", c_void_p), ("Q", c_void_p), ("tol", c_double), ("r", c_void_p),
+                ("c", c_void_p), ("last_out", c_void_p), ("ierr", c_void_p), ("dmax", c_void_p),
+                ("dlast", c_void_p), ("ref", c_void_p), ("Ws", c_void_p), ("Ws2", c_void_p), ("As", c_void_p),
+                ("Rs2", c_void_p), ("Rmax", c_void_p), ("Rmin", c_void_p)]
 
 
 def _build(header: str | None = None) -> Path:
@@ -109,7 +116,8 @@ def spec_header(ens) -> str:
 
     consts = {"N": ens.n, "W": ens.W, "S": ens.n_slots, "NHELD": len(ens.held_src), "NUSRC": len(ens.u_src),
               "BOUNDED": int(ens.bounded), "WASHED": int(ens.washed), "NOISY": int(ens.noisy),
-              "NCHK": len(ens.chk_cols), "NREC": len(ens.rec_cols)}
+              "NCHK": len(ens.chk_cols), "NREC": len(ens.rec_cols), "BAND": int(ens.metrics.band),
+              "ND": ens.metrics.d}
     lines = ["#include <stdint.h>"] + [f"#define SPEC_{k} {v}" for k, v in consts.items()]
     lines += [table("held_src", ens.held_src), table("held_dst", ens.held_dst), table("u_src", ens.u_src),
               table("u_dst", ens.u_dst), table("meas", ens.meas_idx), table("slot", ens.noise_slot),
@@ -217,7 +225,7 @@ def context(ens, trace, samples) -> tuple[Ctx, list]:
     comps = _comp_table(ens, keep)
     ens._comp_list = flat
     meas = np.ascontiguousarray(ens.meas_idx, dtype=np.int64)
-    Y, tmp, tmp3 = np.zeros((K, n)), np.zeros((K, n)), np.zeros((3, K, n))
+    Y, tmp, tmp3 = ens.Y, np.zeros((K, n)), np.zeros((3, K, n))
     failed = np.zeros(K, np.int64)
     ens._fault_buf = np.zeros((K, 5), np.int64)
     keep += [comps, meas, Y, tmp, tmp3, failed]
@@ -261,4 +269,14 @@ def context(ens, trace, samples) -> tuple[Ctx, list]:
     keep += [chk, rec]
     ctx.nchk, ctx.chk, ctx.nrec, ctx.rec_cols = len(chk), _p(chk), len(rec), _p(rec)
     ctx.trace_vars = trace.vars.ctypes.data
+    _metrics(ctx, ens.metrics)
     return ctx, keep
+
+
+def _metrics(ctx: Ctx, mt) -> None:
+    """The full-rate analysis' arrays (metrics.Metrics owns them; the loop updates them in place)."""
+    ctx.band, ctx.nd, ctx.kw, ctx.LKN, ctx.wpos, ctx.L = int(mt.band), mt.d, mt.kw, mt.ring.size, mt.wpos, mt.L
+    ctx.tol = mt.tol
+    for name in ("ring", "psum", "avg", "old", "rpos", "mlen", "Mmax", "f", "inv_p", "ne", "inv_scale", "Q", "r", "c",
+                 "last_out", "ierr", "dmax", "dlast", "ref", "Ws", "Ws2", "As", "Rs2", "Rmax", "Rmin"):
+        setattr(ctx, name, _p(getattr(mt, name)))

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import controllers, plant
+from .metrics import Metrics
 from .plant import FMUError
 from .scenario import FIELDS, Scenario, n_rows  # noqa: F401 - FIELDS and n_rows are used through master too
 
@@ -133,6 +134,7 @@ class Result:
     time: float = 0.0                 # simulation time reached
     final: dict[str, np.ndarray] = field(default_factory=dict)   # z, u, xi: (K, agents)
     failed: list[str | None] = field(default_factory=list)       # per member: message or None
+    metrics: dict[str, np.ndarray] | None = None   # the full-rate analysis (metrics.Metrics.finish), members first
 
 
 def _same_structure(members: list[Scenario]) -> None:
@@ -277,6 +279,10 @@ class Ensemble:
                             for m in members])
         self.washed = bool(self.wc.any())
         self.eta = np.zeros((K, n))
+        # the measurement of the last step (the outputs after initialisation before the first): what a
+        # row at t_k records as measured, a value at t_k like every FMU output read at the end of a step
+        self.Y = np.ascontiguousarray(self.SIG[:, self.meas_idx])
+        self.metrics = Metrics(members)
         self.rngs = [np.random.default_rng(m.seed) for m in members]
         self.failed: list[str | None] = [None] * K
         self.engine = _choose_engine(engine)
@@ -301,21 +307,37 @@ class Ensemble:
         k, t, status, message = (self._run_compiled if self.engine == "compiled" else self._run_plain)(trace, samples)
         cur = self.X[0]
         Za, Ua, XIa = cur[0], cur[1], cur[2]
-        if status == "ok":
-            r = trace.rows
-            if trace.ring:
-                trace.wait_for_room(r)
-            trace.t[r % trace.capacity] = t
-            D = trace.data
-            r_at = r % trace.capacity
-            D[r_at, :, :, 0], D[r_at, :, :, 1], D[r_at, :, :, 2] = Ua, Za, XIa
-            D[r_at, :, :, 3:] = np.nan
-            trace.vars[r_at] = np.nan
-            trace.header[0] = r + 1
+        if status == "ok":     # the final row: the state at the stop time, and what it would apply there
+            applied = self.SIG[:, : self.n]
+            np.multiply(self.amp, self.mu[0], out=applied)
+            np.add(Ua, applied, out=applied)
+            if self.bounded:
+                np.clip(applied, self.lo, self.hi, out=applied)
+            self._trace_row(trace, t, Za, Ua, XIa)
+            with np.errstate(all="ignore"):
+                self.metrics.step(k, Ua)
             if samples.next == sc.n_steps:
                 samples.u[samples.js] = Ua
+        metrics = self.metrics.finish(k)
         return Result(status=status, message=message, steps=k, time=t,
-                      final={"z": Za.copy(), "u": Ua.copy(), "xi": XIa.copy()}, failed=list(self.failed))
+                      final={"z": Za.copy(), "u": Ua.copy(), "xi": XIa.copy()}, failed=list(self.failed),
+                      metrics=metrics)
+
+    def _trace_row(self, trace: Trace, t: float, Za, Ua, XIa) -> None:
+        """One row: the state at t, the applied action at t, the last measurement and the FMU
+        outputs as they are at t (read at the end of the step that ended at t)."""
+        r = trace.rows
+        if trace.ring:
+            trace.wait_for_room(r)
+        r_at = r % trace.capacity
+        trace.t[r_at] = t
+        Dr = trace.data[r_at]
+        Dr[:, :, 0], Dr[:, :, 1], Dr[:, :, 2] = Ua, Za, XIa
+        Dr[:, :, 3] = self.SIG[:, : self.n]
+        Dr[:, :, 4] = self.Y
+        if self.R:
+            np.take(self.SIG, self.rec_cols, axis=1, out=trace.vars[r_at])
+        trace.header[0] = r + 1
 
     def _run_plain(self, trace: Trace, samples: Samples):
         """The reference path: numpy over (member, agent), one ctypes call per FMI call."""
@@ -336,7 +358,8 @@ class Ensemble:
         chk_cols, outs = self.chk_cols, np.zeros((K, len(self.chk_cols)))
         R, rec_cols, VR = self.R, self.rec_cols, trace.vars
         applied = SIG[:, :n]
-        Y, tmp = np.zeros((K, n)), np.zeros((K, n))
+        Y, tmp = self.Y, np.zeros((K, n))
+        metrics_step = self.metrics.step
         t1, t2, t3, t4 = (np.zeros((K, n)) for _ in range(4))
         tmp3 = np.zeros((3, K, n))
         amp, coef, sigma = self.amp, self.coef, self.sigma
@@ -369,6 +392,23 @@ class Ensemble:
                     SIG[:, u_dst] = Ua[:, u_src]
                 if held:
                     SIG[:, held_dst] = SIG[:, held_src]
+                # the row of t_k: the state, the applied action, and the outputs and measurement as they
+                # are at t_k (read at the end of the previous step, or after initialisation)
+                if k % every == 0:
+                    if ring:
+                        trace.wait_for_room(r)
+                    tcol[r % cap] = t
+                    Dr = D[r % cap]
+                    Dr[:, :, 0] = Ua
+                    Dr[:, :, 1] = Za
+                    Dr[:, :, 2] = XIa
+                    Dr[:, :, 3] = applied
+                    Dr[:, :, 4] = Y
+                    if R:
+                        take(SIG, rec_cols, axis=1, out=VR[r % cap])
+                    r += 1
+                    hdr[0] = r
+                metrics_step(k, Ua)
                 for idx, IN, comps in groups:
                     take(SIG, idx, axis=1, out=IN)
                     for (code, name, m, set_real, do_step, get_real, c, vin, nin, pin, vout, nout, pout, term,
@@ -415,20 +455,6 @@ class Ensemble:
                 else:
                     mul(coef, Y, out=tmp)
                 mul(tmp, mc, out=Fa)
-                if k % every == 0:
-                    if ring:
-                        trace.wait_for_room(r)
-                    tcol[r % cap] = t
-                    Dr = D[r % cap]
-                    Dr[:, :, 0] = Ua
-                    Dr[:, :, 1] = Za
-                    Dr[:, :, 2] = XIa
-                    Dr[:, :, 3] = applied
-                    Dr[:, :, 4] = Y
-                    if R:
-                        take(SIG, rec_cols, axis=1, out=VR[r % cap])
-                    r += 1
-                    hdr[0] = r
                 if k == next_sample:
                     sample_u[js] = Ua
                     js += 1
@@ -556,6 +582,7 @@ class Ensemble:
         if ctx.cur:                    # keep the current state first, as the plain path does
             self.X.reverse()
         samples.next, samples.js = ctx.next_sample, ctx.js
+        self.metrics.wpos = ctx.wpos
         del keep
         t = sc.start_time + k * sc.step
         return k, t, status, message

@@ -66,8 +66,11 @@ class Problem:
     name: str
     describe: str
     template: Callable[..., dict]        # (N, **params) -> scenario dict with nesc agents
-    nash: Callable[..., list]            # (N, **params) -> the NE, one value per agent
+    nash: Callable[..., list]            # (N, **params) -> the NE, one value per agent (a point of the set)
     defaults: dict
+    pseudogradient: Callable[..., list] | None = None   # (N, u, **params) -> F(u), one value per agent
+    nash_directions: Callable[..., list] | None = None  # (N, **params) -> directions of the NE set ([] a point)
+    lower: float = -math.inf             # the players' lower bound (the gap is the natural map's residual)
 
 
 # --------------------------------------------------------------- games --
@@ -86,7 +89,7 @@ def _one_fmu_game(title: str, inst: str, fmu: str, N: int, parameters: dict, *, 
     """A game in one FMU of N players: player i drives ``inst.<drive>_i``, measures
     ``inst.<measure>_i`` (its cost or payoff) and, as the baseline, ``inst.<gradient>_i``."""
     raw = {"title": title, "run": {"step": 0.01, "stop_time": stop_time},
-           "analysis": {"window": window, "spread": 0.05},
+           "analysis": {"window": window},
            "fmus": {inst: {"fmu": fmu, "build": {"N": N}, "parameters": parameters}}, "agents": {}}
     for i, kap in enumerate(kappas(N, kappa)):
         raw["agents"][f"{player}{i + 1}"] = {"algorithm": "nesc", "drives": f"{inst}.{drive}_{i + 1}",
@@ -109,11 +112,23 @@ def _monotone_ne(N: int, **_) -> list:
     return [2.0 if i % 2 == 0 else -3.0 for i in range(N)]     # the paper's (2, -3), repeated
 
 
+def _monotone_F(N: int, u: list, q: float = 0.0, k: float = 1.0, **_) -> list:
+    """F(u) = (q I + k S)(u - a), S the skew path matrix (S_i,i+1 = 1, S_i+1,i = -1)."""
+    e = [ui - ai for ui, ai in zip(u, _monotone_ne(N))]
+    return [q * e[i] + k * ((e[i + 1] if i + 1 < N else 0.0) - (e[i - 1] if i > 0 else 0.0)) for i in range(N)]
+
+
+def _monotone_set(N: int, q: float = 0.0, **_) -> list:
+    """At q = 0 and odd N the skew path matrix is singular, with kernel (1, 0, 1, 0, ..., 1): the NEs
+    are the line a + c (1, 0, 1, ..., 1). Otherwise the NE is the point a."""
+    return [[1.0 if i % 2 == 0 else 0.0 for i in range(N)]] if q == 0.0 and N % 2 == 1 else []
+
+
 def _market(N: int, stop_time: float = 3000.0, gamma: float = 0.02, epsilon: float = 1 / 3, a: float = 20.0,
             kappa: float = 0.15, lag: float = 0.0, sigma: float = 250.0) -> dict:
     U = _market_U(N)
     raw = {"title": f"fixed-demand market, N = {N}" + (f", generators with lag {lag:g} s" if lag else ""),
-           "run": {"step": 0.01, "stop_time": stop_time}, "analysis": {"window": stop_time / 12.0, "spread": 0.05},
+           "run": {"step": 0.01, "stop_time": stop_time}, "analysis": {"window": stop_time / 12.0},
            "fmus": {"market": {"fmu": "Market", "build": {"N": N}, "parameters": {"U_d": _market_demand(N)}}},
            "agents": {}, "connections": []}
     names = []
@@ -137,6 +152,12 @@ def _market(N: int, stop_time: float = 3000.0, gamma: float = 0.02, epsilon: flo
     else:       # the full-information solver waits for the generators to settle (5 time constants and more)
         raw["solver"] = {"max_settle_time": 40.0 * lag}
     return _noisy(raw, sigma)
+
+
+def _market_F(N: int, u: list, **_) -> list:
+    """Producers: dJ_i/du_i = 2 (u_i - U_i) - lambda; the regulator: sum u_i - U_d."""
+    U, lam = _market_U(N), u[N]
+    return [2.0 * (u[i] - U[i]) - lam for i in range(N)] + [sum(u[:N]) - _market_demand(N)]
 
 
 def _market_U(N: int) -> list:
@@ -164,6 +185,12 @@ def _cournot(N: int, stop_time: float = 1500.0, gamma: float = 0.2, epsilon: flo
                          drive="q", measure="profit", gradient="g", kind="payoff", stop_time=stop_time,
                          window=stop_time / 8.0, a=a, gamma=gamma, epsilon=epsilon, kappa=kappa, sigma=sigma,
                          u0=1.0, extra={"u_min": 0.0})
+
+
+def _cournot_F(N: int, u: list, **_) -> list:
+    """d(-profit_i)/dq_i = -(p - c_i - beta q_i), p = alpha - beta sum q."""
+    c, price = _cournot_costs(N), 12.0 - sum(u)
+    return [-(price - c[i] - u[i]) for i in range(N)]
 
 
 def _cournot_costs(N: int) -> list:
@@ -195,6 +222,12 @@ def _source(N: int, c: float = 1.0, stop_time: float = 1500.0, gamma: float = 0.
                          epsilon=epsilon, kappa=kappa, sigma=sigma, u0=0.0)
 
 
+def _source_F(N: int, u: list, c: float = 1.0, **_) -> list:
+    """dJ_i/dx_i = 2 (x_i - s_i) + 2 w sum_j (x_i - x_j), w = c / (N - 1)."""
+    s, w = _sources(N), (c / (N - 1) if N > 1 else 0.0)
+    return [2.0 * (u[i] - s[i]) + 2.0 * w * sum(u[i] - x for x in u) for i in range(N)]
+
+
 def _sources(N: int) -> list:
     return [round(3.0 * math.cos(1.3 * i) + 1.0, 6) for i in range(N)]
 
@@ -207,31 +240,50 @@ def _source_ne(N: int, c: float = 1.0, **_) -> list:
 
 
 PROBLEMS = {
-    "bilinear": Problem("bilinear", "the paper's bilinear game for N players (merely monotone: q = 0)",
-                        lambda N, **p: _monotone(N, q=0.0, **p), _monotone_ne, {"N": 2}),
+    "bilinear": Problem("bilinear", "the paper's bilinear game for N players (merely monotone: q = 0; for odd N "
+                                    "the NEs are a line)",
+                        lambda N, **p: _monotone(N, q=0.0, **p), _monotone_ne, {"N": 2},
+                        lambda N, u, **p: _monotone_F(N, u, q=0.0, **p), lambda N, **p: _monotone_set(N, q=0.0)),
     "quadratic": Problem("quadratic", "strongly monotone quadratic game, margin q (q -> 0: the bilinear game)",
                          lambda N, q=1.0, **p: _monotone(N, q=q, **{"stop_time": 1000.0, **p}), _monotone_ne,
-                         {"N": 2, "q": 1.0}),
+                         {"N": 2, "q": 1.0}, _monotone_F, _monotone_set),
     "market": Problem("market", "the paper's fixed-demand market (N producers, a regulator)", _market, _market_ne,
-                      {"N": 3}),
+                      {"N": 3}, _market_F),
     "lag-market": Problem("lag-market", "the market with generators of first-order dynamics (tau = lag)",
-                          lambda N, lag=1.0, **p: _market(N, lag=lag, **p), _market_ne, {"N": 3, "lag": 1.0}),
+                          lambda N, lag=1.0, **p: _market(N, lag=lag, **p), _market_ne, {"N": 3, "lag": 1.0},
+                          _market_F),
     "cournot": Problem("cournot", "Cournot oligopoly with payoffs, quantities >= 0 (the last firm drops out)",
-                       _cournot, _cournot_ne, {"N": 3}),
+                       _cournot, _cournot_ne, {"N": 3}, _cournot_F, lower=0.0),
     "source-seeking": Problem("source-seeking", "source seeking by mobile agents with a coupling cost "
                                                 "(Stankovic, Johansson & Stipanovic)", _source, _source_ne,
-                              {"N": 3, "c": 1.0}),
+                              {"N": 3, "c": 1.0}, _source_F),
 }
 
 
-def scenario_dict(problem: str, algorithm: str, params: dict, gain: float = 1.0) -> dict:
+def ne_gap(problem: str, params: dict, u) -> float:
+    """The NE gap at u: max |u - proj(u - F(u))| (the natural map's residual; |F(u)| without bounds),
+    or NaN where the problem has no pseudogradient formula."""
+    pr = PROBLEMS[problem]
+    if pr.pseudogradient is None or any(x != x for x in u):
+        return math.nan
+    p = {**pr.defaults, **params}
+    N = int(p.pop("N"))
+    keep = {k: v for k, v in p.items() if k not in ("stop_time", "gamma", "epsilon", "a", "kappa", "sigma")}
+    F = pr.pseudogradient(N, list(u), **keep)
+    return max(abs(ui - max(pr.lower, ui - fi)) for ui, fi in zip(u, F))
+
+
+def scenario_dict(problem: str, algorithm: str, params: dict, gain: float = 1.0, tolerance: float = 0.01) -> dict:
     """The scenario of one cell: the problem's template with its ESC agents turned into
-    ``algorithm`` and their gamma scaled by ``gain``; the NE from the formula as [nash]."""
+    ``algorithm`` and their gamma scaled by ``gain``; the NE from the formula as [nash] (with the
+    directions of the NE set where it is one), judged at ``tolerance``."""
     pr = PROBLEMS[problem]
     p = {**pr.defaults, **params}
     N = int(p.pop("N"))
     raw = pr.template(N, **p)
     ne = pr.nash(N, **p)
+    raw.setdefault("analysis", {})["tolerance"] = tolerance
+    dirs = pr.nash_directions(N, **p) if pr.nash_directions is not None else []
     agents = {}
     for name, a in raw["agents"].items():
         grad = a.pop("_gradient", None)
@@ -243,5 +295,7 @@ def scenario_dict(problem: str, algorithm: str, params: dict, gain: float = 1.0)
     if algorithm == "gradient":
         raw.pop("noise", None)         # the full-information baseline measures its gradient exactly
     raw["nash"] = dict(zip(agents, ne))
+    if dirs:
+        raw["analysis"]["nash_directions"] = [{a: v for a, v in zip(agents, d) if v} for d in dirs]
     raw["title"] += f", {algorithm}" + (f", gain {gain:g}" if gain != 1.0 else "")
     return raw

@@ -494,6 +494,7 @@ class Writer:
             if not self.stopped or _room(self.partial) > 64 * 1024:
                 self.rec.log("/summary", rr.TextDocument(summary.markdown(), media_type=rr.MediaType.MARKDOWN),
                              static=True)
+                self.rec.log("/summary_data", rr.TextDocument(summary_data(self.sc, summary)), static=True)
                 if summary.status != "ok" and not self.stopped:
                     self.rec.log("/fault", rr.TextDocument(f"{summary.status} at t = {summary.time:g} s: "
                                                            f"{summary.message}"), static=True)
@@ -511,6 +512,23 @@ class Writer:
             raise RecordingError(f"cannot put the recording in place at {self.path} ({exc.strerror}); it is "
                                  f"in {self.partial}") from None
         return self.path
+
+
+def summary_data(sc: Scenario, summary: Summary) -> str:
+    """The summary as JSON, with what a reader needs to use the series: the time grid (every row is
+    at start_time + k step), the NE and each signal's unit from the FMUs' model descriptions."""
+    import json
+
+    d = summary.as_dict()
+    d.update({"start_time": sc.start_time, "step": sc.step, "every": sc.record.every,
+              "nash": {a.name: (None if sc.nash is None or sc.nash[j] != sc.nash[j] else sc.nash[j])
+                       for j, a in enumerate(sc.agents)},
+              "nash_directions": [list(v) for v in sc.nash_directions],
+              "units": {**{f"{f}.{a.name}": (a.measures.unit if f == "measured" else
+                                             a.drives[0].unit if a.drives else "")
+                           for a in sc.agents for f in ("u", "z", "applied", "measured")},
+                        **{str(r): r.unit for r in sc.record.variables}}})
+    return json.dumps(d, allow_nan=False)
 
 
 def write(path: str | Path, sc: Scenario, trace: Trace, summary: Summary, member: int = 0) -> Path:

@@ -44,6 +44,7 @@ class VarRef:
     vr: int
     type: str
     causality: str
+    unit: str = dataclasses.field(default="", compare=False)   # from the model description ("" where none)
 
     def __str__(self) -> str:
         return f"{self.instance}.{self.name}"
@@ -129,14 +130,16 @@ class Scenario:
     max_discard_retries: int
     record: Record
     analysis_window: float
-    tolerance: float                 # the verdict: |mean - u*| <= tolerance * max(|u*|, 1) ...
-    spread: float                    # ... and the window's spread of u <= spread * max(|u*|, 1)
+    tolerance: float                 # the verdict: the period-averaged u within tolerance * scale of the NE set
+    spread: float | None             # optional: also the window's RMS spread of u <= spread * scale (None: not judged)
     fmus: tuple[FmuInstance, ...]
     connections: tuple[Connection, ...]
     agents: tuple[Agent, ...]
     nash: tuple[float, ...] | None   # per agent, in agent order, where known
     order: tuple[int, ...] = ()      # the order in which the FMU instances are stepped (indexes into fmus)
     solver_settle_time: float | None = None   # the NE solver's longest wait for outputs to settle (default: run length)
+    scale: tuple[float, ...] | None = None     # per agent: the scale of its distance to the NE (nan: max(|u*|, 1))
+    nash_directions: tuple[tuple[float, ...], ...] = ()   # directions of an NE set (u* + span), per agent
 
     @property
     def agent_names(self) -> list[str]:
@@ -548,7 +551,9 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
     if window < step * 2 - 1e-12:
         raise analysis.err("window", f"must cover at least two steps ({2 * step:g} s), got {window:g}")
     tolerance = analysis.number("tolerance", 0.01, positive=True)
-    spread = analysis.number("spread", 2 * tolerance, positive=True)
+    spread = analysis.number("spread", positive=True) if analysis.has("spread") else None
+    scale_raw = analysis.raw("scale", None)
+    directions_raw = analysis.raw("nash_directions", [])
     analysis.done()
 
     # FMU instances: from [system] (an SSP) and from [fmus]
@@ -675,7 +680,7 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
             raise t.err(key, f"'{text_ref}' is of type {v.type}; only Real (Float64) variables can be {want}s here")
         if getattr(v, "dimensions", None):
             raise t.err(key, f"'{text_ref}' is an array; only scalar variables can be {want}s here")
-        return VarRef(inst, var, v.valueReference, v.type, v.causality)
+        return VarRef(inst, var, v.valueReference, v.type, v.causality, _unit(v))
 
     driven: dict[str, str] = {}
     for f in instances:   # inputs held at a constant value
@@ -812,6 +817,7 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
         if all(math.isnan(v) for v in values):
             raise nt.err(None, "names no agent")
         nash = tuple(values)
+    scale, directions = _analysis_agents(file, scale_raw, directions_raw, agents)
     top.done()
     order, connections = stepping_order(instances, connections, scheme, feedthrough, file)
     recorded = _recorded(_Table(file, "record", {}), record_patterns, instances, variables)
@@ -820,7 +826,66 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
                     n_steps=n_steps, seed=seed, scheme=scheme, integrator=integrator, max_discard_retries=retries,
                     record=Record(Path(rpath) if rpath else None, every, recorded), analysis_window=window,
                     tolerance=tolerance, spread=spread, fmus=tuple(instances), connections=tuple(connections), agents=tuple(agents), nash=nash,
-                    order=order, solver_settle_time=settle)
+                    order=order, solver_settle_time=settle, scale=scale, nash_directions=directions)
+
+
+def _unit(v) -> str:
+    """A variable's unit as its model description declares it (directly or by its type)."""
+    unit = getattr(v, "unit", None) or getattr(getattr(v, "declaredType", None), "unit", None)
+    return str(unit) if unit else ""
+
+
+def _agent_vector(file: Path, field: str, raw: Any, agents) -> tuple[float, ...]:
+    """A table {agent: number} (a vector agent: a list, one per action) as one value per action
+    (NaN where the table does not name it)."""
+    t = _Table(file, field, raw)
+    out = []
+    for a in agents:
+        key = a.group or a.name
+        if not t.has(key):
+            out.append(math.nan)
+            continue
+        v = t.raw(key)
+        if a.group:
+            if not isinstance(v, list) or len(v) != sum(b.group == a.group for b in agents):
+                raise t.err(key, "must be a list of numbers, one per action of the agent")
+            v = v[a.component]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise t.err(key, f"must be a finite number, got {v!r}")
+        out.append(float(v))
+    t.done()
+    return tuple(out)
+
+
+def _analysis_agents(file: Path, scale_raw: Any, directions_raw: Any, agents) -> tuple:
+    """``analysis.scale`` (a number, or a table per agent) and ``analysis.nash_directions`` (a list
+    of tables per agent: the directions of the set of NEs, e.g. a line u* + c d)."""
+    scale = None
+    if scale_raw is not None:
+        if isinstance(scale_raw, (int, float)) and not isinstance(scale_raw, bool):
+            if not (math.isfinite(scale_raw) and scale_raw > 0):
+                raise ScenarioError(file, "analysis.scale", f"must be positive, got {scale_raw!r}")
+            scale = tuple(float(scale_raw) for _ in agents)
+        else:
+            scale = _agent_vector(file, "analysis.scale", scale_raw, agents)
+            if any(not (v > 0) for v in scale if v == v):
+                raise ScenarioError(file, "analysis.scale", "must be positive for every agent it names")
+    if not isinstance(directions_raw, list):
+        raise ScenarioError(file, "analysis.nash_directions", "must be a list of tables {agent = component}")
+    dirs = []
+    for i, d in enumerate(directions_raw):
+        v = tuple(0.0 if x != x else x for x in _agent_vector(file, f"analysis.nash_directions[{i}]", d, agents))
+        if not any(v):
+            raise ScenarioError(file, f"analysis.nash_directions[{i}]", "must name at least one agent with a non-zero component")
+        dirs.append(v)
+    if dirs and len(dirs) >= len(agents):
+        raise ScenarioError(file, "analysis.nash_directions", f"gives {len(dirs)} directions for {len(agents)} actions")
+    if dirs:
+        import numpy as np
+
+        if np.linalg.matrix_rank(np.array(dirs)) < len(dirs):
+            raise ScenarioError(file, "analysis.nash_directions", "the directions are not independent")
+    return scale, tuple(dirs)
 
 
 def _recorded(t: "_Table", patterns: list[str], instances, variables: dict) -> tuple:
@@ -851,7 +916,7 @@ def _recorded(t: "_Table", patterns: list[str], instances, variables: dict) -> t
                 hits += 1
                 if (inst, name) not in seen:
                     seen.add((inst, name))
-                    out.append(VarRef(inst, name, v.valueReference, v.type, v.causality))
+                    out.append(VarRef(inst, name, v.valueReference, v.type, v.causality, _unit(v)))
         if not hits:
             close = difflib.get_close_matches(vpat, [n for i in insts for n in variables[i]], n=3)
             hint = f" (did you mean: {', '.join(close)}?)" if close else ""

@@ -1,5 +1,6 @@
-"""What a run comes to: final actions, the analysis-window statistics, the
-Nash-equilibrium error and the time to come within 1 % of the NE."""
+"""What a run comes to: final actions, the analysis-window statistics, the verdict, the
+distance to the NE and the time to the NE, all from the run's full-rate metrics
+(nesc_cosim/metrics.py), never from the decimated recording."""
 
 from __future__ import annotations
 
@@ -35,12 +36,17 @@ def trailing_mean(v, k: int) -> np.ndarray:
 class AgentSummary:
     name: str
     final: float
-    mean: float       # over the analysis window
-    std: float
-    nash: float       # nan where unknown
+    mean: float        # exact mean of u over the analysis window (every step)
+    std: float         # RMS spread of u about that mean
+    nash: float        # nan where unknown
+    ripple_rms: float = math.nan   # RMS of u about its dither-period average, over the window
+    ripple_pp: float = math.nan    # peak-to-peak of the same
+    bias: float = math.nan         # the window mean of the period average minus u*
+    unit: str = ""
 
 
-CONVERGED, NOT_CONVERGED, NO_NE = "converged", "not converged", "no NE known"
+CONVERGED, NOT_CONVERGED, NO_NE, CANNOT_JUDGE = "converged", "not converged", "no NE known", "cannot judge"
+MIN_PERIODS = 3.0      # a window holds at least this many periods of the slowest dither to be judged
 
 
 @dataclass
@@ -50,32 +56,43 @@ class Summary:
     message: str
     time: float
     agents: list[AgentSummary]
-    verdict: str               # converged | not converged | no NE known
+    verdict: str               # converged | not converged | no NE known | cannot judge
     verdict_reason: str        # the numbers behind it, one line
-    ne_error: float            # ||u(T) - u*|| over the agents with a known NE; nan where none
-    ne_error_mean: float       # ||mean_window(u) - u*||
-    time_to_1pct: float | None # first recorded time after which ||u - u*|| <= 1 % ||u*|| for good
-    resolution: float          # the recording's time resolution (bounds time_to_1pct's accuracy)
+    ne_error: float            # normalised distance of the period-averaged u(T) to the NE set; nan where none
+    ne_error_mean: float       # the largest such distance over the analysis window
+    time_to_ne: float | None   # the first time after which the period average stays within tolerance
     window: float
+    tolerance: float = 0.01
+    periods: float = math.inf  # periods of the slowest dither in the window
+    integrated_error: float = math.nan   # the normalised distance integrated over the run (distance x s)
+    nash_set: bool = False     # the NE is a set (analysis.nash_directions)
+
+    @property
+    def time_to_1pct(self) -> float | None:   # the earlier name
+        return self.time_to_ne
 
     def rows(self) -> list[tuple[str, ...]]:
         """The per-agent table, header first."""
-        rows = [("agent", "final u", f"mean (last {self.window:g} s)", "std", "NE", "mean - NE")]
+        rows = [("agent", "final u", f"mean (last {self.window:g} s)", "spread", "ripple (p-p)", "NE", "bias")]
         for a in self.agents:
             ne = "" if math.isnan(a.nash) else f"{a.nash:.6g}"
-            err = "" if math.isnan(a.nash) else f"{a.mean - a.nash:+.3g}"
-            rows.append((a.name, f"{a.final:.6g}", f"{a.mean:.6g}", f"{a.std:.3g}", ne, err))
+            bias = "" if math.isnan(a.bias) else f"{a.bias:+.3g}"
+            unit = f" {a.unit}" if a.unit else ""
+            rows.append((a.name, f"{a.final:.6g}{unit}", f"{a.mean:.6g}", f"{a.std:.3g}", f"{a.ripple_pp:.3g}", ne,
+                         bias))
         return rows
 
     def notes(self) -> list[str]:
-        """The lines under the table: status, NE error, time to 1 %."""
+        """The lines under the table: status, verdict, distance, time to the NE."""
         lines = [f"status: {self.status} at t = {self.time:g} s" + (f" ({self.message})" if self.message else ""),
                  f"verdict: {self.verdict} ({self.verdict_reason})"]
         if not math.isnan(self.ne_error):
-            ttc = ("not reached" if self.time_to_1pct is None
-                   else f"{self.time_to_1pct:g} s (recorded every {self.resolution:g} s)")
-            lines.append(f"NE error |u(T) - u*| = {self.ne_error:.4g}; |mean - u*| = {self.ne_error_mean:.4g}; "
-                         f"within 1 % of the NE from {ttc}")
+            ttc = ("not reached (still outside at the end)" if self.time_to_ne is None
+                   else f"{self.time_to_ne:g} s")
+            what = "the NE set" if self.nash_set else "the NE"
+            lines.append(f"distance of the period-averaged u to {what} (per coordinate, over its scale): "
+                         f"{self.ne_error:.3g} at the end, at most {self.ne_error_mean:.3g} over the window; "
+                         f"within {100 * self.tolerance:g} % from {ttc}")
         return lines
 
     def table(self) -> str:
@@ -88,6 +105,20 @@ class Summary:
         md += ["| " + " | ".join(r) + " |" for r in body]
         return f"# {self.title}\n\n" + "\n".join(md) + "\n\n" + "\n\n".join(self.notes()) + "\n"
 
+    def as_dict(self) -> dict:
+        """Plain data (JSON): what a recording and an export carry beside the trajectories."""
+        def num(x):
+            return None if x is None or (isinstance(x, float) and not math.isfinite(x)) else x
+
+        return {"title": self.title, "status": self.status, "message": self.message, "time": self.time,
+                "verdict": self.verdict, "verdict_reason": self.verdict_reason, "tolerance": self.tolerance,
+                "window": self.window, "periods_in_window": num(self.periods), "time_to_ne": num(self.time_to_ne),
+                "distance_final": num(self.ne_error), "distance_window": num(self.ne_error_mean),
+                "integrated_error": num(self.integrated_error), "nash_set": self.nash_set,
+                "agents": [{"name": a.name, "unit": a.unit, "nash": num(a.nash), "final": num(a.final),
+                            "mean": num(a.mean), "spread": num(a.std), "ripple_rms": num(a.ripple_rms),
+                            "ripple_pp": num(a.ripple_pp), "bias": num(a.bias)} for a in self.agents]}
+
 
 def ne_error(sc: Scenario, u: np.ndarray) -> np.ndarray:
     """||u - u*|| over the agents whose NE is known; u has agents on its last axis."""
@@ -99,102 +130,85 @@ def ne_error(sc: Scenario, u: np.ndarray) -> np.ndarray:
         return np.linalg.norm(u[..., known] - ne[known], axis=-1)
 
 
-class Accumulator:
-    """The summary of one member, fed rows as they come (a supervised run streams them): it keeps
-    only the rows of the analysis window and what the time to 1 % needs, so its memory does not
-    grow with the run."""
-
-    def __init__(self, sc: Scenario, member: int = 0):
-        self.sc, self.member = sc, member
-        n = len(sc.agents)
-        self.ne = np.array(sc.nash) if sc.nash is not None else np.full(n, np.nan)
-        self.known = ~np.isnan(self.ne)
-        self.tol = 0.01 * max(float(np.linalg.norm(self.ne[self.known])), 1e-12) if self.known.any() else math.inf
-        dt = sc.record.every * sc.step
-        self.keep = int(min(sc.analysis_window, sc.stop_time - sc.start_time) / dt) + 3
-        self.t_parts: list[np.ndarray] = []
-        self.u_parts: list[np.ndarray] = []
-        self.kept = 0
-        self.first_t: float | None = None
-        self.ttc: float | None = None
-        self.pending = False        # the last row seen was outside the 1 % band
-        self.rows = 0
-
-    def add(self, t: np.ndarray, u: np.ndarray) -> None:
-        """Rows of times t (r,) and actions u (r, agents)."""
-        if not len(t):
-            return
-        if self.first_t is None:
-            self.first_t = float(t[0])
-        self.rows += len(t)
-        if self.sc.nash is not None:   # the time to 1 %: the first row of the last stretch inside the band
-            err = ne_error(self.sc, u)
-            outside = np.nonzero(err > self.tol)[0]
-            if outside.size:
-                last = int(outside[-1])
-                self.ttc = float(t[last + 1]) if last + 1 < len(t) else None
-                self.pending = last + 1 == len(t)
-            elif self.ttc is None:
-                self.ttc = float(t[0])
-                self.pending = False
-        self.t_parts.append(np.asarray(t, float).copy())
-        self.u_parts.append(np.asarray(u, float).copy())
-        self.kept += len(t)
-        while self.kept - len(self.t_parts[0]) >= self.keep:
-            self.kept -= len(self.t_parts.pop(0))
-            self.u_parts.pop(0)
-
-    def finish(self, result: Result) -> "Summary":
-        sc = self.sc
-        n = len(sc.agents)
-        t = np.concatenate(self.t_parts) if self.t_parts else np.zeros(0)
-        u = np.concatenate(self.u_parts) if self.u_parts else np.zeros((0, n))
-        win = t >= t[-1] - sc.analysis_window - 1e-9 if len(t) else np.zeros(0, bool)
-        if result.final:
-            final_u = result.final["u"][self.member]
-        else:  # the process died: the last recorded row is the last state known
-            final_u = u[-1] if len(u) else np.full(n, np.nan)
-        agents = []
-        with np.errstate(all="ignore"):
-            for j, a in enumerate(sc.agents):
-                seg = u[win, j]
-                agents.append(AgentSummary(a.name, float(final_u[j]), float(seg.mean()) if seg.size else math.nan,
-                                           float(seg.std()) if seg.size else math.nan, float(self.ne[j])))
-        mean_u = np.array([a.mean for a in agents])
-        ttc = self.ttc if sc.nash is not None and self.rows and not self.pending else None
-        verdict, reason = judge(sc, result.status, u[win], mean_u, self.ne)
-        return Summary(title=sc.title, status=result.status, message=result.message, time=result.time,
-                       agents=agents, verdict=verdict, verdict_reason=reason,
-                       ne_error=float(ne_error(sc, final_u)), ne_error_mean=float(ne_error(sc, mean_u)),
-                       time_to_1pct=ttc, resolution=sc.record.every * sc.step,
-                       window=min(sc.analysis_window, sc.stop_time - sc.start_time))
+def member(metrics: dict, m: int) -> dict:
+    """One member's entries of a Result's metrics (or of a sweep chunk's)."""
+    return {k: v[m] for k, v in metrics.items()}
 
 
-def summarize(sc: Scenario, trace: Trace, result: Result, member: int = 0) -> Summary:
-    """The summary of a whole trace (in-process runs, sweeps' member recordings, tests)."""
-    acc = Accumulator(sc, member)
-    acc.add(trace.t[: trace.rows], trace.column("u")[:, member, :])
-    return acc.finish(result)
+def time_to_ne(sc: Scenario, mm: dict) -> float | None:
+    """From one member's metrics: the first time after which the period-averaged u stays within the
+    tolerance of the NE set; None where it is outside at the end (or the NE is unknown)."""
+    last, steps = int(mm["last_out"]), int(mm["steps"])
+    if last < -1 or last >= steps:
+        return None
+    return sc.start_time + (last + 1) * sc.step
 
 
-def judge(sc: Scenario, status: str, u_window: np.ndarray, mean_u: np.ndarray, ne: np.ndarray) -> tuple[str, str]:
-    """converged: the window mean within tolerance of the NE and the window's spread of u below the
-    spread bound (both relative to max(|u*|, 1)); else not converged, with the distance; or no NE known."""
-    known = ~np.isnan(ne)
-    if sc.nash is None or not known.any():
+def verdict(sc: Scenario, status: str, mm: dict | None) -> tuple[str, str]:
+    """The one definition of convergence, for run, sweep and bench alike: the dither-period average
+    of u stays within ``tolerance`` (per coordinate, over its scale) of the NE set over the whole
+    analysis window, i.e. the time to the NE is at most the window's start; with
+    ``analysis.spread``, the window's RMS spread of u (over the scale) is also at most that."""
+    from .metrics import periods_in_window, window_steps
+
+    if sc.nash is None or all(math.isnan(v) for v in sc.nash):
         return NO_NE, "the scenario gives no [nash] and the solver found none"
-    scale = max(float(np.linalg.norm(ne[known])), 1.0)
-    if status != "ok" or not len(u_window):
+    if status != "ok" or mm is None:
         return NOT_CONVERGED, f"the run did not finish ({status})"
-    with np.errstate(all="ignore"):
-        dist = float(np.linalg.norm(mean_u[known] - ne[known]))
-        dev = u_window[:, known] - mean_u[known]
-        spread = float(np.sqrt((dev ** 2).sum(axis=1).mean()))     # RMS distance from the window mean
-    tol, sp = sc.tolerance * scale, sc.spread * scale
-    numbers = (f"|mean - u*| = {dist:.3g} against {tol:.3g}, spread {spread:.3g} against {sp:.3g}, over the last "
-               f"{min(sc.analysis_window, sc.stop_time - sc.start_time):g} s")
-    if not (np.isfinite(dist) and np.isfinite(spread)):
+    periods = periods_in_window(sc)
+    if periods < MIN_PERIODS:
+        return CANNOT_JUDGE, (f"the window holds {periods:.3g} periods of the slowest dither; at least "
+                              f"{MIN_PERIODS:g} are needed (a longer analysis.window or run)")
+    dist = float(mm["dist_window"])
+    t_ne = time_to_ne(sc, mm)
+    numbers = (f"period-averaged u within {dist:.3g} of the NE{' set' if sc.nash_directions else ''} over the last "
+               f"{window_steps(sc) * sc.step:g} s, against {sc.tolerance:g}")
+    if not math.isfinite(dist):
         return NOT_CONVERGED, "the actions are not finite"
-    if dist <= tol and spread <= sp:
-        return CONVERGED, numbers
-    return NOT_CONVERGED, numbers
+    if t_ne is None or int(mm["last_out"]) >= sc.n_steps - window_steps(sc):
+        when = "" if t_ne is None else f"; inside only from t = {t_ne:g} s, after the window's start"
+        return NOT_CONVERGED, numbers + when
+    if sc.spread is not None:
+        known = ~np.isnan(np.array(sc.nash, dtype=float))
+        sp = float(np.max((mm["spread"] / mm["scale"])[known]))
+        numbers += f"; spread {sp:.3g} against {sc.spread:g}"
+        if not sp <= sc.spread:
+            return NOT_CONVERGED, numbers
+    return CONVERGED, numbers
+
+
+def summarize(sc: Scenario, trace: Trace | None, result: Result, member_index: int = 0,
+              last_u: np.ndarray | None = None) -> Summary:
+    """The summary of one member of a run, from the run's full-rate metrics (the recording is not
+    read: ``trace`` only gives the last recorded action of a run whose process died)."""
+    n = len(sc.agents)
+    ne = np.array(sc.nash, dtype=float) if sc.nash is not None else np.full(n, np.nan)
+    if result.final:
+        final_u = result.final["u"][member_index]
+    elif last_u is not None:
+        final_u = last_u
+    elif trace is not None and trace.rows and not trace.ring:
+        final_u = trace.data[trace.rows - 1, member_index, :, 0]
+    else:
+        final_u = np.full(n, np.nan)
+    mm = member(result.metrics, member_index) if result.metrics is not None else None
+    units = [a.drives[0].unit if a.drives else "" for a in sc.agents]
+    agents = []
+    for j, a in enumerate(sc.agents):
+        get = (lambda key: float(mm[key][j])) if mm is not None else (lambda key: math.nan)
+        agents.append(AgentSummary(a.name, float(final_u[j]), get("mean"), get("spread"), float(ne[j]),
+                                   get("ripple_rms"), get("ripple_pp"), get("bias"), units[j]))
+    status = result.status
+    if result.failed and member_index < len(result.failed) and result.failed[member_index] is not None:
+        status = "failed"
+    v, reason = verdict(sc, status, mm)
+    from .metrics import periods_in_window, window_steps
+
+    return Summary(title=sc.title, status=result.status, message=result.message, time=result.time,
+                   agents=agents, verdict=v, verdict_reason=reason,
+                   ne_error=float(mm["dist_final"]) if mm is not None else math.nan,
+                   ne_error_mean=float(mm["dist_window"]) if mm is not None else math.nan,
+                   time_to_ne=time_to_ne(sc, mm) if mm is not None else None,
+                   window=window_steps(sc) * sc.step, tolerance=sc.tolerance, periods=periods_in_window(sc),
+                   integrated_error=float(mm["dist_integral"]) if mm is not None else math.nan,
+                   nash_set=bool(sc.nash_directions))

@@ -50,11 +50,13 @@ class SweepSpec:
     bin_width: float
     record_members: bool = False
     out: str = ""                 # where member recordings go (record_members)
+    nash: tuple = ()              # per grid point: the NE the members are judged against in the run (or None)
 
     def key(self) -> str:
         d = dataclasses.asdict(self)
         d.pop("out")
         d.pop("record_members")
+        d.pop("nash")             # derived from the scenario and its FMUs; part of each chunk's content key
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
     @property
@@ -136,9 +138,23 @@ def spec_from(file: str | Path, *, sets: list | None = None, runs: int | None = 
             raise ValueError
     except ValueError:
         raise scn.ScenarioError(path, "sweep.sample_every", f"must be a whole number of steps of {base.step}") from None
-    return SweepSpec(scenario=str(path), text=path.read_text(), sets=tuple(sets), runs=runs, seed=seed,
+    spec = SweepSpec(scenario=str(path), text=path.read_text(), sets=tuple(sets), runs=runs, seed=seed,
                      grid=tuple(grid_items), chunk=chunk, quantity=quantity, label=label, sample_every=sample_every,
                      window=window, bin_width=bin_width, record_members=record_members, out=out)
+    if base.nash is None:     # the members measure their distance to the NE as they run: it is solved first
+        spec = dataclasses.replace(spec, nash=tuple(_solve_point(spec, g) for g in range(len(spec.points))))
+    return spec
+
+
+def _solve_point(spec: SweepSpec, g: int):
+    """The NE of grid point g's plants, from the full-information solver (a supervised child), or None."""
+    from . import supervise
+
+    sc = member_scenarios(spec, (g * spec.runs,))[0]
+    if sc.nash is not None:
+        return tuple(sc.nash)
+    sol, _, _ = supervise.solve(sc)
+    return tuple(float(v) for v in sol.u) if sol is not None else None
 
 
 def _pick(given, from_table):
@@ -159,7 +175,11 @@ def member_scenarios(spec: SweepSpec, indices: tuple[int, ...]) -> list[scn.Scen
             member_raw = scn.apply_sets(raw, sets, path)
             # the scenario as run is written out only where a recording shows it
             text = scn._dump_toml(member_raw) if spec.record_members else ""
-            out.append(scn.from_dict(member_raw, path, text=text))
+            m = scn.from_dict(member_raw, path, text=text)
+            ne = spec.nash[i // spec.runs] if spec.nash else None
+            if m.nash is None and ne is not None:
+                m = dataclasses.replace(m, nash=ne)
+            out.append(m)
     return out
 
 
@@ -175,6 +195,7 @@ def run_task(spec: SweepSpec, cid: int, indices: tuple[int, ...]) -> dict[str, A
     status = ["ok"] * K
     message = [""] * K
     final = np.full((K, n), np.nan)
+    metrics: dict = {}
     try:
         ens = Ensemble(members, strict=False)
     except Exception as exc:  # noqa: BLE001 - the whole chunk fails with the reason
@@ -187,6 +208,7 @@ def run_task(spec: SweepSpec, cid: int, indices: tuple[int, ...]) -> dict[str, A
         finally:
             ens.close()
         final = res.final["u"]
+        metrics = {f"m_{k}": v for k, v in res.metrics.items()}
         for k in range(K):
             if res.failed[k] is not None:
                 status[k], message[k] = "failed", res.failed[k]
@@ -200,7 +222,13 @@ def run_task(spec: SweepSpec, cid: int, indices: tuple[int, ...]) -> dict[str, A
         _record_members(spec, members, indices, trace, res)
     return {"cid": cid, "index": np.array(indices), "seed": np.array([m.seed for m in members], dtype=np.int64),
             "status": np.array(status), "message": np.array(message), "final": final, "samples": u,
-            "t": samples.t}
+            "t": samples.t, **metrics}
+
+
+def member_metrics(d: dict) -> dict | None:
+    """A stored member's full-rate metrics (metrics.Metrics.finish, one member), or None."""
+    mm = {k[2:]: v for k, v in d.items() if k.startswith("m_")}
+    return mm or None
 
 
 def _record_members(spec, members, indices, trace, res) -> None:
@@ -216,7 +244,8 @@ def _record_members(spec, members, indices, trace, res) -> None:
         one.data[:, 0] = trace.data[:, k]
         one.vars[:, 0] = trace.vars[:, k]
         r = Result(res.status if res.failed[k] is None else "failed", res.failed[k] or res.message, res.steps,
-                   res.time, {key: v[k: k + 1] for key, v in res.final.items()})
+                   res.time, {key: v[k: k + 1] for key, v in res.final.items()},
+                   metrics={key: v[k: k + 1] for key, v in res.metrics.items()})
         recording.write(folder / f"member_{i:05d}.rrd", m, one, summarize(m, one, r))
 
 
@@ -254,7 +283,7 @@ def _engine_digest() -> bytes:
     here = Path(__file__).parent
     h = hashlib.sha256(f"noise-stream-{master.NOISE_STREAM}".encode())
     for name in ("master.py", "_stepper.c", "_slaves.c", "fastpath.py", "plant.py", "controllers.py", "scenario.py",
-                 "summary.py"):
+                 "summary.py", "metrics.py"):
         h.update((here / name).read_bytes())
     return h.digest()
 
@@ -265,7 +294,9 @@ def content_key(spec: "SweepSpec", idx: tuple[int, ...]) -> str:
     and noise stream. A stored chunk whose key differs is run again."""
     h = hashlib.sha256(Path(spec.scenario).read_bytes())
     h.update(_engine_digest())
-    for f in member_scenarios(spec, idx[:1])[0].fmus:
+    first = member_scenarios(spec, idx[:1])[0]
+    h.update(repr(first.nash).encode())         # the NE the members measured their distance to
+    for f in first.fmus:
         h.update(_file_digest(f.path))
     return h.hexdigest()[:16]
 
@@ -643,19 +674,10 @@ def histogram(x: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray]:
     return counts, edges
 
 
-def _point_scenario(spec: SweepSpec, g: int):
-    """The first member of grid point g, with its NE: the scenario's [nash], or the solver's (in a
-    supervised child process) for that point's plants; the verdicts are judged against it."""
-    import dataclasses
-
-    sc = member_scenarios(spec, (g * spec.runs,))[0]
-    if sc.nash is None:
-        from . import supervise
-
-        sol, _, _ = supervise.solve(sc)
-        if sol is not None:
-            sc = dataclasses.replace(sc, nash=tuple(float(v) for v in sol.u))
-    return sc
+def _num(x) -> str:
+    """A number for a CSV cell: round-trip exact, empty where there is none (NaN)."""
+    x = float(x)
+    return "" if x != x else repr(x)
 
 
 def aggregate(spec: SweepSpec, out: Path, renderer=None) -> SweepResult:
@@ -670,29 +692,32 @@ def aggregate(spec: SweepSpec, out: Path, renderer=None) -> SweepResult:
     points = spec.points
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["index", *keys, "seed", "status", "verdict",
-                *[f"{c}_{a}" for a in names for c in ("final", "mean", "std")], "message"])
+    w.writerow(["index", *keys, "seed", "status", "verdict", "time_to_ne", "censored",
+                *[f"{c}_{a}" for a in names for c in ("final", "mean", "std", "ripple", "bias")], "message"])
     summaries = []
-    from .summary import judge
+    from .summary import time_to_ne, verdict
 
     for g, point in enumerate(points):
         idx = range(g * spec.runs, (g + 1) * spec.runs)
         qs, failed, verdicts = [], 0, {}
-        judged = _point_scenario(spec, g)
-        ne = np.array(judged.nash) if judged.nash is not None else np.full(len(names), np.nan)
+        judged = member_scenarios(spec, (g * spec.runs,))[0]
         for i in idx:
             d = done[i]
             ok = str(d["status"]) == "ok"
             failed += not ok
             s = d["samples"]                       # (samples, agents)
-            mean, std = s.mean(axis=0), s.std(axis=0)
-            verdict, _ = judge(judged, str(d["status"]), s, mean, ne)
-            verdicts[verdict] = verdicts.get(verdict, 0) + 1
+            mm = member_metrics(d) if ok else None
+            v, _ = verdict(judged, str(d["status"]), mm)
+            verdicts[v] = verdicts.get(v, 0) + 1
+            t_ne = time_to_ne(judged, mm) if mm is not None else None
+            nan = np.full(len(names), np.nan)
+            mean, std, rip, bias = ((mm[k] for k in ("mean", "spread", "ripple_rms", "bias")) if mm is not None
+                                    else (nan, nan, nan, nan))
             cells = []
             for j in range(len(names)):
-                cells += [repr(float(d["final"][j])), repr(float(mean[j])), repr(float(std[j]))]
-            w.writerow([i, *[point[k] for k in keys], int(d["seed"]), str(d["status"]), verdict, *cells,
-                        str(d["message"])])
+                cells += [_num(d["final"][j]), _num(mean[j]), _num(std[j]), _num(rip[j]), _num(bias[j])]
+            w.writerow([i, *[point[k] for k in keys], int(d["seed"]), str(d["status"]), v,
+                        "" if t_ne is None else repr(float(t_ne)), int(t_ne is None), *cells, str(d["message"])])
             if ok:
                 qs.append(s[:, qj])
         q = np.array(qs) if qs else np.zeros((0, 0))

@@ -40,8 +40,8 @@ def test_exports_read_back_equal(api_run, tmp_path, cli, suffix):
     to = tmp_path / f"b{suffix}"
     r = cli("export", str(out), "--to", str(to))
     assert r.returncode == 0, r.stderr
-    cols = nesc_cosim.read(out).columns()          # exports are of the recording (times in whole ns)
-    np.testing.assert_allclose(cols["t"], res.t, atol=2e-9, rtol=0)   # rerun truncates times to ns
+    cols = nesc_cosim.read(out).columns()          # exports are of the recording, on the run's time grid
+    np.testing.assert_array_equal(cols["time"], res.t)
     if suffix == ".parquet":
         import pyarrow.parquet as pq
 

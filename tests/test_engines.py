@@ -72,7 +72,7 @@ def test_noise_is_the_generators_own_stream_and_nothing_is_drawn_for_sigma_zero(
     (_, tq) = master.simulate(quiet, engine="compiled")
     for k, m in enumerate(members):
         first = np.random.default_rng(m.seed).standard_normal(3)
-        np.testing.assert_allclose(tc.data[0, k, :3, 4] - tq.data[0, k, :3, 4], 100.0 * first, rtol=1e-9, atol=1e-6)
+        np.testing.assert_allclose(tc.data[1, k, :3, 4] - tq.data[1, k, :3, 4], 100.0 * first, rtol=1e-9, atol=1e-6)
         assert tc.data[0, k, 3, 4] == tq.data[0, k, 3, 4]
 
 

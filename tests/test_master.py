@@ -30,17 +30,25 @@ def test_ensemble_members_equal_separate_runs():
     assert not np.allclose(tr_k.data[: tr_k.rows, 0], tr_k.data[: tr_k.rows, 1])
 
 
-def test_measurement_is_the_cost_of_the_applied_action_at_the_same_step():
+def test_every_row_holds_the_values_at_its_own_time():
+    """Row k (t_k = k h) holds the state and the applied action at t_k, and the measurement the
+    FMU output as it is at t_k: read at the end of the step from t_{k-1}, i.e. the cost of the
+    action applied over that step. The first row holds the outputs after initialisation (u = 0
+    applied with the dither at its peak: here J is set from the start values), the last row the
+    state at the stop time and what it applies there; no row is NaN."""
     sc = scenario.load(SCENARIOS / "bilinear_nesc.toml", [("run.stop_time", 20.0), ("record.every", 1)])
     result, trace = master.simulate(sc)
-    applied = trace.column("applied")[:-1, 0, :]
-    measured = trace.column("measured")[:-1, 0, :]
-    t = trace.t[: trace.rows - 1]
-    u = trace.column("u")[:-1, 0, :]
+    applied = trace.column("applied")[:, 0, :]
+    measured = trace.column("measured")[:, 0, :]
+    t = trace.t[: trace.rows]
+    u = trace.column("u")[:, 0, :]
+    assert trace.rows == sc.n_steps + 1 and not np.isnan(trace.data[: trace.rows]).any()
+    np.testing.assert_array_equal(t, sc.start_time + np.arange(sc.n_steps + 1) * sc.step)
     np.testing.assert_allclose(applied[:, 0], u[:, 0] + 0.1 * np.cos(2 * np.pi * 0.61 * t), rtol=0, atol=1e-12)
     j1 = (applied[:, 0] - 2.0) * (applied[:, 1] + 3.0)
-    np.testing.assert_allclose(measured[:, 0], j1, rtol=1e-13, atol=1e-13)
-    np.testing.assert_allclose(measured[:, 1], -j1, rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(measured[1:, 0], j1[:-1], rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(measured[1:, 1], -j1[:-1], rtol=1e-13, atol=1e-13)
+    np.testing.assert_array_equal(u[-1], result.final["u"][0])
 
 
 def _agent(algorithm: str, gamma=0.3, epsilon=0.4) -> Agent:

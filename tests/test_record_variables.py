@@ -51,17 +51,25 @@ def test_recorded_variables_match_the_run_on_both_engines():
         traces[engine] = tr
     tp, tc = traces["plain"], traces["compiled"]
     assert np.array_equal(tp.vars[: tp.rows], tc.vars[: tc.rows], equal_nan=True)
-    rows = tc.rows - 1                       # the final row holds the state only
-    V, D = tc.vars[:rows, 0], tc.data[:rows, 0]
+    # every row holds the FMU's values at its time: an output as computed at the end of the step that
+    # ended there, an input as it was held over that step (fmpy's simulate_fmu records alike)
+    V, D = tc.vars[: tc.rows, 0], tc.data[: tc.rows, 0]
     agents = sc.agent_names
     app, meas = D[:, :, 3], D[:, :, 4]
-    assert np.array_equal(V[:, names.index("market.lambda")], app[:, agents.index("regulator")])
+    assert not np.isnan(V).any() and not np.isnan(D).any()
     assert np.array_equal(V[:, names.index("market.grad")], meas[:, agents.index("regulator")])
+    # the inputs at row r >= 1 (t = 7 r h) are what was applied over the step before: the applied
+    # action of step 7 r - 1, not recorded at every = 7; the regulator's is the price of the step before
     for i in (1, 2, 3):
         assert np.array_equal(V[:, names.index(f"producer{i}.J")], meas[:, agents.index(f"producer{i}")])
-        assert np.array_equal(V[:, names.index(f"market.u_{i}")], app[:, agents.index(f"producer{i}")])
+    assert V[0, names.index("market.lambda")] == 0.0 and V[0, names.index("market.u_1")] == 0.0   # start values
     assert np.all(V[:, names.index("market.U_d")] == 350.0)
-    assert np.isnan(tc.vars[rows]).all()
+    every1 = scenario.load(MARKET, [("run.stop_time", 20.0), ("record.every", 1), ("record.variables", ["market.*"])])
+    _, t1 = master.simulate(every1)
+    n1 = [str(r) for r in every1.record.variables]
+    app1 = t1.data[: t1.rows, 0, :, 3]
+    assert np.array_equal(t1.vars[1: t1.rows, 0, n1.index("market.lambda")], app1[:-1, every1.agent_names.index("regulator")])
+    assert np.array_equal(t1.vars[1: t1.rows, 0, n1.index("market.u_2")], app1[:-1, every1.agent_names.index("producer2")])
 
 
 def test_recorded_variables_in_the_recording_the_api_and_the_exports(tmp_path):
@@ -78,7 +86,8 @@ def test_recorded_variables_in_the_recording_the_api_and_the_exports(tmp_path):
     back = api.read(out)
     assert set(back.variables) == {"market.lambda", "market.grad"}
     ran = api.run(MARKET, **{"run.stop_time": 200.0, "record.every": 7, "record.variables": ["market.grad"]})
-    assert np.array_equal(ran.variables["market.grad"][:-1], back.variables["market.grad"][:-1])
+    assert np.array_equal(ran.variables["market.grad"], back.variables["market.grad"])
+    np.testing.assert_array_equal(back.t, ran.t)            # the run's own time grid, read back exactly
     csv = api.export(out, tmp_path / "rv.csv")
     header = csv.read_text().splitlines()[0].split(",")
     assert "market.lambda" in header and "market.grad" in header

@@ -108,7 +108,7 @@ def test_verdicts_and_the_exit_code_that_gates_on_them(cli, tmp_path):
     r = cli("run", str(SCENARIOS / "bilinear_frihauf.toml"), "--stop-time", "1000", "--no-progress", "--out", out,
             "--require-convergence")
     assert r.returncode == 3
-    assert "verdict: not converged (|mean - u*| = " in r.stdout
+    assert "verdict: not converged (period-averaged u within " in r.stdout
     assert "not converged" in r.stderr
     r = cli("run", str(SCENARIOS / "bilinear_nesc.toml"), "--no-progress", "--out", out, "--require-convergence")
     assert r.returncode == 0, r.stderr
@@ -151,11 +151,14 @@ def test_the_washout_filter_removes_the_leak(tmp_path):
     from nesc_cosim import summary
 
     path = cournot(tmp_path, extra="washout = 0.1")
-    sc = dataclasses.replace(scenario.load(path), nash=tuple(q_star((10.0, 16.0, 22.0))))
+    # judged at 5 %: the three firms' u swing by +-0.2-0.3 at the beats of their dithers (0.18 Hz and
+    # below), which no average over one firm's own dither period removes (3.5 % of q3* = 15)
+    sc = dataclasses.replace(scenario.load(path), nash=tuple(q_star((10.0, 16.0, 22.0))), tolerance=0.05)
     result, trace = master.simulate(sc)
     s = summary.summarize(sc, trace, result)
     assert s.verdict == "converged", s.verdict_reason
-    plain = dataclasses.replace(scenario.load(cournot(tmp_path, name="plain")), nash=sc.nash)
+    assert max(abs(a.bias) / a.nash for a in s.agents) < 0.01      # the window means within 1 %
+    plain = dataclasses.replace(scenario.load(cournot(tmp_path, name="plain")), nash=sc.nash, tolerance=0.05)
     r0, t0 = master.simulate(plain)
     assert summary.summarize(plain, t0, r0).verdict == "not converged"
     if fastpath.available():
