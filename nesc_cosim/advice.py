@@ -111,6 +111,16 @@ def static(sc: Scenario) -> Advice:
                                 f"omega = {w:.3g} rad/s (the filter xi must be slower than the dither): use "
                                 f"gamma <= {0.2 * w:.3g}")
             _propose(adv, a, "gamma", 0.2 * w)
+    from .metrics import periods_in_window
+    from .summary import MIN_PERIODS
+
+    periods = periods_in_window(sc)
+    if periods < MIN_PERIODS:
+        slow = min((a for a in esc if a.kappa > 0), key=lambda a: a.kappa)
+        adv.warnings.append(f"the analysis window ({sc.analysis_window:g} s) holds {periods:.3g} periods of the "
+                            f"slowest dither (agent '{slow.name}', {1 / slow.kappa:.3g} s): the run cannot be "
+                            f"judged; use analysis.window >= {MIN_PERIODS / slow.kappa:.3g} s (and a run at least "
+                            "that long)")
     rel = _frequency_relations(esc)
     for text in rel:
         adv.warnings.append(text)

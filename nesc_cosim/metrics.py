@@ -187,8 +187,15 @@ class Metrics:
         if cnt == 0:
             for v in out.values():
                 v[...] = np.nan
-        out["bias"] = np.where(self.known, out["avg_mean"] - self.ne, np.nan) if self.band else \
-            np.full((self.K, self.n), np.nan)
+        if self.band:   # against the nearest NE of the set (the point itself where the NE is one)
+            with np.errstate(all="ignore"):
+                r = (out["avg_mean"] - self.ne) * self.inv_scale
+                for j in range(self.d):
+                    Qj = self.Q[:, j, :]
+                    r = r - Qj * (Qj * r).sum(axis=1, keepdims=True)
+                out["bias"] = np.where(self.known, r * self.scale, np.nan)
+        else:
+            out["bias"] = np.full((self.K, self.n), np.nan)
         out["scale"] = self.scale.copy()
         # per member: the last step outside the band (-1: never), the largest distance over the window,
         # the distance at the end, the distance integrated over the run (distance x s)

@@ -99,7 +99,7 @@ def _one_fmu_game(title: str, inst: str, fmu: str, N: int, parameters: dict, *, 
     return _noisy(raw, sigma)
 
 
-def _monotone(N: int, q: float = 0.0, k: float = 1.0, stop_time: float = 3000.0, gamma: float = 0.1,
+def _monotone(N: int, q: float = 0.0, k: float = 1.0, stop_time: float = 4000.0, gamma: float = 0.1,
               epsilon: float = 0.2, a: float = 0.1, kappa: float = 0.61, sigma: float = 0.002) -> dict:
     star = _monotone_ne(N)
     return _one_fmu_game(f"monotone game, N = {N}, q = {q:g}", "game", "MonotoneGame", N,
