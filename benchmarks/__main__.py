@@ -111,11 +111,15 @@ def single(quick: bool) -> str:
     rows: dict[str, tuple[Sample, int]] = {}
     same = True
     for rep in range(PAIRED):    # interleaved, so that the machine's load hits every row alike
-        dt, u, _z = limit.market([sc])
+        got: list = []
+        dt, u, _z = limit.market([sc], got)
         rows.setdefault("limit: hand-written C loop, same FMI calls and arithmetic", (Sample(), sc.n_steps))[0].add(dt)
         w, c, res = _ours([sc])()
         rows.setdefault("nesc-cosim compiled engine (no trace rows)", (Sample(), sc.n_steps))[0].add(w, c)
-        same = same and bool(np.array_equal(u, res.final["u"]))
+        got[0].step(sc.n_steps, u)      # the final state's update, as Ensemble.run makes it
+        lim_metrics = got[0].finish(sc.n_steps)
+        same = same and bool(np.array_equal(u, res.final["u"])) and all(
+            np.array_equal(v, res.metrics[k], equal_nan=True) for k, v in lim_metrics.items())
         w, c, _ = _ours([sc_rec])()
         rows.setdefault("nesc-cosim compiled engine (default decimation, 10^4 rows)", (Sample(), sc.n_steps))[0].add(w, c)
         if rep >= REPEATS:       # the slow rows: REPEATS are enough

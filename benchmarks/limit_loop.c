@@ -3,9 +3,12 @@
  * calls as nesc-cosim's compiled engine (per member and step: each FMU's inputs in one
  * fmi2SetReal, fmi2DoStep, its outputs in one fmi2GetReal) with the same controller arithmetic
  * in the same order, and the same noise (numpy's random_standard_normal on each member's own
- * Generator, nothing drawn for sigma = 0). Nothing else: no trace, no fault wording, no
- * generic wiring. Its trajectories are bit-identical to nesc-cosim's (the benchmark checks).
+ * Generator, nothing drawn for sigma = 0), and the same full-rate analysis (nesc_cosim/metrics.py:
+ * the dither-period average over a ring, the distance to the NE, the window sums). Nothing else:
+ * no trace, no fault wording, no generic wiring. Its trajectories and metrics are bit-identical to
+ * nesc-cosim's (the benchmark checks).
  * Built by the benchmark with gcc; not part of the package. */
+#include <math.h>
 #include <stddef.h>
 #include <stdint.h>
 #include <time.h>
@@ -36,6 +39,17 @@ typedef struct {
     const double *rc, *rs, *amp, *coef, *sigma;
     bitgen_t **bg;                /* K, or NULL: no noise */
     double *buf;                  /* K x (N + 2) scratch */
+    /* the analysis: arrays of a metrics.Metrics (its names), K x n unless said */
+    int64_t kw, LKN, band;
+    double tol;
+    double *ring, *psum, *avg;    /* ring: L x K x n */
+    int64_t *rpos;
+    const int64_t *mlen, *Mmax;   /* Mmax: K */
+    const double *f, *inv_p, *ne, *inv_scale;
+    int64_t *last_out;            /* K */
+    double *ierr, *dmax, *dlast;  /* K */
+    double *ref, *Ws, *Ws2, *As, *Rs2, *Rmax, *Rmin;
+    int64_t L, wpos;
 } Limit;
 
 /* Runs `steps` communication steps; returns the seconds spent, or -(1 + step) on an FMI error.
@@ -49,6 +63,51 @@ double limit_run(Limit *L, int64_t steps) {
     for (k = 0; k < steps; k++) {
         const double t = L->t0 + (double)k * L->h;
         double *Z = X, *U = X + KN, *XI = X + 2 * KN, *F = X + 3 * KN;
+        {   /* the analysis at t_k */
+            double *wrow = L->ring + L->wpos * KN;
+            for (e = 0; e < KN; e++) {
+                const double old = L->ring[L->rpos[e]];
+                double v = L->psum[e] + U[e], p;
+                wrow[e] = U[e];
+                v = v - old;
+                L->psum[e] = v;
+                p = L->f[e] * old;
+                v = (v + p) * L->inv_p[e];
+                if (k < L->mlen[e]) v = U[e];
+                L->avg[e] = v;
+                L->rpos[e] = L->rpos[e] + KN >= L->LKN ? L->rpos[e] + KN - L->LKN : L->rpos[e] + KN;
+            }
+            L->wpos = L->wpos + 1 < L->L ? L->wpos + 1 : 0;
+            if (L->band)
+                for (m = 0; m < K; m++) {
+                    double dist = 0.0;
+                    for (i = 0; i < n; i++) {
+                        double d = L->avg[m * n + i] - L->ne[m * n + i];
+                        d = fabs(d * L->inv_scale[m * n + i]);
+                        if (d != d) d = INFINITY;
+                        if (d > dist) dist = d;
+                    }
+                    if (!(dist <= L->tol) || k < L->Mmax[m]) L->last_out[m] = k;
+                    L->ierr[m] = L->ierr[m] + dist;
+                    L->dlast[m] = dist;
+                    if (k >= L->kw && dist > L->dmax[m]) L->dmax[m] = dist;
+                }
+            if (k >= L->kw) {
+                if (k == L->kw)
+                    for (e = 0; e < KN; e++) L->ref[e] = U[e];
+                for (e = 0; e < KN; e++) {
+                    double d = U[e] - L->ref[e];
+                    L->Ws[e] = L->Ws[e] + d;
+                    L->Ws2[e] = L->Ws2[e] + d * d;
+                    d = U[e] - L->avg[e];
+                    if (d > L->Rmax[e]) L->Rmax[e] = d;
+                    if (d < L->Rmin[e]) L->Rmin[e] = d;
+                    L->Rs2[e] = L->Rs2[e] + d * d;
+                    d = L->avg[e] - L->ref[e];
+                    L->As[e] = L->As[e] + d;
+                }
+            }
+        }
         for (m = 0; m < K; m++) {
             const int64_t o = m * n;
             double *app = L->buf + m * (N + 2);   /* applied actions, then the market's output */

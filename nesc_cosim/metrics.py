@@ -6,8 +6,9 @@ For every member m and agent (action) i, at every step k (u_k is the state at t_
 - the **dither-period average** ū_k: u averaged over the agent's own dither period P = 1/kappa
   (p = P/h steps, generally not whole), as the integral of the step-held u over [t_k - P, t_k]:
   ū_k = (u_{k-m+1} + ... + u_k + f u_{k-m}) / p with m = floor(p), f = p - m. It is defined from
-  k = m on (a whole period); before that ū_k = u_k. An agent without a dither (``gradient``) has
-  p = 1: ū = u. A running sum over a ring of the last m + 1 values keeps it O(1) per step.
+  k = m on (a whole period); before that ū_k = u_k. An agent without a dither (``gradient``) is
+  averaged over the slowest dither period of the others. A running sum over a ring of the last
+  m + 1 values keeps it O(1) per step.
 - the **normalised distance to the NE set**: r = (ū - u*) / scale per coordinate (agents whose
   NE is unknown count 0), with the directions of an NE set (``analysis.nash_directions``, in
   scaled coordinates, orthonormalised) projected out; distance = max |r_i| (inf for NaN).
@@ -33,9 +34,13 @@ from .scenario import Scenario
 
 
 def period_steps(sc: Scenario, h: float | None = None) -> list[float]:
-    """Each agent's dither period in steps (1.0 for an agent without a dither)."""
+    """Each agent's dither period in steps. An agent without a dither of its own (``gradient``, the
+    market's regulator) is averaged over the slowest dither of the others, whose ripple is what
+    its action carries (1 step where nobody dithers)."""
     h = sc.step if h is None else h
-    return [1.0 / (a.kappa * h) if a.algorithm != "gradient" and a.kappa > 0 else 1.0 for a in sc.agents]
+    own = [1.0 / (a.kappa * h) if a.algorithm != "gradient" and a.kappa > 0 else 0.0 for a in sc.agents]
+    slowest = max(own, default=0.0) or 1.0
+    return [p or slowest for p in own]
 
 
 def window_steps(sc: Scenario) -> int:

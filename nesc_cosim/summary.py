@@ -90,7 +90,7 @@ class Summary:
             ttc = ("not reached (still outside at the end)" if self.time_to_ne is None
                    else f"{self.time_to_ne:g} s")
             what = "the NE set" if self.nash_set else "the NE"
-            lines.append(f"distance of the period-averaged u to {what} (per coordinate, over its scale): "
+            lines.append(f"NE error (the period-averaged u's distance to {what}, per coordinate over its scale): "
                          f"{self.ne_error:.3g} at the end, at most {self.ne_error_mean:.3g} over the window; "
                          f"within {100 * self.tolerance:g} % from {ttc}")
         return lines

@@ -94,7 +94,7 @@ def _relay(tmp_path, scheme: str):
     text = text.replace('drives = "game.u1"', 'drives = "relay.x"')
     text = text.replace("[fmus.game]", '[fmus.relay]\nfmu = "Gain"\nparameters = { k = 1.0 }\n\n[fmus.game]')
     text += '\n[[connections]]\nfrom = "relay.y"\nto = "game.u1"\n'
-    text = text.replace('stop_time = 3000.0', f'stop_time = 100.0\nscheme = "{scheme}"')
+    text = text.replace('stop_time = 4000.0', f'stop_time = 100.0\nscheme = "{scheme}"')
     path = tmp_path / f"relay_{scheme}.toml"
     path.write_text(text)
     return scenario.load(path)

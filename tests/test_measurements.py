@@ -125,8 +125,9 @@ def test_the_bench_ripple_agrees_with_a_dense_run_of_the_cell(tmp_path):
     u = trace.column("u")[:, 0, :]
     w = int(round(sc.analysis_window / sc.step))
     dense = []
+    own = [1.0 / (a.kappa * sc.step) for a in sc.agents if a.algorithm != "gradient"]
     for j, a in enumerate(sc.agents):
-        p = 1.0 / (a.kappa * sc.step) if a.algorithm != "gradient" else 1.0
+        p = 1.0 / (a.kappa * sc.step) if a.algorithm != "gradient" else max(own)   # the regulator: the slowest
         e = (u[:, j] - _trailing_period_average(u[:, j], p))[-(w + 1):]
         dense.append((e.max() - e.min()) / 2 / max(abs(sc.nash[j]), 1.0))
     assert max(dense) > 0.1                                   # a real ripple: about +-13 % of u*

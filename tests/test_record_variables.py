@@ -74,18 +74,19 @@ def test_recorded_variables_match_the_run_on_both_engines():
 
 def test_recorded_variables_in_the_recording_the_api_and_the_exports(tmp_path):
     out = tmp_path / "rv.rrd"
-    r = run_cli("run", str(MARKET), "--stop-time", "200", "--set", "record.every=7", "--set",
+    r = run_cli("run", str(MARKET), "--stop-time", "200", "--set", "record.every=1", "--set",
                 'record.variables=["market.lambda", "market.grad"]', "--no-progress", "--out", str(out))
     assert r.returncode == 0, r.stderr
     rec = recording.read(out)
     t, lam = rec["/fmu/market/lambda"]
     tu, u = rec["/applied/regulator"]
-    assert np.array_equal(t, tu) and np.array_equal(lam, u)
+    # an input read at t_k is what it held over the step that ended there: the price applied at t_{k-1}
+    assert np.array_equal(t, tu) and np.array_equal(lam[1:], u[:-1])
     views = {name for _, name, _ in recording.views(out)}
     assert "market (recorded variables)" in views
     back = api.read(out)
     assert set(back.variables) == {"market.lambda", "market.grad"}
-    ran = api.run(MARKET, **{"run.stop_time": 200.0, "record.every": 7, "record.variables": ["market.grad"]})
+    ran = api.run(MARKET, **{"run.stop_time": 200.0, "record.every": 1, "record.variables": ["market.grad"]})
     assert np.array_equal(ran.variables["market.grad"], back.variables["market.grad"])
     np.testing.assert_array_equal(back.t, ran.t)            # the run's own time grid, read back exactly
     csv = api.export(out, tmp_path / "rv.csv")

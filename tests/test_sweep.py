@@ -51,10 +51,17 @@ def test_small_noise_sweep_locally(local_result):
     assert [p.failed for p in res.points] == [0, 0]
     lines = (res.out / "members.csv").read_text().splitlines()
     assert len(lines) == 1 + 16
-    assert lines[0].startswith("index,noise.sigma,seed,status,verdict,final_producer1")
-    # every member judged against the scenario's NE, and counted per grid point
-    assert all(line.split(",")[4] == "converged" for line in lines[1:])
-    assert [p.verdicts for p in res.points] == [{"converged": 8}, {"converged": 8}]
+    assert lines[0].startswith("index,noise.sigma,seed,status,verdict,time_to_ne,censored,final_producer1,mean_producer1,"
+                               "std_producer1,ripple_producer1,bias_producer1")
+    # every member judged against the scenario's NE, and counted per grid point: at sigma = 250 all
+    # stay within 1 %; at 1000 the price's period average (std ~0.24 against a band of 0.43) may leave it
+    rows = [line.split(",") for line in lines[1:]]
+    assert all(r[4] == "converged" for r in rows[:8])
+    assert res.points[0].verdicts == {"converged": 8} and sum(res.points[1].verdicts.values()) == 8
+    assert res.points[1].verdicts.get("converged", 0) >= 5
+    # a converged member has a time to the NE before the window's start (200 s); a censored one has none
+    assert all(float(r[5]) <= 200.0 and r[6] == "0" for r in rows if r[4] == "converged")
+    assert all((r[5] == "" and r[6] == "1") or float(r[5]) > 200.0 for r in rows if r[4] == "not converged")
     assert "converged  not converged  no NE known" in res.table()
     assert (res.out / "histograms.png").stat().st_size > 10_000
     # std(lambda) grows with sigma, about in proportion
