@@ -106,16 +106,18 @@ typedef struct {
 
 /* The analysis update at step k with the state U = u_k: the same operations, in the same order,
  * as metrics.Metrics.step (bit-identical results). */
-static void metrics_step(Ctx *x, int64_t k, const double *U) {
+static void metrics_step(Ctx *x, int64_t k, const double *restrict U) {
     const int64_t K = x->K, n = SPEC(N, x->n), KN = K * n, LKN = x->LKN, L = x->L;
     const int64_t band = SPEC(BAND, x->band), nd = SPEC(ND, x->nd), kw = x->kw;
-    double *const ring = x->ring, *const S = x->psum, *const avg = x->avg;
-    int64_t *const rpos = x->rpos;
-    const int64_t *const mlen = x->mlen;
-    const double *const f = x->f, *const inv_p = x->inv_p;
+    /* the analysis' arrays are its own: none aliases another, the state or the Ctx */
+    double *const ring = x->ring, *restrict const S = x->psum, *restrict const avg = x->avg;   /* the ring: read and written */
+    int64_t *restrict const rpos = x->rpos;
+    const int64_t *restrict const mlen = x->mlen;
+    const double *restrict const f = x->f, *restrict const inv_p = x->inv_p;
     double *const wrow = ring + x->wpos * KN;
     int64_t i, m, a;
-    for (i = 0; i < KN; i++) {
+    const int early = k < L;   /* some agent has not had a whole period yet */
+    for (i = 0; i < KN; i++) {  /* (member-major, like the state) */
         const double old = ring[rpos[i]];
         double v, p;
         wrow[i] = U[i];
@@ -125,7 +127,7 @@ static void metrics_step(Ctx *x, int64_t k, const double *U) {
         p = f[i] * old;
         v = v + p;
         v = v * inv_p[i];
-        if (k < mlen[i]) v = U[i];
+        if (early && k < mlen[i]) v = U[i];
         avg[i] = v;
         rpos[i] = rpos[i] + KN >= LKN ? rpos[i] + KN - LKN : rpos[i] + KN;
     }
@@ -135,24 +137,34 @@ static void metrics_step(Ctx *x, int64_t k, const double *U) {
         const double tol = x->tol;
         double *const r = x->r;
         for (m = 0; m < K; m++) {
-            double *rm = r + m * n, dist = 0.0;
-            int64_t j;
-            for (a = 0; a < n; a++) {
-                double d = avg[m * n + a] - ne[m * n + a];
-                rm[a] = d * inv_scale[m * n + a];
+            double dist = 0.0;
+            if (nd == 0) {      /* a point: no projection, nothing stored */
+                for (a = 0; a < n; a++) {
+                    double d = avg[m * n + a] - ne[m * n + a];
+                    double v = fabs(d * inv_scale[m * n + a]);
+                    if (v != v) v = INFINITY;
+                    if (v > dist) dist = v;
+                }
+            } else {
+                double *rm = r + m * n;
+                int64_t j;
+                for (a = 0; a < n; a++) {
+                    double d = avg[m * n + a] - ne[m * n + a];
+                    rm[a] = d * inv_scale[m * n + a];
+                }
+                for (j = 0; j < nd; j++) {
+                    const double *q = Q + (m * nd + j) * n;
+                    double c = 0.0;
+                    for (a = 0; a < n; a++) { double p = q[a] * rm[a]; c = c + p; }
+                    for (a = 0; a < n; a++) { double p = q[a] * c; rm[a] = rm[a] - p; }
+                }
+                for (a = 0; a < n; a++) {
+                    double v = fabs(rm[a]);
+                    if (v != v) v = INFINITY;
+                    if (v > dist) dist = v;
+                }
             }
-            for (j = 0; j < nd; j++) {
-                const double *q = Q + (m * nd + j) * n;
-                double c = 0.0;
-                for (a = 0; a < n; a++) { double p = q[a] * rm[a]; c = c + p; }
-                for (a = 0; a < n; a++) { double p = q[a] * c; rm[a] = rm[a] - p; }
-            }
-            for (a = 0; a < n; a++) {
-                double v = fabs(rm[a]);
-                if (v != v) v = INFINITY;
-                if (v > dist) dist = v;
-            }
-            if (!(dist <= tol) || k < x->Mmax[m]) x->last_out[m] = k;
+            if (!(dist <= tol) || (early && k < x->Mmax[m])) x->last_out[m] = k;
             x->ierr[m] = x->ierr[m] + dist;
             x->dlast[m] = dist;
             if (k >= kw && dist > x->dmax[m]) x->dmax[m] = dist;
