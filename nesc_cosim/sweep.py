@@ -651,13 +651,15 @@ class SweepResult:
 
     def table(self) -> str:
         q = self.spec.quantity
-        from .summary import CONVERGED, NO_NE, NOT_CONVERGED
+        from .summary import CANNOT_JUDGE, CONVERGED, NO_NE, NOT_CONVERGED
 
-        rows = [("grid point", "members", "failed", CONVERGED, NOT_CONVERGED, NO_NE, f"mean {q}", f"std {q}", "bins")]
+        judged = [CONVERGED, NOT_CONVERGED, NO_NE] + ([CANNOT_JUDGE] if any(CANNOT_JUDGE in p.verdicts
+                                                                            for p in self.points) else [])
+        rows = [("grid point", "members", "failed", *judged, f"mean {q}", f"std {q}", "bins")]
         for p in self.points:
             v = p.verdicts
-            rows.append((p.label, str(p.members), str(p.failed), str(v.get(CONVERGED, 0)), str(v.get(NOT_CONVERGED, 0)),
-                         str(v.get(NO_NE, 0)), f"{p.mean:.6g}", f"{p.std:.4g}", str(len(p.counts))))
+            rows.append((p.label, str(p.members), str(p.failed), *[str(v.get(j, 0)) for j in judged],
+                         f"{p.mean:.6g}", f"{p.std:.4g}", str(len(p.counts))))
         from .summary import format_table
 
         return format_table(rows)

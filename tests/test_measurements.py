@@ -66,6 +66,26 @@ def test_recorded_variables_equal_fmpys_simulate_fmu_at_every_recorded_time(tmp_
                                        err_msg=f"{engine}: probe.{var}")
 
 
+def test_model_exchange_rows_are_stamped_like_fmpys_cvode_run(tmp_path):
+    """The same plant as model exchange (RK4, 10 sub-steps per 10 ms) against fmpy's CVode run at
+    tight tolerances: equal to the integrators' error at every row (a row one step early would be
+    off by dP/dt h ~ 4e-2 at the start)."""
+    from fmpy import simulate_fmu
+
+    path = tmp_path / "probe_me.toml"
+    path.write_text(PROBE.format(every=1).replace('inputs = {', 'kind = "me"\nsubsteps = 10\ninputs = {'))
+    sc = scenario.load(path)
+    fmu = next(f for f in sc.fmus if f.name == "probe").path
+    ref = simulate_fmu(str(fmu), fmi_type="ModelExchange", solver="CVode", relative_tolerance=1e-10, start_time=0.0,
+                       stop_time=20.0, output_interval=0.01, start_values={"tau": 0.5, "Pref": 1.0, "u": 2.0,
+                                                                          "lambda": 0.5}, output=["P"])
+    _, trace = master.simulate(sc)
+    P = trace.vars[: trace.rows, 0, [str(r) for r in sc.record.variables].index("probe.P")]
+    k = np.round(trace.t[: trace.rows] / 0.01).astype(int)
+    assert len(P) == 2001 and P[0] == 0.0
+    np.testing.assert_allclose(P, np.interp(k * 0.01, ref["time"], ref["P"]), rtol=0, atol=1e-7)
+
+
 def _fixed_demand(every):
     sets = [("run.stop_time", 1800.0)] + ([("record.every", every)] if every is not None else [])
     return scenario.load(SCENARIOS / "fixed_demand.toml", sets)
