@@ -1,15 +1,8 @@
-"""rerun recordings of runs, and reading them back.
-
-Layout of a run's ``.rrd`` (timeline ``sim_time``):
-- ``/u/<agent>``, ``/z/<agent>``, ``/xi/<agent>``, ``/applied/<agent>``,
-  ``/measured/<agent>``: scalars per agent; ``/ne_error``: ||u - u*|| where known;
-- ``/phase``: for two-agent games, the (u1, u2) trajectory, the current point,
-  u(0) and the NE, drawn at (u1, -u2) with axes and ticks of their own (rerun's 2-D view
-  counts y downwards; the tick labels give u2);
-- ``/fmu/<instance>/<variable>``: the FMU variables of ``[record] variables``;
-- ``/scenario`` (the scenario text as run), ``/summary``, and ``/fault`` when the
-  run stopped early: text documents.
-A blueprint in the file opens the viewer on one time-series view per quantity.
+"""rerun recordings of runs, and reading them back: what is written (the Writer: batching, the
+room on the disk, flushes, the atomic rename). What a recording looks like (its entities, styles,
+blueprint and phase plane) is nesc_cosim/views.py, which the Writer asks for all but the rows'
+series. Timeline ``sim_time``; ``/summary_data`` holds the summary as JSON with the time grid,
+the NE and the units (what ``read`` and the exports use).
 
 Every array handed to ``send_columns`` is a fresh copy: rerun does not copy
 numpy arrays and encodes them later on another thread. Every recording gets a
@@ -25,140 +18,11 @@ import numpy as np
 
 from .master import FIELDS, Trace
 from .scenario import Scenario
-from .summary import Summary, ne_error
+from .summary import Summary
+from .views import PALETTE, fmu_entity as _fmu_entity, scenario_document, unescape  # noqa: F401 - part of the API
+from . import views as _views
 
 APP_ID = "nesc-cosim"
-# one colour per agent, the same in every view (matplotlib's tab10)
-PALETTE = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
-           (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
-
-
-def scenario_document(sc: Scenario) -> str:
-    """The text a recording holds at /scenario (figures.py compares it to reuse a recording)."""
-    return f"```toml\n{sc.text}\n```"
-
-
-def _nice_step(span: float) -> float:
-    """A tick spacing of 1, 2 or 5 times a power of ten giving 4-10 ticks over span."""
-    import math
-
-    raw = max(span, 1e-12) / 6.0
-    mag = 10.0 ** math.floor(math.log10(raw))
-    return next(m * mag for m in (1.0, 2.0, 5.0, 10.0) if m * mag >= raw)
-
-
-class _Plane:
-    """The phase plane in rerun's 2-D view, whose y axis points down: everything is drawn at
-    (u1, -u2), with axes, ticks and labels of its own, so that u2 reads upwards. The box holds
-    u(0) and u* with a margin of twice their distance (the trajectories of the shipped games
-    stay inside it)."""
-
-    def __init__(self, sc: Scenario):
-        a, b = sc.agents[0], sc.agents[1]
-        self.names = (a.name, b.name)
-        self.u0 = (a.u0, b.u0)
-        self.ne = tuple(sc.nash[:2]) if sc.nash is not None and not any(np.isnan(sc.nash[:2])) else None
-        pts = np.array([self.u0] + ([self.ne] if self.ne else []), dtype=float)
-        lo, hi = pts.min(axis=0), pts.max(axis=0)
-        r = max(2.0 * float(np.linalg.norm(hi - lo)), 1.0)
-        self.lo, self.hi = lo - r, hi + r
-        self.step = _nice_step(float(max(self.hi - self.lo)))
-        self.lo = np.floor(self.lo / self.step) * self.step
-        self.hi = np.ceil(self.hi / self.step) * self.step
-        self.size = float(max(self.hi - self.lo))
-
-    @staticmethod
-    def flip(uv: np.ndarray) -> np.ndarray:
-        out = np.array(uv, dtype=float, copy=True)
-        out[..., 1] = -out[..., 1]
-        return out
-
-    def bounds(self):
-        import rerun.blueprint as rrb
-
-        m = 0.08 * self.size
-        return rrb.VisualBounds2D(x_range=[self.lo[0] - 2 * m, self.hi[0] + m],
-                                  y_range=[-self.hi[1] - m, -self.lo[1] + 2 * m])
-
-    def draw_static(self, rec, rr) -> None:
-        x0, y0 = self.lo
-        x1, y1 = self.hi
-        grey, tick = (150, 150, 150), 0.012 * self.size
-        f = self.flip
-        rec.log("/phase/axes/lines", rr.LineStrips2D([f([[x0, y0], [x1, y0]]), f([[x0, y0], [x0, y1]])],
-                                                     colors=[grey]), static=True)
-        xs = np.arange(x0, x1 + self.step / 2, self.step)
-        ys = np.arange(y0, y1 + self.step / 2, self.step)
-        rec.log("/phase/axes/ticks", rr.LineStrips2D([f([[x, y0], [x, y0 - tick]]) for x in xs]
-                                                     + [f([[x0, y], [x0 - tick, y]]) for y in ys], colors=[grey]),
-                static=True)
-        rec.log("/phase/axes/x_labels", rr.Points2D(f([[x, y0 - 3 * tick] for x in xs]), radii=[0.0],
-                                                    labels=[f"{x:g}" for x in xs], colors=[grey]), static=True)
-        rec.log("/phase/axes/y_labels", rr.Points2D(f([[x0 - 4 * tick, y] for y in ys]), radii=[0.0],
-                                                    labels=[f"{y:g}" for y in ys], colors=[grey]), static=True)
-        rec.log("/phase/axes/names", rr.Points2D(f([[x1, y0 + 2 * tick], [x0 + 2 * tick, y1]]), radii=[0.0],
-                                                 labels=[f"{self.names[0]} \u2192", f"{self.names[1]} \u2191"],
-                                                 colors=[(200, 200, 200)]), static=True)
-        rad = 0.012 * self.size
-        rec.log("/phase/start", rr.Points2D(f([self.u0]), colors=[(230, 230, 230)], radii=[rad]), static=True)
-        rec.log("/phase/start_label", rr.Points2D(f([[self.u0[0] + 2 * rad, self.u0[1] + 2 * rad]]), radii=[0.0],
-                                                  labels=["u(0)"], colors=[(230, 230, 230)]), static=True)
-        if self.ne is not None:
-            rec.log("/phase/nash", rr.Points2D(f([self.ne]), colors=[(150, 60, 200)], radii=[1.3 * rad]), static=True)
-            rec.log("/phase/nash_label", rr.Points2D(f([[self.ne[0] + 2 * rad, self.ne[1] - 2 * rad]]), radii=[0.0],
-                                                     labels=["u*"], colors=[(190, 120, 240)]), static=True)
-
-
-def _blueprint(sc: Scenario, phase: bool):
-    import rerun.blueprint as rrb
-
-    import rerun as rr
-
-    # the whole run on the time axis (the viewer's default is a window around the cursor)
-    whole = rrb.TimeAxis(view_range=rr.TimeRange(start=rr.TimeRangeBoundary.infinite(),
-                                                 end=rr.TimeRangeBoundary.infinite()))
-    series = []
-    gradients = [a.name for a in sc.agents if a.kind == "gradient"]
-    others = [a.name for a in sc.agents if a.kind != "gradient"]
-    for f in FIELDS:
-        if f == "u" and sc.nash is not None:      # the NE as reference lines beside the actions
-            series.append(rrb.TimeSeriesView(origin="/u", name="u", contents=["/u/**", "/nash/**"], axis_x=whole))
-        elif f == "measured" and gradients and others:
-            # costs (thousands) and gradients (near zero) on one axis would flatten the gradients
-            series.append(rrb.TimeSeriesView(origin="/measured", name="measured (costs, payoffs)",
-                                             contents=[f"/measured/{a}" for a in others], axis_x=whole))
-            series.append(rrb.TimeSeriesView(origin="/measured", name="measured (gradients)",
-                                             contents=[f"/measured/{a}" for a in gradients], axis_x=whole))
-        else:
-            series.append(rrb.TimeSeriesView(origin=f"/{f}", name=f, axis_x=whole))
-    if sc.nash is not None:
-        series.append(rrb.TimeSeriesView(origin="/ne_error", name="NE error", axis_x=whole))
-    if sc.record.variables:       # [record] variables: one view per FMU instance
-        for inst in dict.fromkeys(r.instance for r in sc.record.variables):
-            series.append(rrb.TimeSeriesView(origin=f"/fmu/{inst}", name=f"{inst} (recorded variables)",
-                                             axis_x=whole))
-    views = list(series)
-    if phase:
-        views.insert(0, rrb.Spatial2DView(origin="/phase", name=f"phase plane ({sc.agents[0].name}, "
-                                                             f"{sc.agents[1].name})",
-                                          visual_bounds=_Plane(sc).bounds()))
-    # (a fault is in the summary's status line, and at /fault: no tab that reads "(empty)" on a run that ran)
-    docs = rrb.Tabs(rrb.TextDocumentView(origin="/summary", name="summary"),
-                    rrb.TextDocumentView(origin="/scenario", name="scenario"))
-    return rrb.Blueprint(rrb.Horizontal(rrb.Grid(*views), docs, column_shares=[3, 1.2]), collapse_panels=True)
-
-
-def _fmu_entity(rr, ref) -> str:
-    """Where a recorded FMU variable goes: /fmu/<instance>/<variable> (names escaped: 'der(x)', 'a[1]')."""
-    return f"/fmu/{rr.escape_entity_path_part(ref.instance)}/{rr.escape_entity_path_part(ref.name)}"
-
-
-def unescape(part: str) -> str:
-    """An entity path part as named (rerun escapes with backslashes)."""
-    import re
-
-    return re.sub(r"\\(.)", r"\1", part)
-
 
 class _Tee:
     """The file's stream and a live one, called alike; the live one's failures (a viewer gone,
@@ -301,10 +165,8 @@ class Writer:
         self.path = Path(path)
         self.partial = self.path.with_name(f"{self.path.name}.{os.getpid()}.partial")
         self.flush_every, self.last_flush = flush_every, time.monotonic()
-        self.phase = len(sc.agents) == 2
+        self.layout = _views.Layout(sc)
         self.rows = 0
-        self.segments = 0
-        self.last_uv = None
         self.stopped = ""            # why the recording stopped early, if it did
         self.bytes_per_row = 0.0
         self.unflushed = 0
@@ -317,7 +179,7 @@ class Writer:
         try:
             rid = uuid.uuid4()
             self.rec = rr.RecordingStream(APP_ID, recording_id=rid)
-            bp = _blueprint(sc, self.phase)
+            bp = self.layout.blueprint()
             self.rec.save(str(self.partial), default_blueprint=bp)
             if live is not None:  # a stream of its own with the same id: a viewer that fails loses the file nothing
                 other = rr.RecordingStream(APP_ID, recording_id=rid)
@@ -330,22 +192,7 @@ class Writer:
                     live.failed = str(exc).strip().splitlines()[0]
                     print(f"nesc-cosim: warning: no live stream ({live.failed}); the recording file goes on",
                           file=sys.stderr)
-            for j, a in enumerate(sc.agents):
-                for f in FIELDS:
-                    # the applied action carries the dither and the measurement its echo: where many rows
-                    # share a pixel the viewer draws their min-max band (its default average hides it)
-                    agg = rr.components.AggregationPolicy.MinMax if f in ("applied", "measured") else None
-                    self.rec.log(f"/{f}/{a.name}", rr.SeriesLines(colors=[PALETTE[j % len(PALETTE)]],
-                                                                  names=[a.name], aggregation_policy=agg),
-                                 static=True)
-            for q, ref in enumerate(sc.record.variables):
-                self.rec.log(_fmu_entity(rr, ref),
-                             rr.SeriesLines(colors=[PALETTE[q % len(PALETTE)]], names=[str(ref)]), static=True)
-            self.rec.log("/scenario", rr.TextDocument(scenario_document(sc), media_type=rr.MediaType.MARKDOWN),
-                         static=True)
-            if self.phase:
-                self.plane = _Plane(sc)
-                self.plane.draw_static(self.rec, rr)
+            self.layout.static(self.rec, rr)
         except Exception as exc:  # noqa: BLE001 - the writer's own errors, worded once
             raise RecordingError(f"cannot write the recording {self.path}: {exc}") from None
 
@@ -406,19 +253,7 @@ class Writer:
             if rec is not None:
                 for q, ref in enumerate(self.sc.record.variables):
                     self._series(_fmu_entity(rr, ref), t, rec[:, m, q])
-            u = data[:, m, :, FIELDS.index("u")]
-            if self.sc.nash is not None:
-                self.rec.send_columns("/ne_error", indexes=[rr.TimeColumn("sim_time", duration=t.copy())],
-                                      columns=rr.Scalars.columns(scalars=ne_error(self.sc, u).copy()))
-            if self.phase:
-                uv = np.ascontiguousarray(self.plane.flip(u[:, :2]))      # u2 upwards (see _Plane)
-                strip = uv if self.last_uv is None else np.vstack([self.last_uv, uv])
-                self.rec.log(f"/phase/trajectory/{self.segments:05d}",
-                             rr.LineStrips2D([strip], colors=[(90, 140, 230)]), static=True)
-                self.segments += 1
-                self.last_uv = uv[-1:].copy()
-                self.rec.send_columns("/phase/now", indexes=[rr.TimeColumn("sim_time", duration=t.copy())],
-                                      columns=rr.Points2D.columns(positions=uv.copy()))
+            self.layout.rows(self.rec, rr, t, data[:, m, :, FIELDS.index("u")])
             self.rows += len(t)
             self.unflushed += len(t)
             # flushed every flush_every seconds, and every FLUSH_ROWS rows: what rerun buffers stays bounded
@@ -481,16 +316,8 @@ class Writer:
         self._send_pending()
         rr = self.rr
         try:
-            if self.sc.nash is not None and not self.stopped:
-                t0, t1 = self.sc.start_time, max(summary.time, self.sc.start_time)
-                for j, a in enumerate(self.sc.agents):
-                    v = self.sc.nash[j]
-                    if v == v:
-                        self.rec.log(f"/nash/{a.name}", rr.SeriesLines(colors=[PALETTE[j % len(PALETTE)]],
-                                                                       names=[f"{a.name}*"], widths=[0.5]), static=True)
-                        self.rec.send_columns(f"/nash/{a.name}",
-                                              indexes=[rr.TimeColumn("sim_time", duration=np.array([t0, t1]))],
-                                              columns=rr.Scalars.columns(scalars=np.array([v, v])))
+            if not self.stopped:
+                self.layout.finish(self.rec, rr, summary)
             if not self.stopped or _room(self.partial) > 64 * 1024:
                 self.rec.log("/summary", rr.TextDocument(summary.markdown(), media_type=rr.MediaType.MARKDOWN),
                              static=True)
