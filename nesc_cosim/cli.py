@@ -385,6 +385,15 @@ def cmd_bench(args) -> int:
     return EXIT_FAILED if any(r.verdicts.get("failed") for r in result.cells) else 0
 
 
+def cmd_schema(args) -> int:
+    import json
+
+    from . import declaration
+
+    print(declaration.markdown() if args.markdown else json.dumps(declaration.json_schema(), indent=1))
+    return 0
+
+
 def cmd_export(args) -> int:
     from . import api
 
@@ -480,6 +489,10 @@ def parser() -> argparse.ArgumentParser:
     ex.add_argument("recording")
     ex.add_argument("--to", required=True, metavar="FILE.{parquet,csv,mat}")
     ex.set_defaults(func=cmd_export)
+    sch = sub.add_parser("schema", help="the scenario format's JSON Schema (for editors and validators), or "
+                                        "its reference as markdown")
+    sch.add_argument("--markdown", action="store_true", help="the reference tables README.md shows")
+    sch.set_defaults(func=cmd_schema)
     fig = sub.add_parser("figures", help="the paper's Figures 1-4 as PNG files")
     fig.add_argument("--out", default="figures", help="folder for the PNG files (default figures/)")
     fig.add_argument("--quick", action="store_true", help="short runs and a small noise study (for a look)")

@@ -18,12 +18,9 @@ from pathlib import Path
 from typing import Any
 
 
-ALGORITHMS = ("nesc", "frihauf", "frihauf-filtered", "gradient")
-KINDS = ("cost", "payoff", "gradient")
-SCHEMES = ("ordered", "jacobi", "gauss-seidel")
-FMU_KINDS = ("cs", "me")
+from . import declaration as D
+from .declaration import ALGORITHMS, FMU_KINDS, INTEGRATORS, KINDS, SCHEMES  # noqa: F401 - part of the API
 REAL_TYPES = ("Real", "Float64")   # FMI 2.0 and FMI 3.0 names of a double
-INTEGRATORS = ("exact", "rk4")
 
 
 class ScenarioError(Exception):
@@ -207,6 +204,43 @@ class _Table:
 
     def table(self, key: str, default: Any = dataclasses.MISSING) -> "_Table":
         return _Table(self.file, self.field(key), self.raw(key, default))
+
+    def read(self, decl: "D.Table", *, finish: bool = True) -> dict[str, Any]:
+        """Every field ``decl`` declares, typed and checked, with its default where absent (None for a
+        default computed from other fields); with ``finish``, an unknown key is refused (naming the
+        nearest known one). A missing required field names a near unknown key: a typo, most likely."""
+        out = {}
+        for f in decl.fields:
+            if f.default is D.REQUIRED and f.name not in self.data:
+                strays = [k for k in self.data if decl.field(k) is None]
+                near = difflib.get_close_matches(f.name, strays, n=1, cutoff=0.6)
+                if near:
+                    raise self.err(f.name, f"is required (did you mean '{f.name}' where it says '{near[0]}'?)")
+            out[f.name] = self._typed(f)
+        if finish and not decl.open:
+            self.done()
+        return out
+
+    def _typed(self, f: "D.Field") -> Any:
+        if f.default is D.COMPUTED and f.name not in self.data:
+            self.used.add(f.name)
+            return None
+        default = dataclasses.MISSING if f.default in (D.REQUIRED, D.COMPUTED) else f.default
+        if f.type == "number":
+            return self.number(f.name, default, positive=f.positive, nonneg=f.nonneg)
+        if f.type == "integer":
+            v = self.integer(f.name, default, minimum=f.minimum)
+            if f.choices and v not in f.choices:
+                raise self.err(f.name, f"must be {' or '.join(map(str, f.choices))}, got {v}")
+            if f.maximum is not None and v > f.maximum:
+                raise self.err(f.name, f"must be at most {f.maximum}, got {v}")
+            return v
+        if f.type == "string":
+            return self.string(f.name, default, choices=f.choices or None)
+        v = self.raw(f.name, default)
+        if f.type == "boolean" and not isinstance(v, bool):
+            raise self.err(f.name, f"must be true or false, got {v!r}")
+        return v
 
     def done(self) -> None:
         extra = sorted(set(self.data) - self.used)
@@ -422,6 +456,15 @@ def _system(st: "_Table", file: Path, instance, aliases_in: dict, aliases_out: d
                                     f"{', '.join(system.components)})")
             values[tuple(key.split(".", 1))] = val
     over_t.done()
+    _system_components(st, res_t, file, path, system, values, instance)
+    res_t.done()
+    st.done()
+    return system, _system_links(st, path, system, aliases_in, aliases_out)
+
+
+def _system_components(st: "_Table", res_t: "_Table", file: Path, path: Path, system, values: dict, instance) -> None:
+    """Each component of an SSP as an FMU instance (its FMU from the SSP or built from fmus/), its
+    connectors checked against the FMU's variables."""
     for key in list(res_t.data):
         if not any(c.source == key for c in system.components.values()):
             raise res_t.err(key, f"no component of {path.name} has the source '{key}'")
@@ -451,8 +494,10 @@ def _system(st: "_Table", file: Path, instance, aliases_in: dict, aliases_out: d
             if kind not in ("input", "output", "parameter", "calculatedParameter") or v.causality != kind:
                 raise st.err("ssp", f"{path}: connector '{comp.name}.{conn}' is declared {kind}, but the FMU's "
                                     f"variable is {'an' if v.causality[0] in 'aeiou' else 'a'} {v.causality}")
-    res_t.done()
-    st.done()
+
+
+def _system_links(st: "_Table", path: Path, system, aliases_in: dict, aliases_out: dict) -> list:
+    """An SSP's connections: between components, or a system connector standing for what it feeds."""
     links = []
     for se, sconn, ee, econn in system.connections:
         if se is None and ee is None:
@@ -464,7 +509,7 @@ def _system(st: "_Table", file: Path, instance, aliases_in: dict, aliases_out: d
             aliases_out[econn] = (se, sconn)
         else:
             links.append((se, sconn, ee, econn))
-    return system, links
+    return links
 
 
 _TYPES = {"Real": (float, int), "Integer": (int,), "Boolean": (bool,), "String": (str,), "Enumeration": (int,),
@@ -504,71 +549,242 @@ def _outputs_feed_through(md) -> dict[str, bool]:
 
 
 def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
-    top = _Table(file, "", raw)
-    title = top.string("title", file.stem)
-    top.raw("description", "")
-    top.raw("sweep", {})  # read and checked by sweep.spec_from
-    solver_t = top.table("solver", {})
-    settle = solver_t.number("max_settle_time", positive=True) if solver_t.has("max_settle_time") else None
-    solver_t.done()
+    """A checked Scenario from a scenario's parsed TOML: each table read against its declaration
+    (nesc_cosim/declaration.py), then checked against the FMUs by its own reader below."""
+    top = _Table(file, "", raw).read(D.TOP)
+    title = top["title"] if top["title"] is not None else file.stem
+    settle = _Table(file, "solver", top["solver"]).read(D.SOLVER)["max_settle_time"]
+    run = _read_run(_Table(file, "run", top["run"]))
+    rec = _read_record(_Table(file, "record", top["record"]), run["n_steps"])
+    analysis = _read_analysis(_Table(file, "analysis", top["analysis"]), run)
+    ctx = _Plants(file)
+    if top["system"] is not None:
+        ctx.read_system(_Table(file, "system", top["system"]))
+    _read_fmus(ctx, _Table(file, "fmus", top["fmus"]))
+    connections = ctx.ssp_connections() + _read_connections(ctx, top["connections"])
+    agents, agent_sources = _read_agents(ctx, top["agents"], top["noise"])
+    ctx.check_system_inputs()
+    names = {a.name for a in agents}
+    for t, src in agent_sources:
+        chan = src.instance[len("agents."):]
+        if chan not in names:
+            raise t.err("from", f"no agent (or agent action) '{chan}' (agents: {', '.join(a.name for a in agents)})")
+    nash = _read_nash(_Table(file, "nash", top["nash"]), agents) if top["nash"] is not None else None
+    scale, directions = _analysis_agents(file, analysis["scale"], analysis["nash_directions"], agents)
+    order, connections = stepping_order(ctx.instances, connections, run["scheme"], ctx.feedthrough, file)
+    recorded = _recorded(_Table(file, "record", {}), rec["variables"], ctx.instances, ctx.variables)
+    return Scenario(file=file, text=text, title=title, start_time=run["start_time"], step=run["step"],
+                    stop_time=run["stop_time"], n_steps=run["n_steps"], seed=run["seed"], scheme=run["scheme"],
+                    integrator=run["integrator"], max_discard_retries=run["max_discard_retries"],
+                    record=Record(Path(rec["path"]) if rec["path"] else None, rec["every"], recorded),
+                    analysis_window=analysis["window"], tolerance=analysis["tolerance"], spread=analysis["spread"],
+                    fmus=tuple(ctx.instances), connections=tuple(connections), agents=tuple(agents), nash=nash,
+                    order=order, solver_settle_time=settle, scale=scale, nash_directions=directions)
 
-    run = top.table("run", {})
-    start_time = run.number("start_time", 0.0)
-    step = run.number("step", positive=True)
-    stop_time = run.number("stop_time", positive=True)
+
+def _read_run(t: _Table) -> dict:
+    """[run]: the time grid (a whole number of steps, not more than MAX_STEPS)."""
+    run = t.read(D.RUN)
+    start_time, step, stop_time = run["start_time"], run["step"], run["stop_time"]
     if stop_time <= start_time:
-        raise run.err("stop_time", f"must be after start_time ({start_time})")
+        raise t.err("stop_time", f"must be after start_time ({start_time})")
     ratio = (stop_time - start_time) / step
     if not math.isfinite(ratio) or ratio > MAX_STEPS:
-        raise run.err("stop_time", f"{ratio:.3g} steps of {step:g} s is more than a run may take "
-                                   f"(at most {MAX_STEPS:.0e}); shorten the run or lengthen the step")
+        raise t.err("stop_time", f"{ratio:.3g} steps of {step:g} s is more than a run may take "
+                                 f"(at most {MAX_STEPS:.0e}); shorten the run or lengthen the step")
     n_steps = int(round(ratio))
     if n_steps < 1 or abs(n_steps * step - (stop_time - start_time)) > 1e-9 * max(1.0, stop_time):
-        raise run.err("stop_time", f"must be start_time plus a whole number of steps of {step}")
-    seed = run.integer("seed", 0, minimum=0)
-    scheme = run.string("scheme", "ordered", choices=SCHEMES)
-    integrator = run.string("integrator", "exact", choices=INTEGRATORS)
-    retries = run.integer("max_discard_retries", 3, minimum=0)
-    run.done()
+        raise t.err("stop_time", f"must be start_time plus a whole number of steps of {step}")
+    run["n_steps"] = n_steps
+    return run
 
-    rec = top.table("record", {})
-    rpath = rec.string("path", "") or None
-    max_rows = rec.integer("max_rows", 10_000, minimum=2)
-    if rec.has("every"):  # an explicit decimation wins over max_rows
-        every = rec.integer("every", minimum=1)
+
+def _read_record(t: _Table, n_steps: int) -> dict:
+    """[record]: the decimation (an explicit every wins over max_rows) and the variable patterns."""
+    rec = t.read(D.RECORD)
+    if rec["every"] is None:
+        rec["every"] = max(1, math.ceil(n_steps / (rec["max_rows"] - 1)))
+    patterns = rec["variables"]
+    if isinstance(patterns, str):
+        patterns = [patterns]
+    if not isinstance(patterns, list) or not all(isinstance(v, str) for v in patterns):
+        raise t.err("variables", "must be a list of 'instance.variable' names (globs allowed, e.g. 'market.*')")
+    rec["variables"] = patterns
+    return rec
+
+
+def _read_analysis(t: _Table, run: dict) -> dict:
+    """[analysis]: the window (at most the run, at least two steps) and the verdict's bounds."""
+    an = t.read(D.ANALYSIS)
+    length = run["stop_time"] - run["start_time"]
+    window = min(250.0, length) if an["window"] is None else an["window"]
+    an["window"] = window = min(window, length)   # a shorter run (--stop-time) analyses all of it
+    if window < run["step"] * 2 - 1e-12:
+        raise t.err("window", f"must cover at least two steps ({2 * run['step']:g} s), got {window:g}")
+    return an
+
+
+def _read_fmus(ctx: "_Plants", t: _Table) -> None:
+    """[fmus.NAME]: each instance's FMU (a library plant built on demand, or a file), kind and values."""
+    if not t.data and ctx.system is None:
+        raise t.err(None, "needs at least one FMU instance (or a [system] from an SSP)")
+    for name in list(t.data):
+        ft = t.table(name)
+        f = ft.read(D.FMU, finish=False)
+        path, source = _resolve_fmu(ft, ctx.file)
+        params_t, inputs_t = ft.table("parameters", {}), ft.table("inputs", {})
+        params = [(pname, params_t.raw(pname), pname) for pname in list(params_t.data)]
+        inputs = [(iname, inputs_t.raw(iname), f"inputs.{iname}") for iname in list(inputs_t.data)]
+        params_t.done()
+        inputs_t.done()
+
+        def err(key, msg, t=ft, pt=params_t, it=inputs_t):
+            if key in pt.data:
+                return pt.err(key, msg)
+            if key.startswith("inputs."):
+                return it.err(key[len("inputs."):], msg)
+            if key == "kind":
+                return t.err("kind", msg)
+            return ScenarioError(ctx.file, key, msg)
+
+        ctx.add(name, path, source, ft.field("fmu"), params, err, kind=f["kind"], kind_field="kind",
+                substeps=f["substeps"], logging=f["logging"], inputs=inputs)
+        if f["substeps"] != 4 and ctx.instances[-1].kind != "me":
+            raise ft.err("substeps", "applies to model exchange only (kind = \"me\")")
+        ft.done()
+    t.done()
+
+
+def _read_connections(ctx: "_Plants", conn_list: Any) -> list:
+    """[[connections]]: FMU output (or an agent's action) to FMU input; each input driven once."""
+    file = ctx.file
+    if not isinstance(conn_list, list):
+        raise ScenarioError(file, "connections", "must be an array of tables ([[connections]])")
+    out = []
+    for i, c in enumerate(conn_list):
+        t = _Table(file, f"connections[{i}]", c)
+        frm = t.raw("from")
+        if isinstance(frm, str) and frm.startswith("agents."):
+            chan, _, sig = frm[len("agents."):].rpartition(".")
+            if sig not in AGENT_SIGNALS or not chan:
+                raise t.err("from", f"an agent's signal is 'agents.NAME.u' (its nominal action) or "
+                                    f"'agents.NAME.applied' (with the dither), got {frm!r}")
+            src = VarRef(f"agents.{chan}", sig, -1, "Real", "agent")
+            ctx.agent_sources.append((t, src))
+        else:
+            src = ctx.ref(t, "from", frm, "output")
+        dst = ctx.ref(t, "to", t.raw("to"), "input")
+        ctx.claim(t, "to", dst, f"connections[{i}]")
+        t.read(D.CONNECTION)
+        out.append(Connection(src, dst))
+    return out
+
+
+def _read_agents(ctx: "_Plants", agents_raw: Any, noise_raw: Any) -> tuple[list, list]:
+    """[agents.NAME] (and [noise]): every agent's controller, a vector agent's actions each an Agent."""
+    file = ctx.file
+    noise_t = _Table(file, "noise", noise_raw)
+    noise = noise_t.read(D.NOISE)
+    agents_t = _Table(file, "agents", agents_raw)
+    if not agents_t.data:
+        raise agents_t.err(None, "needs at least one agent")
+    noise_agents = noise["agents"]
+    if noise_agents is not None and (not isinstance(noise_agents, list)
+                                     or any(a not in agents_t.data for a in noise_agents)):
+        raise noise_t.err("agents", f"must be a list of agent names (agents: {', '.join(agents_t.data)})")
+    agents: list[Agent] = []
+    for name in list(agents_t.data):
+        t = agents_t.table(name)
+        agents += _agent(ctx, t, name, noise["sigma"], noise_agents)
+    agents_t.done()
+    kappas = [a.kappa for a in agents if a.algorithm != "gradient"]
+    if len(set(kappas)) != len(kappas):
+        raise agents_t.err(None, "the ESC agents need distinct kappa (dither frequencies)")
+    return agents, ctx.agent_sources
+
+
+def _agent(ctx: "_Plants", t: _Table, name: str, noise_sigma: float, noise_agents) -> list:
+    """One [agents.NAME] table: its controller, and its action (or actions)."""
+    g = t.read(D.AGENT, finish=False)
+    algorithm = g["algorithm"]
+    kind = g["kind"] or ("gradient" if algorithm == "gradient" else "cost")
+    if (algorithm == "gradient") != (kind == "gradient"):
+        raise t.err("kind", f"algorithm '{algorithm}' cannot use a measurement of kind '{kind}' "
+                            "(the gradient algorithm takes a gradient; the ESC algorithms a cost or a payoff)")
+    (measures,) = ctx.refs(t, "measures", g["measures"], "output")
+    esc = algorithm != "gradient"
+    in_noise = (noise_agents is None and esc) or (noise_agents and name in noise_agents)
+    sigma = g["noise_sigma"] if g["noise_sigma"] is not None else (noise_sigma if in_noise else 0.0)
+    if g["washout"] and not esc:
+        raise t.err("washout", "the gradient algorithm measures a gradient; a washout filter is for costs")
+    common = dict(algorithm=algorithm, kind=kind, measures=measures, gamma=g["gamma"], epsilon=g["epsilon"],
+                  gain=g["gain"], noise_sigma=sigma, washout=g["washout"])
+    out = []
+    if g["actions"] is not None:   # a vector agent: several actions, each with its own dither, one J
+        for key in ("drives", "kappa", "u0", "z0", "xi0", "u_min", "u_max"):
+            if t.has(key):
+                raise t.err(key, "goes into each entry of actions = [...] for an agent with several actions")
+        acts = g["actions"]
+        if not isinstance(acts, list) or not acts or not all(isinstance(x, dict) for x in acts):
+            raise t.err("actions", "must be a list of tables, one per action: [{ drives = ..., kappa = ... }]")
+        a_default = g["a"] if g["a"] is not None else math.nan
+        for j, act in enumerate(acts):
+            at = _Table(ctx.file, t.field(f"actions[{j}]"), act)
+            out.append(_action(at, f"{name}.{j + 1}", name, j, common, a_default, ctx, esc))
     else:
-        every = max(1, math.ceil(n_steps / (max_rows - 1)))
-    record_patterns = rec.raw("variables", [])
-    if isinstance(record_patterns, str):
-        record_patterns = [record_patterns]
-    if not isinstance(record_patterns, list) or not all(isinstance(v, str) for v in record_patterns):
-        raise rec.err("variables", "must be a list of 'instance.variable' names (globs allowed, e.g. 'market.*')")
-    rec.done()
+        out.append(_action(t, name, "", 0, common, math.nan, ctx, esc))
+    t.done()
+    return out
 
-    analysis = top.table("analysis", {})
-    window = analysis.number("window", min(250.0, stop_time - start_time), positive=True)
-    window = min(window, stop_time - start_time)   # a shorter run (--stop-time) analyses all of it
-    if window < step * 2 - 1e-12:
-        raise analysis.err("window", f"must cover at least two steps ({2 * step:g} s), got {window:g}")
-    tolerance = analysis.number("tolerance", 0.01, positive=True)
-    spread = analysis.number("spread", positive=True) if analysis.has("spread") else None
-    scale_raw = analysis.raw("scale", None)
-    directions_raw = analysis.raw("nash_directions", [])
-    analysis.done()
 
-    # FMU instances: from [system] (an SSP) and from [fmus]
-    instances: list[FmuInstance] = []
-    variables: dict[str, dict[str, Any]] = {}
+def _read_nash(t: _Table, agents: list) -> tuple:
+    """[nash]: per agent its NE value (a list for a vector agent), NaN where not given."""
+    values = []
+    for a in agents:
+        if a.group:          # a vector agent: name = [v1, v2, ...]
+            if t.has(a.group):
+                vec = t.raw(a.group)
+                if (not isinstance(vec, list) or len(vec) != sum(b.group == a.group for b in agents)
+                        or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vec)):
+                    raise t.err(a.group, "must be a list of numbers, one per action of the agent")
+                values.append(float(vec[a.component]))
+            else:
+                values.append(math.nan)
+        else:
+            values.append(t.number(a.name) if t.has(a.name) else math.nan)
+    t.done()
+    if all(math.isnan(v) for v in values):
+        raise t.err(None, "names no agent")
+    return tuple(values)
 
-    feedthrough: dict[str, dict[str, bool]] = {}
 
-    def instance(name: str, path: Path, source: str, fmu_field: str, params: list, err, *,
-                 kind: str | None = None, kind_field: str = "kind", substeps: int = 4, logging: bool = False,
-                 inputs: list | None = None) -> None:
+class _Plants:
+    """The FMU instances of a scenario as they are read (from [system] and [fmus]): their model
+    descriptions' variables, and which inputs are driven by what; resolves 'instance.variable'
+    references for the tables that name them."""
+
+    def __init__(self, file: Path):
+        self.file = file
+        self.instances: list[FmuInstance] = []
+        self.variables: dict[str, dict[str, Any]] = {}
+        self.feedthrough: dict[str, dict[str, bool]] = {}
+        self.system = None
+        self.aliases_in: dict[str, list[tuple[str, str]]] = {}   # system input connector -> component inputs
+        self.aliases_out: dict[str, tuple[str, str]] = {}        # system output connector -> component output
+        self.ssp_links: list[tuple[str, str, str, str]] = []
+        self.driven: dict[str, str] = {}
+        self.agent_sources: list = []
+
+    def read_system(self, t: _Table) -> None:
+        self.system, self.ssp_links = _system(t, self.file, self.add, self.aliases_in, self.aliases_out)
+
+    def add(self, name: str, path: Path, source: str, fmu_field: str, params: list, err, *,
+            kind: str | None = None, kind_field: str = "kind", substeps: int = 4, logging: bool = False,
+            inputs: list | None = None) -> None:
         """Check an FMU and its parameter values; ``params`` is [(name, value, error field)]."""
-        if name in variables:
+        if name in self.variables:
             raise err(fmu_field, f"a second FMU instance named '{name}'")
-        md = _model_description(path, file, fmu_field)
+        md = _model_description(path, self.file, fmu_field)
         if md.fmiVersion not in ("2.0",) and not md.fmiVersion.startswith("3."):
             raise err(fmu_field, f"{path} is FMI {md.fmiVersion}; nesc-cosim runs FMI 2.0 and 3.0 FMUs")
         offered = [k for k, iface in (("cs", md.coSimulation), ("me", md.modelExchange)) if iface is not None]
@@ -583,94 +799,31 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
         why = _once(("binary", path, kind), lambda: _binary_check(md, path, kind))
         if why:
             raise err(fmu_field, why)
-        vars_by_name = {v.name: v for v in md.modelVariables}
         from . import fmu_build
 
         shown = f"plant '{source}'" if path.parent == fmu_build.cache_dir() else f"FMU {path}"
-        variables[name] = vars_by_name
-        feedthrough[name] = _outputs_feed_through(md)
-
-        def values(items: list, what: str) -> list:
-            checked = []
-            for pname, value, field in items:
-                v = vars_by_name.get(pname)
-                if v is None:
-                    raise err(field, f"{shown} has no variable '{pname}'")
-                if what == "parameter" and (v.causality != "parameter" or v.variability not in ("fixed", "tunable")):
-                    raise err(field, f"'{pname}' of {shown} is a {v.variability} {v.causality}, "
-                                     "not a parameter that can be set")
-                if what == "input" and v.causality != "input":
-                    raise err(field, f"'{pname}' of {shown} is {'an' if v.causality[0] in 'aeiou' else 'a'} "
-                                     f"{v.causality}, not an input")
-                if getattr(v, "dimensions", None):
-                    raise err(field, f"'{pname}' of {shown} is an array; only scalar variables can be set here")
-                ok = _TYPES.get(v.type, ())
-                if isinstance(value, bool) and v.type != "Boolean" or not isinstance(value, ok):
-                    raise err(field, f"'{pname}' of {shown} is of type {v.type}, got {value!r}")
-                if v.type in ("Real", "Float64", "Float32"):
-                    value = float(value)
-                checked.append((pname, v.valueReference, v.type, value))
-            return checked
-
-        checked = values(params, "parameter")
-        held = values(inputs or [], "input")
+        vars_by_name = {v.name: v for v in md.modelVariables}
+        self.variables[name] = vars_by_name
+        self.feedthrough[name] = _outputs_feed_through(md)
+        checked = _values(params, "parameter", vars_by_name, shown, err)
+        held = _values(inputs or [], "input", vars_by_name, shown, err)
         iface = md.coSimulation if kind == "cs" else md.modelExchange
-        instances.append(FmuInstance(name, path, source, iface.modelIdentifier, md.guid, tuple(checked),
-                                     fmi=3 if md.fmiVersion.startswith("3") else 2, kind=kind, substeps=substeps,
-                                     logging=logging, inputs=tuple(held)))
+        self.instances.append(FmuInstance(name, path, source, iface.modelIdentifier, md.guid, tuple(checked),
+                                          fmi=3 if md.fmiVersion.startswith("3") else 2, kind=kind,
+                                          substeps=substeps, logging=logging, inputs=tuple(held)))
+        for iname, *_ in held:   # inputs held at a constant value
+            self.driven[f"{name}.{iname}"] = f"the constant inputs of [fmus.{name}]"
 
-    system = None
-    aliases_in: dict[str, list[tuple[str, str]]] = {}   # system input connector -> component inputs
-    aliases_out: dict[str, tuple[str, str]] = {}        # system output connector -> component output
-    ssp_links: list[tuple[str, str, str, str]] = []
-    if top.has("system"):
-        system, ssp_links = _system(top.table("system"), file, instance, aliases_in, aliases_out)
-
-    fmus_t = top.table("fmus", {})
-    if not fmus_t.data and system is None:
-        raise fmus_t.err(None, "needs at least one FMU instance (or a [system] from an SSP)")
-    for name in list(fmus_t.data):
-        t = fmus_t.table(name)
-        path, source = _resolve_fmu(t, file)
-        params_t = t.table("parameters", {})
-        params = [(pname, params_t.raw(pname), pname) for pname in list(params_t.data)]
-        params_t.done()
-        inputs_t = t.table("inputs", {})
-        inputs = [(iname, inputs_t.raw(iname), f"inputs.{iname}") for iname in list(inputs_t.data)]
-        inputs_t.done()
-        kind = t.string("kind", choices=FMU_KINDS) if t.has("kind") else None
-        substeps = t.integer("substeps", 4, minimum=1)
-        if substeps > 100_000:
-            raise t.err("substeps", f"must be at most 100000, got {substeps}")
-        logging = t.raw("logging", False)
-        if not isinstance(logging, bool):
-            raise t.err("logging", f"must be true or false, got {logging!r}")
-
-        def err(key, msg, t=t, pt=params_t, it=inputs_t):
-            if key in pt.data:
-                return pt.err(key, msg)
-            if key.startswith("inputs."):
-                return it.err(key[len("inputs."):], msg)
-            if key == "kind":
-                return t.err("kind", msg)
-            return ScenarioError(file, key, msg)
-
-        instance(name, path, source, t.field("fmu"), params, err, kind=kind, kind_field="kind",
-                 substeps=substeps, logging=logging, inputs=inputs)
-        if substeps != 4 and instances[-1].kind != "me":
-            raise t.err("substeps", "applies to model exchange only (kind = \"me\")")
-        t.done()
-    fmus_t.done()
-
-    def ref(t: _Table, key: str, text_ref: Any, want: str) -> VarRef:
+    def ref(self, t: _Table, key: str, text_ref: Any, want: str) -> VarRef:
+        """'instance.variable' as a scalar Real input or output of an instance."""
         if not isinstance(text_ref, str) or "." not in text_ref:
             raise t.err(key, f"must name an FMU variable as 'instance.variable', got {text_ref!r}")
         inst, var = text_ref.split(".", 1)
-        if system is not None and inst == system.name:
+        if self.system is not None and inst == self.system.name:
             raise t.err(key, f"'{text_ref}' is a system connector; it cannot be used here")
-        if inst not in variables:
-            raise t.err(key, f"no FMU instance '{inst}' (instances: {', '.join(variables)})")
-        v = variables[inst].get(var)
+        if inst not in self.variables:
+            raise t.err(key, f"no FMU instance '{inst}' (instances: {', '.join(self.variables)})")
+        v = self.variables[inst].get(var)
         if v is None:
             raise t.err(key, f"FMU instance '{inst}' has no variable '{var}'")
         if v.causality != want:
@@ -682,151 +835,71 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
             raise t.err(key, f"'{text_ref}' is an array; only scalar variables can be {want}s here")
         return VarRef(inst, var, v.valueReference, v.type, v.causality, _unit(v))
 
-    driven: dict[str, str] = {}
-    for f in instances:   # inputs held at a constant value
-        for iname, *_ in f.inputs:
-            driven[f"{f.name}.{iname}"] = f"the constant inputs of [fmus.{f.name}]"
-
-    def claim(t: _Table, key: str, r: VarRef, by: str) -> None:
-        if str(r) in driven:
-            raise t.err(key, f"input '{r}' is already driven by {driven[str(r)]}")
-        driven[str(r)] = by
-
-    def refs(t: _Table, key: str, text_ref: Any, want: str) -> list[VarRef]:
+    def refs(self, t: _Table, key: str, text_ref: Any, want: str) -> list[VarRef]:
         """Like ref(), and a system connector of an SSP stands for what the SSD connects it to."""
+        system = self.system
         if system is not None and isinstance(text_ref, str) and text_ref.startswith(system.name + "."):
             conn = text_ref[len(system.name) + 1:]
-            if want == "input" and conn in aliases_in:
-                return [ref(t, key, f"{i}.{v}", want) for i, v in aliases_in[conn]]
-            if want == "output" and conn in aliases_out:
-                i, v = aliases_out[conn]
-                return [ref(t, key, f"{i}.{v}", want)]
+            if want == "input" and conn in self.aliases_in:
+                return [self.ref(t, key, f"{i}.{v}", want) for i, v in self.aliases_in[conn]]
+            if want == "output" and conn in self.aliases_out:
+                i, v = self.aliases_out[conn]
+                return [self.ref(t, key, f"{i}.{v}", want)]
             kinds = {"input": "an input", "output": "an output"}
             raise t.err(key, f"system '{system.name}' has no {want} connector '{conn}' connected to a component"
                              f" (it must be {kinds[want]} connector of {system.source.name})")
-        return [ref(t, key, text_ref, want)]
+        return [self.ref(t, key, text_ref, want)]
 
-    connections: list[Connection] = []
-    for se, sconn, ee, econn in ssp_links:
-        t_sys = _Table(file, "system", {})
-        src = ref(t_sys, "ssp", f"{se}.{sconn}", "output")
-        dst = ref(t_sys, "ssp", f"{ee}.{econn}", "input")
-        claim(t_sys, "ssp", dst, f"the SSD connection {se}.{sconn} -> {ee}.{econn}")
-        connections.append(Connection(src, dst))
-    conn_list = top.raw("connections", [])
-    if not isinstance(conn_list, list):
-        raise ScenarioError(file, "connections", "must be an array of tables ([[connections]])")
-    agent_sources: list[tuple[_Table, VarRef]] = []
-    for i, c in enumerate(conn_list):
-        t = _Table(file, f"connections[{i}]", c)
-        frm = t.raw("from")
-        if isinstance(frm, str) and frm.startswith("agents."):
-            chan, _, sig = frm[len("agents."):].rpartition(".")
-            if sig not in AGENT_SIGNALS or not chan:
-                raise t.err("from", f"an agent's signal is 'agents.NAME.u' (its nominal action) or "
-                                    f"'agents.NAME.applied' (with the dither), got {frm!r}")
-            src = VarRef(f"agents.{chan}", sig, -1, "Real", "agent")
-            agent_sources.append((t, src))
-        else:
-            src = ref(t, "from", frm, "output")
-        dst = ref(t, "to", t.raw("to"), "input")
-        claim(t, "to", dst, f"connections[{i}]")
-        t.done()
-        connections.append(Connection(src, dst))
+    def claim(self, t: _Table, key: str, r: VarRef, by: str) -> None:
+        """An input is driven by one thing only."""
+        if str(r) in self.driven:
+            raise t.err(key, f"input '{r}' is already driven by {self.driven[str(r)]}")
+        self.driven[str(r)] = by
 
-    noise_t = top.table("noise", {})
-    noise_sigma = noise_t.number("sigma", 0.0, nonneg=True)
-    noise_agents = noise_t.raw("agents", None)
-    noise_t.done()
+    def ssp_connections(self) -> list:
+        out = []
+        for se, sconn, ee, econn in self.ssp_links:
+            t_sys = _Table(self.file, "system", {})
+            src = self.ref(t_sys, "ssp", f"{se}.{sconn}", "output")
+            dst = self.ref(t_sys, "ssp", f"{ee}.{econn}", "input")
+            self.claim(t_sys, "ssp", dst, f"the SSD connection {se}.{sconn} -> {ee}.{econn}")
+            out.append(Connection(src, dst))
+        return out
 
-    agents_t = top.table("agents")
-    if not agents_t.data:
-        raise agents_t.err(None, "needs at least one agent")
-    if noise_agents is not None and (not isinstance(noise_agents, list)
-                                     or any(a not in agents_t.data for a in noise_agents)):
-        raise noise_t.err("agents", f"must be a list of agent names (agents: {', '.join(agents_t.data)})")
-    agents: list[Agent] = []
-    for name in list(agents_t.data):
-        t = agents_t.table(name)
-        algorithm = t.string("algorithm", choices=ALGORITHMS)
-        kind = t.string("kind", "gradient" if algorithm == "gradient" else "cost", choices=KINDS)
-        if (algorithm == "gradient") != (kind == "gradient"):
-            raise t.err("kind", f"algorithm '{algorithm}' cannot use a measurement of kind '{kind}' "
-                                "(the gradient algorithm takes a gradient; the ESC algorithms a cost or a payoff)")
-        (measures,) = refs(t, "measures", t.raw("measures"), "output")
-        esc = algorithm != "gradient"
-        gamma = t.number("gamma", positive=True)
-        epsilon = t.number("epsilon", 1.0, positive=True)
-        gain = t.number("gain", 1.0, positive=True)
-        default_sigma = noise_sigma if (noise_agents is None and esc) or (noise_agents and name in noise_agents) else 0.0
-        sigma = t.number("noise_sigma", default_sigma, nonneg=True)
-        washout = t.number("washout", 0.0, nonneg=True)
-        if washout and not esc:
-            raise t.err("washout", "the gradient algorithm measures a gradient; a washout filter is for costs")
-        common = dict(algorithm=algorithm, kind=kind, measures=measures, gamma=gamma, epsilon=epsilon, gain=gain,
-                      noise_sigma=sigma, washout=washout)
-        if t.has("actions"):   # a vector agent: several actions, each with its own dither, demodulated from one J
-            for key in ("drives", "kappa", "u0", "z0", "xi0", "u_min", "u_max"):
-                if t.has(key):
-                    raise t.err(key, "goes into each entry of actions = [...] for an agent with several actions")
-            acts = t.raw("actions")
-            if not isinstance(acts, list) or not acts or not all(isinstance(x, dict) for x in acts):
-                raise t.err("actions", "must be a list of tables, one per action: [{ drives = ..., kappa = ... }]")
-            a_default = t.number("a", math.nan) if t.has("a") else math.nan
-            for j, act in enumerate(acts):
-                at = _Table(file, t.field(f"actions[{j}]"), act)
-                agents.append(_action(at, f"{name}.{j + 1}", name, j, common, a_default, refs, claim, esc))
-                at.done()
-        else:
-            agents.append(_action(t, name, "", 0, common, math.nan, refs, claim, esc))
-        t.done()
-    agents_t.done()
-    if system is not None:  # every input connector of the SSD must be fed by something
-        for comp in system.components.values():
+    def check_system_inputs(self) -> None:
+        """Every input connector of the SSD must be fed by something."""
+        if self.system is None:
+            return
+        for comp in self.system.components.values():
             for conn, kind in comp.connectors.items():
-                if kind == "input" and f"{comp.name}.{conn}" not in driven:
-                    raise ScenarioError(file, "system.ssp", f"{system.source}: input connector '{comp.name}.{conn}' "
-                                                            "is connected to nothing and no agent drives it")
-    kappas = [a.kappa for a in agents if a.algorithm != "gradient"]
-    if len(set(kappas)) != len(kappas):
-        raise agents_t.err(None, "the ESC agents need distinct kappa (dither frequencies)")
+                if kind == "input" and f"{comp.name}.{conn}" not in self.driven:
+                    raise ScenarioError(self.file, "system.ssp", f"{self.system.source}: input connector "
+                                                                 f"'{comp.name}.{conn}' is connected to nothing "
+                                                                 "and no agent drives it")
 
-    names = {a.name for a in agents}
-    for t, src in agent_sources:
-        chan = src.instance[len("agents."):]
-        if chan not in names:
-            raise t.err("from", f"no agent (or agent action) '{chan}' (agents: {', '.join(a.name for a in agents)})")
 
-    nash = None
-    if top.has("nash"):
-        nt = top.table("nash")
-        values = []
-        for a in agents:
-            if a.group:          # a vector agent: name = [v1, v2, ...]
-                if nt.has(a.group):
-                    vec = nt.raw(a.group)
-                    if (not isinstance(vec, list) or len(vec) != sum(b.group == a.group for b in agents)
-                            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vec)):
-                        raise nt.err(a.group, "must be a list of numbers, one per action of the agent")
-                    values.append(float(vec[a.component]))
-                else:
-                    values.append(math.nan)
-            else:
-                values.append(nt.number(a.name) if nt.has(a.name) else math.nan)
-        nt.done()
-        if all(math.isnan(v) for v in values):
-            raise nt.err(None, "names no agent")
-        nash = tuple(values)
-    scale, directions = _analysis_agents(file, scale_raw, directions_raw, agents)
-    top.done()
-    order, connections = stepping_order(instances, connections, scheme, feedthrough, file)
-    recorded = _recorded(_Table(file, "record", {}), record_patterns, instances, variables)
-
-    return Scenario(file=file, text=text, title=title, start_time=start_time, step=step, stop_time=stop_time,
-                    n_steps=n_steps, seed=seed, scheme=scheme, integrator=integrator, max_discard_retries=retries,
-                    record=Record(Path(rpath) if rpath else None, every, recorded), analysis_window=window,
-                    tolerance=tolerance, spread=spread, fmus=tuple(instances), connections=tuple(connections), agents=tuple(agents), nash=nash,
-                    order=order, solver_settle_time=settle, scale=scale, nash_directions=directions)
+def _values(items: list, what: str, vars_by_name: dict, shown: str, err) -> list:
+    """Parameter or held-input values checked against the FMU's variables: (name, vr, type, value)."""
+    checked = []
+    for pname, value, field in items:
+        v = vars_by_name.get(pname)
+        if v is None:
+            raise err(field, f"{shown} has no variable '{pname}'")
+        if what == "parameter" and (v.causality != "parameter" or v.variability not in ("fixed", "tunable")):
+            raise err(field, f"'{pname}' of {shown} is a {v.variability} {v.causality}, "
+                             "not a parameter that can be set")
+        if what == "input" and v.causality != "input":
+            raise err(field, f"'{pname}' of {shown} is {'an' if v.causality[0] in 'aeiou' else 'a'} "
+                             f"{v.causality}, not an input")
+        if getattr(v, "dimensions", None):
+            raise err(field, f"'{pname}' of {shown} is an array; only scalar variables can be set here")
+        ok = _TYPES.get(v.type, ())
+        if isinstance(value, bool) and v.type != "Boolean" or not isinstance(value, ok):
+            raise err(field, f"'{pname}' of {shown} is of type {v.type}, got {value!r}")
+        if v.type in ("Real", "Float64", "Float32"):
+            value = float(value)
+        checked.append((pname, v.valueReference, v.type, value))
+    return checked
 
 
 def _unit(v) -> str:
@@ -924,17 +997,19 @@ def _recorded(t: "_Table", patterns: list[str], instances, variables: dict) -> t
     return tuple(out)
 
 
-def _action(t: "_Table", name: str, group: str, component: int, common: dict, a_default: float, refs, claim,
+def _action(t: "_Table", name: str, group: str, component: int, common: dict, a_default: float, ctx: "_Plants",
             esc: bool) -> Agent:
     """One action of an agent (all of a scalar agent): what it drives, its dither and its start."""
+    if group:                  # an entry of actions = [...]: its own table, read against its declaration
+        t.read(D.ACTION, finish=False)
     d = t.raw("drives")
     d_list = [d] if isinstance(d, str) else d
     if not isinstance(d_list, list) or not d_list:
         raise t.err("drives", "must be an FMU input 'instance.variable' or a list of them (all get this action)")
     drives = []
     for item in d_list:
-        for r in refs(t, "drives", item, "input"):
-            claim(t, "drives", r, f"agent '{group or name}'")
+        for r in ctx.refs(t, "drives", item, "input"):
+            ctx.claim(t, "drives", r, f"agent '{group or name}'")
             drives.append(r)
     if esc:
         a = t.number("a", positive=True) if (t.has("a") or math.isnan(a_default)) else a_default
@@ -954,6 +1029,8 @@ def _action(t: "_Table", name: str, group: str, component: int, common: dict, a_
         raise t.err("u0", f"must lie within [u_min, u_max] = [{u_min:g}, {u_max:g}], got {u0:g}")
     z0 = t.number("z0", u0)
     xi0 = t.number("xi0", 0.0)
+    if group:
+        t.done()
     return Agent(name=name, drives=tuple(drives), a=a, kappa=kappa, u0=u0, z0=z0, xi0=xi0, u_min=u_min, u_max=u_max,
                  group=group, component=component, **common)
 

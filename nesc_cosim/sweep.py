@@ -100,22 +100,23 @@ def spec_from(file: str | Path, *, sets: list | None = None, runs: int | None = 
     table = dict(raw.get("sweep", {}))
     base = scn.load(path, sets)        # checks the scenario as every member will see it
     t = scn._Table(path, "sweep", table)
+    d = t.read(scn.D.SWEEP, finish=False)      # the declared fields (nesc_cosim/declaration.py)
     # the [sweep] table's values, each overridden by the command line's
-    runs = _pick(runs, t.integer("runs", 10, minimum=1))
-    seed = _pick(seed, t.integer("seed", 0, minimum=0))
-    chunk = _pick(chunk, t.integer("chunk", 25, minimum=1))
-    quantity = _pick(quantity, t.string("quantity", base.agents[-1].name))
-    label = t.string("label", quantity)
+    runs = _pick(runs, d["runs"])
+    seed = _pick(seed, d["seed"])
+    chunk = _pick(chunk, d["chunk"])
+    quantity = _pick(quantity, d["quantity"] or base.agents[-1].name)
+    label = d["label"] or quantity
     for name, value in (("runs", runs), ("chunk", chunk), ("seed", seed)):
         if value < (0 if name == "seed" else 1):
             raise scn.ScenarioError(path, f"sweep.{name}", f"must be {'>= 0' if name == 'seed' else '>= 1'}, got {value}")
-    sample_every = t.number("sample_every", 1.0, positive=True)
-    window = _pick(window, t.number("window", base.analysis_window, positive=True))
+    sample_every = d["sample_every"]
+    window = _pick(window, d["window"] if d["window"] is not None else base.analysis_window)
     length = base.stop_time - base.start_time
     if not (isinstance(window, (int, float)) and math.isfinite(window) and sample_every <= window <= length + 1e-9):
         raise scn.ScenarioError(path, "sweep.window", f"must lie between sample_every ({sample_every:g} s) and the "
                                                       f"run's length ({length:g} s), got {window!r}")
-    bin_width = t.number("bin_width", 0.05, positive=True)
+    bin_width = d["bin_width"]
     grid_t = t.table("grid", {})
     grid_items: list[tuple[str, tuple]] = []
     for k in list(grid_t.data):
