@@ -109,7 +109,8 @@ def _build(header: str | None = None) -> Path:
 
 
 def spec_header(ens) -> str:
-    """The ensemble's structure as C constants (what _stepper.c's SPEC macros read)."""
+    """The ensemble's structure as C constants (what _stepper.c's SPEC macros read): the plan's
+    content (and the analysis' flags), so that one compiled loop serves every ensemble of a plan."""
     def table(name: str, values) -> str:
         vals = [int(v) for v in values] or [0]           # C has no empty arrays; the count is 0 then
         return f"static const int64_t spec_{name}[{len(vals)}] = {{{', '.join(map(str, vals))}}};"
@@ -280,3 +281,38 @@ def _metrics(ctx: Ctx, mt) -> None:
     for name in ("ring", "psum", "avg", "old", "rpos", "mlen", "Mmax", "f", "inv_p", "ne", "inv_scale", "Q", "r", "c",
                  "last_out", "ierr", "dmax", "dlast", "ref", "Ws", "Ws2", "As", "Rs2", "Rmax", "Rmin"):
         setattr(ctx, name, _p(getattr(mt, name)))
+
+
+def run_compiled(plan, st, trace, samples):
+    """The compiled engine (nesc_cosim/_stepper.c): the plain engine's step, in slices of
+    master.NOISE_BLOCK steps (between slices Python words faults and notices an interrupt); noise
+    is drawn inside, in C. Advances the state ``st`` (an Ensemble's) by the plan; returns (steps
+    done, the time reached, status, message)."""
+    from .master import NOISE_BLOCK
+    from .plant import FMUError
+
+    sc = plan.sc
+    N = sc.n_steps
+    ctx, keep = context(st, trace, samples)
+    lib = specialized(st)         # the loop built for this structure, or None: the generic one
+    k, status, message = 0, "ok", ""
+    try:
+        while k < N:
+            k1 = min(N, k + NOISE_BLOCK)
+            done = run(ctx, k, k1, lib)
+            stopped = k + done < k1      # a strict fault stopped the slice
+            k = k + done
+            st.faults.word_compiled(ctx.nfaults, st._fault_buf, st._comp_list)   # raises for a strict fault
+            if stopped:
+                break
+    except FMUError as exc:
+        status, message = "failed", str(exc)
+    except KeyboardInterrupt:
+        k = int(trace.header[1])
+        status, message = "interrupted", f"interrupted by the user at t = {sc.start_time + k * sc.step:g} s"
+    if ctx.cur:                    # keep the current state first, as the plain engine does
+        st.X.reverse()
+    samples.next, samples.js = ctx.next_sample, ctx.js
+    st.metrics.wpos = ctx.wpos
+    del keep
+    return k, sc.start_time + k * sc.step, status, message
