@@ -293,8 +293,13 @@ def _dump_toml(data: dict) -> str:
         if isinstance(v, list):
             return "[" + ", ".join(val(x) for x in v) + "]"
         if isinstance(v, dict):
-            return "{ " + ", ".join(f"{k} = {val(x)}" for k, x in v.items()) + " }"
+            return "{ " + ", ".join(f"{key(k)} = {val(x)}" for k, x in v.items()) + " }"
         return repr(v)
+
+    import re
+
+    def key(k: str) -> str:         # a bare key where TOML allows one, else quoted
+        return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else val(k)
 
     lines: list[str] = []
 
@@ -303,15 +308,15 @@ def _dump_toml(data: dict) -> str:
                    if not isinstance(v, dict) and not (isinstance(v, list) and v and isinstance(v[0], dict))}
         if prefix and (scalars or not table):
             lines.append(f"\n[{prefix}]")
-        lines.extend(f"{k} = {val(v)}" for k, v in scalars.items())
+        lines.extend(f"{key(k)} = {val(v)}" for k, v in scalars.items())
         for k, v in table.items():
-            name = f"{prefix}.{k}" if prefix else k
+            name = f"{prefix}.{key(k)}" if prefix else key(k)
             if isinstance(v, dict):
                 emit(name, v)
             elif isinstance(v, list) and v and isinstance(v[0], dict):
                 for item in v:
                     lines.append(f"\n[[{name}]]")
-                    lines.extend(f"{ik} = {val(iv)}" for ik, iv in item.items())
+                    lines.extend(f"{key(ik)} = {val(iv)}" for ik, iv in item.items())
 
     emit("", data)
     return "\n".join(lines).lstrip() + "\n"
@@ -629,6 +634,7 @@ def _read_fmus(ctx: "_Plants", t: _Table) -> None:
     if not t.data and ctx.system is None:
         raise t.err(None, "needs at least one FMU instance (or a [system] from an SSP)")
     for name in list(t.data):
+        _check_name(t, name, "an FMU instance", "'instance.variable'")
         ft = t.table(name)
         f = ft.read(D.FMU, finish=False)
         path, source = _resolve_fmu(ft, ctx.file)
@@ -694,6 +700,7 @@ def _read_agents(ctx: "_Plants", agents_raw: Any, noise_raw: Any) -> tuple[list,
         raise noise_t.err("agents", f"must be a list of agent names (agents: {', '.join(agents_t.data)})")
     agents: list[Agent] = []
     for name in list(agents_t.data):
+        _check_name(agents_t, name, "an agent", "'agents.NAME.u'")
         t = agents_t.table(name)
         agents += _agent(ctx, t, name, noise["sigma"], noise_agents)
     agents_t.done()
@@ -735,6 +742,15 @@ def _agent(ctx: "_Plants", t: _Table, name: str, noise_sigma: float, noise_agent
         out.append(_action(t, name, "", 0, common, math.nan, ctx, esc))
     t.done()
     return out
+
+
+def _check_name(t: _Table, name: str, what: str, how: str) -> None:
+    """A name that references can reach: not empty, no '.' (it separates the parts of a reference),
+    no glob characters (record.variables matches names with globs)."""
+    bad = next((c for c in ".*?[]" if c in name), None)
+    if not name.strip() or bad is not None:
+        raise t.err(name, f"{what}'s name cannot be empty or contain '{bad or ' '}': it could not be referenced "
+                          f"as {how}")
 
 
 def _read_nash(t: _Table, agents: list) -> tuple:
@@ -1043,18 +1059,38 @@ def stepping_order(instances: list[FmuInstance], connections: list[Connection], 
     - ``ordered`` (default): a connection whose source output feeds through (depends directly
       on its FMU's inputs, per ModelStructure; assumed when not declared) makes its source step
       first, so that the receiver gets the value of this step; a connection from an output
-      without feedthrough (a state, say) reads the value from the start of the step. A cycle
-      of feedthrough connections is an algebraic loop, refused with its members named.
+      without feedthrough (a state, say) reads the value from the start of the step.
     - ``gauss-seidel``: the listed order, every connection reading the newest value.
     - ``jacobi``: the listed order, every connection reading the value from the start of the
-      step (one step of delay on every connection)."""
+      step (one step of delay on every connection: no loop is algebraic then).
+
+    A cycle of feedthrough connections is an algebraic loop: nesc-cosim does not iterate it, so
+    it is refused, with its members named, under ``ordered`` and ``gauss-seidel`` alike (under
+    gauss-seidel it would otherwise run with a hidden one-step delay on one of its links)."""
     n = len(instances)
-    index = {f.name: i for i, f in enumerate(instances)}
     if scheme == "jacobi":
         return tuple(range(n)), [dataclasses.replace(c, delayed=c.src.causality != "agent") for c in connections]
+    out, edges, live = _feedthrough_graph(instances, connections, feedthrough, file)
+    order = _topological(n, edges)
+    if len(order) < n:
+        cycle = _find_cycle({i for i in range(n) if i not in order}, edges)
+        links = []
+        for a, b in zip(cycle, cycle[1:] + cycle[:1]):
+            links.append(str(live[(a, b)][0].src) + " -> " + str(live[(a, b)][0].dst))
+        members = ", ".join(instances[i].name for i in cycle)
+        raise ScenarioError(file, "connections", f"algebraic loop between {members}: {'; '.join(links)} "
+                                                 "(each of these outputs feeds through to its FMU's inputs)"
+                                                 + _LOOP_HINT)
     if scheme == "gauss-seidel":
         return tuple(range(n)), [dataclasses.replace(c, delayed=False) for c in connections]
-    out, edges = [], {i: set() for i in range(n)}
+    return tuple(order), out
+
+
+def _feedthrough_graph(instances, connections, feedthrough, file: Path):
+    """The connections as the ordered scheme reads them (delayed where the source does not feed
+    through), the graph of feedthrough links between instances, and the connections of each link."""
+    index = {f.name: i for i, f in enumerate(instances)}
+    out, edges = [], {i: set() for i in range(len(instances))}
     live: dict[tuple[int, int], list[Connection]] = {}
     for c in connections:
         if c.src.causality == "agent":     # an agent's action exists before any FMU steps
@@ -1070,6 +1106,12 @@ def stepping_order(instances: list[FmuInstance], connections: list[Connection], 
                                                          + _LOOP_HINT)
             edges[a].add(b)
             live.setdefault((a, b), []).append(c)
+    return out, edges, live
+
+
+def _topological(n: int, edges: dict[int, set[int]]) -> list[int]:
+    """The instances in an order every feedthrough link respects (the listed order where free);
+    shorter than n when there is a cycle."""
     indeg = [0] * n
     for a in edges:
         for b in edges[a]:
@@ -1084,20 +1126,12 @@ def stepping_order(instances: list[FmuInstance], connections: list[Connection], 
             if indeg[b] == 0:
                 ready.append(b)
                 ready.sort()
-    if len(order) < n:
-        cycle = _find_cycle({i for i in range(n) if i not in order}, edges)
-        links = []
-        for a, b in zip(cycle, cycle[1:] + cycle[:1]):
-            links.append(str(live[(a, b)][0].src) + " -> " + str(live[(a, b)][0].dst))
-        members = ", ".join(instances[i].name for i in cycle)
-        raise ScenarioError(file, "connections", f"algebraic loop between {members}: {'; '.join(links)} "
-                                                 "(each of these outputs feeds through to its FMU's inputs)"
-                                                 + _LOOP_HINT)
-    return tuple(order), out
+    return order
 
 
-_LOOP_HINT = ('; nesc-cosim does not iterate algebraic loops: break it with run.scheme = "jacobi" '
-              "(every connection delayed by one step) or remove a connection")
+_LOOP_HINT = ('; nesc-cosim does not iterate algebraic loops (under run.scheme = "ordered" and '
+              '"gauss-seidel" alike): break it with run.scheme = "jacobi" (every connection delayed by one '
+              "step) or remove a connection")
 
 
 def _find_cycle(nodes: set[int], edges: dict[int, set[int]]) -> list[int]:

@@ -254,6 +254,9 @@ to = "gen.lambda"
     assert len(line.splitlines()) == 1 and "Traceback" not in r.stderr
     assert f"{path}: connections: algebraic loop between a, b: a.y -> b.x; b.y -> a.x" in line
     assert 'run.scheme = "jacobi"' in line
+    # under Gauss-Seidel as well: it would run with a hidden one-step delay on one of its links
+    r = cli("check", str(path), "--set", 'run.scheme="gauss-seidel"')
+    assert r.returncode == 2 and "algebraic loop between a, b" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     # Jacobi delays every connection: the loop is no longer algebraic
     r = cli("check", str(path), "--set", 'run.scheme="jacobi"')
     assert r.returncode == 0, r.stderr

@@ -128,3 +128,21 @@ def test_fmu_without_the_kind_asked_is_named(cli, tmp_path):
     path = variant(tmp_path, 'fmu = "Market"\nbuild = { N = 3 }', f'fmu = "{dst}"\nkind = "cs"')
     line = check(cli, str(path))
     assert f"{path}: fmus.market.kind: {dst} does not offer co-simulation (it offers: model exchange)" in line
+
+
+@pytest.mark.parametrize("table,what", [("fmus", "an FMU instance"), ("agents", "an agent")])
+def test_names_that_no_reference_could_reach_are_refused(tmp_path, table, what):
+    """[fmus."a.b"] or [agents."p.1"]: a dot separates the parts of a reference, so such a name
+    could never be measured, driven or connected; it is refused where it is declared."""
+    import tomllib
+
+    from nesc_cosim import scenario
+
+    raw = tomllib.loads((SCENARIOS / "quadratic_nesc.toml").read_text())
+    old = next(iter(raw[table]))
+    raw[table]["odd.name"] = raw[table].pop(old)
+    path = tmp_path / "dots.toml"
+    path.write_text(scenario._dump_toml(raw))
+    with pytest.raises(scenario.ScenarioError) as err:
+        scenario.load(path)
+    assert f"{table}.odd.name: {what}'s name cannot be empty or contain '.'" in str(err.value)
