@@ -102,6 +102,12 @@ typedef struct {
     int64_t *last_out;     /* K */
     double *ierr, *dmax, *dlast; /* K */
     double *ref, *Ws, *Ws2, *As, *Rs2, *Rmax, *Rmin; /* K x n */
+    /* where an exchanged output grows without bound (master.Ensemble._growth_watch) */
+    int64_t gwatch;        /* some member not yet recorded */
+    const double *glim;    /* K x nchk: the bound of each checked output */
+    const double *alim;    /* K x n: the range of each applied action */
+    int64_t *gstep, *gcol, *gok; /* K: first step beyond (-1: none), its column, actions in range */
+    double *gval;          /* K: the value */
 } Ctx;
 
 /* The analysis update at step k with the state U = u_k: the same operations, in the same order,
@@ -360,6 +366,20 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
                 uint64_t b;
                 memcpy(&b, &row[chk[q]], sizeof b);
                 bad |= (uint64_t)((b & 0x7ff0000000000000ULL) == 0x7ff0000000000000ULL);
+            }
+            if (x->gwatch && x->gstep[m] < 0) {  /* the first output beyond its growth bound, once */
+                const double *gl = x->glim + m * nchk;
+                for (q = 0; q < nchk; q++)
+                    if (fabs(row[chk[q]]) > gl[q]) {
+                        int64_t ok = 1;
+                        for (a = 0; a < n; a++)
+                            if (!(fabs(row[a]) <= x->alim[m * n + a])) ok = 0;
+                        x->gstep[m] = k;
+                        x->gcol[m] = chk[q];
+                        x->gval[m] = row[chk[q]];
+                        x->gok[m] = ok;
+                        break;
+                    }
             }
             if (__builtin_expect(bad != 0, 0)) {   /* the first bad column, for the message */
                 for (q = 0; q < nchk; q++)

@@ -70,7 +70,9 @@ class Ctx(ctypes.Structure):
                 ("ne", c_void_p), ("inv_scale", c_void_p), ("Q", c_void_p), ("tol", c_double), ("r", c_void_p),
                 ("c", c_void_p), ("last_out", c_void_p), ("ierr", c_void_p), ("dmax", c_void_p),
                 ("dlast", c_void_p), ("ref", c_void_p), ("Ws", c_void_p), ("Ws2", c_void_p), ("As", c_void_p),
-                ("Rs2", c_void_p), ("Rmax", c_void_p), ("Rmin", c_void_p)]
+                ("Rs2", c_void_p), ("Rmax", c_void_p), ("Rmin", c_void_p),
+                ("gwatch", c_int64), ("glim", c_void_p), ("alim", c_void_p), ("gstep", c_void_p), ("gcol", c_void_p),
+                ("gok", c_void_p), ("gval", c_void_p)]
 
 
 def _build(header: str | None = None) -> Path:
@@ -271,6 +273,9 @@ def context(ens, trace, samples) -> tuple[Ctx, list]:
     ctx.nchk, ctx.chk, ctx.nrec, ctx.rec_cols = len(chk), _p(chk), len(rec), _p(rec)
     ctx.trace_vars = trace.vars.ctypes.data
     _metrics(ctx, ens.metrics)
+    ctx.gwatch = int(bool((ens.gstep < 0).any()) and len(chk) > 0)
+    for name in ("glim", "alim", "gstep", "gcol", "gok", "gval"):
+        setattr(ctx, name, _p(getattr(ens, name)))
     return ctx, keep
 
 

@@ -176,6 +176,7 @@ class Ensemble:
         self.Y = np.ascontiguousarray(self.SIG[:, plan.meas_idx])
         self.metrics = Metrics(members)
         self.rngs = [np.random.default_rng(m.seed) for m in members]
+        self._growth_watch(members)
         self.faults = Faults(self)
         self.engine = _choose_engine(engine)
 
@@ -220,6 +221,37 @@ class Ensemble:
             self.close()
             raise
         return groups
+
+    GROWTH, ACTION_RANGE = 1e9, 1e6
+
+    def _growth_watch(self, members: list[Scenario]) -> None:
+        """Where an FMU output grows without bound: an exchanged output beyond GROWTH times its
+        size after initialisation (at least 1) is recorded once per member (step, column, value),
+        with whether every applied action was still within ACTION_RANGE times its own scale (u0,
+        a, u*, finite bounds). A fault after that blames the FMU, not a controller (Faults)."""
+        plan, K = self.plan, self.plan.K
+        self.glim = np.ascontiguousarray(self.GROWTH * np.maximum(1.0, np.abs(self.SIG[:, plan.chk_cols])))
+        scale = np.ones((K, plan.n))
+        for k, m in enumerate(members):
+            for j, a in enumerate(m.agents):
+                vals = [abs(a.u0), a.a] + [abs(b) for b in (a.u_min, a.u_max) if math.isfinite(b)]
+                if m.nash is not None and m.nash[j] == m.nash[j]:
+                    vals.append(abs(m.nash[j]))
+                scale[k, j] = max([1.0] + vals)
+        self.alim = self.ACTION_RANGE * scale
+        self.gstep = np.full(K, -1, np.int64)
+        self.gcol, self.gval, self.gok = np.zeros(K, np.int64), np.zeros(K), np.zeros(K, np.int64)
+
+    def _growth(self, k: int, over: np.ndarray) -> bool:
+        """The plain engine's record of outputs beyond their growth bound (``over``: K x checked);
+        returns whether any member is still watched."""
+        plan, SIG = self.plan, self.SIG
+        for m in np.nonzero(over.any(axis=1) & (self.gstep < 0))[0]:
+            q = int(np.argmax(over[m]))
+            col = int(plan.chk_cols[q])
+            self.gstep[m], self.gcol[m], self.gval[m] = k, col, SIG[m, col]
+            self.gok[m] = int(bool((np.abs(SIG[m, : plan.n]) <= self.alim[m]).all()))
+        return bool((self.gstep < 0).any())
 
     def _noise_block(self, block: np.ndarray, steps: int) -> None:
         """The plain engine's noise for the next ``steps`` steps: the draws the compiled engine makes
@@ -325,10 +357,23 @@ class Faults:
             return bool(np.isfinite(a).all() and (np.abs(a) < 1e100).all())
 
     def nonfinite_fault(self, m: int, c: int, value: float, t: float, applied_ok: bool) -> None:
-        """Member m's output in SIG column c was not finite after the step at t."""
-        plan, SIG = self.plan, self.ens.SIG
+        """Member m's output in SIG column c was not finite after the step at t: the FMU's fault when
+        one of its outputs grew without bound while the actions stayed in range (or when the
+        actions are fine now), else the controller's."""
+        plan, SIG, ens = self.plan, self.ens.SIG, self.ens
         colname = plan.col_names[c]
         inst = colname.split(".", 1)[0]
+        k_fault = round((t - plan.sc.start_time) / plan.sc.step)
+        if 0 <= ens.gstep[m] < k_fault and ens.gok[m]:   # an output blew up first, the actions in range
+            gname = plan.col_names[int(ens.gcol[m])]
+            ginst = gname.split(".", 1)[0]
+            tg = plan.sc.start_time + (int(ens.gstep[m]) + 1) * plan.sc.step
+            start = float(ens.glim[m, list(plan.chk_cols).index(int(ens.gcol[m]))]) / ens.GROWTH
+            detail = (f"gave an output that grew without bound: {gname} went from |{gname}| <= {start:.3g} after "
+                      f"initialisation to {float(ens.gval[m]):.3g} at t = {tg:g} s while the agents' actions stayed in "
+                      f"their range, then {colname} = {value!r}" + self._remedy(ginst))
+            self.fault(m, ginst if plan.K == 1 else f"{ginst}[{m}]", "fmi2DoStep", t, detail)
+            return
         if not applied_ok:      # the cause is a controller, not the FMU: name the agent and its state
             j = int(np.argmax(~np.isfinite(SIG[m, : plan.n])))
             a = plan.sc.agents[j]
@@ -339,8 +384,17 @@ class Faults:
                         "nesc-cosim tune, may help",)
             self.fault(m, inst, "", t, "", err=err)
             return
-        detail = f"gave a non-finite output {colname} = {value!r}"
+        detail = f"gave a non-finite output {colname} = {value!r}" + self._remedy(inst)
         self.fault(m, inst if plan.K == 1 else f"{inst}[{m}]", "fmi2DoStep", t, detail)
+
+    def _remedy(self, inst: str) -> str:
+        """What may help when an FMU's own numbers run away: a co-simulation FMU integrates with
+        its own solver over each communication step (an exported explicit Euler, say)."""
+        f = next((f for f in self.plan.sc.fmus if f.name == inst), None)
+        if f is None or f.kind != "cs":
+            return ""
+        return ("; a co-simulation FMU integrates with its own solver over each communication step: run it "
+                'as model exchange (kind = "me") if it offers it, or with a smaller run.step')
 
     def nonfinite(self, t: float) -> None:
         """The plain engine's test of the exchanged outputs after the step at t."""
@@ -401,6 +455,8 @@ def run_plain(plan: Plan, st: Ensemble, trace: Trace, samples: Samples):
     on = wc > 0.0
     Yw, dw = np.zeros((K, n)), np.zeros((K, n))
     chk_cols, outs = plan.chk_cols, np.zeros((K, len(plan.chk_cols)))
+    absout, over, glim = np.zeros_like(outs), np.zeros(outs.shape, dtype=bool), st.glim
+    watch = bool((st.gstep < 0).any()) and outs.size > 0
     R, rec_cols, VR = plan.R, plan.rec_cols, trace.vars
     applied = SIG[:, :n]
     Y, tmp = st.Y, np.zeros((K, n))
@@ -479,6 +535,11 @@ def run_plain(plan: Plan, st: Ensemble, trace: Trace, samples: Samples):
                         continue
             hdr[2] = -1
             take(SIG, chk_cols, axis=1, out=outs)
+            if watch:
+                np.abs(outs, out=absout)
+                np.greater(absout, glim, out=over)
+                if over.any():
+                    watch = st._growth(k, over)
             if not isfinite(outs.sum()):
                 faults.nonfinite(t)
             if faults.dirty:

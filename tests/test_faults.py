@@ -50,6 +50,8 @@ def test_fault_is_reported_and_recording_kept(cli, tmp_path, mode, function, det
     assert len(err) == 1, r.stderr
     assert f"FMU instance 'plant': {function} {detail}" in err[0]
     assert "t = 5 s" in err[0]
+    if mode in (3, 6):      # the FMU's own numbers ran away: the remedy for a co-simulation FMU
+        assert 'run it as model exchange (kind = "me") if it offers it, or with a smaller run.step' in err[0]
     assert str(SCN) in err[0]
     assert_recorded_until(out, 4.99)
 
@@ -95,3 +97,22 @@ def test_ctrl_c_stops_cleanly_and_keeps_the_recording(tmp_path):
     rec = recording.read(out)
     t, u = rec["/u/producer1"]
     assert 0 < t.max() < 1e6
+
+
+@pytest.mark.parametrize("engine", ["plain", "compiled"])
+def test_an_fmu_whose_own_integrator_diverges_is_blamed_not_the_controller(cli, tmp_path, engine):
+    """Mode 8: from t = 5 s the FMU's cost grows a hundredfold a step whatever the action (an
+    explicit-Euler co-simulation export at too long a step). The agent's controller diverges
+    too once it demodulates costs of 1e13; the message names the FMU's output that grew first,
+    with its growth and time, and the remedy for a co-simulation FMU."""
+    r, out = run_fault(cli, tmp_path, 8, "--engine", engine)
+    assert r.returncode == 1, r.stderr
+    err = r.stderr.strip().splitlines()
+    assert len(err) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert ("FMU instance 'plant': fmi2DoStep gave an output that grew without bound: plant.J went from "
+            "|plant.J| <= 1 after initialisation to 1e+10 at t = 5.06 s while the agents' actions stayed in their range, "
+            "then plant.J = inf") in err[0]
+    assert 'run it as model exchange (kind = "me") if it offers it, or with a smaller run.step' in err[0]
+    assert "controller diverged" not in err[0]
+    rec = recording.read(out)
+    assert "/fault" in rec

@@ -3,7 +3,7 @@
 #include "model.h"
 
 void model_outputs(Model *m) {
-    V(J) = (V(u) - V(target)) * (V(u) - V(target));
+    V(J) = (V(u) - V(target)) * (V(u) - V(target)) + V(blowup);
 }
 
 ModelStatus model_step(Model *m, double t, double h) {
@@ -33,6 +33,10 @@ ModelStatus model_step(Model *m, double t, double h) {
         return MODEL_OK;
     case 6:
         V(J) = INFINITY;
+        return MODEL_OK;
+    case 8:   /* an unstable explicit-Euler state of its own: x <- (1 + lambda h) x with |1 + lambda h| = 100 */
+        V(blowup) = V(blowup) == 0.0 ? 1.0 : 100.0 * V(blowup);
+        model_outputs(m);
         return MODEL_OK;
     case 7:
         m->terminate = 1;
