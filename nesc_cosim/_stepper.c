@@ -108,6 +108,10 @@ typedef struct {
     const double *alim;    /* K x n: the range of each applied action */
     int64_t *gstep, *gcol, *gok; /* K: first step beyond (-1: none), its column, actions in range */
     double *gval;          /* K: the value */
+    /* inputs fed from tables: their SIG columns, and their values over the slice (rows from step tab_k0) */
+    int64_t ntab, tab_k0;
+    const int64_t *tab_dst;
+    const double *tab_block;
 } Ctx;
 
 /* The analysis update at step k with the state U = u_k: the same operations, in the same order,
@@ -267,6 +271,12 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
                 }
         for (m = 0; m < K; m++)
             for (i = 0; i < nusrc; i++) SIG[m * W + u_dst[i]] = U[m * n + u_src[i]];
+        if (x->ntab) {
+            const int64_t nt = x->ntab;
+            const double *tv = x->tab_block + (k - x->tab_k0) * nt;
+            for (m = 0; m < K; m++)
+                for (i = 0; i < nt; i++) SIG[m * W + x->tab_dst[i]] = tv[i];
+        }
         /* the row of t_k: the state, the applied action, and the outputs and the measurement as they are
          * at t_k (read at the end of the previous step, or after initialisation); a ring trace waits
          * until its consumer has taken the row it reuses */

@@ -129,7 +129,17 @@ FMU = Table("fmus.NAME", "an FMU instance", (
     F("logging", "boolean", "print the FMU's log messages as they arrive", False),
     F("parameters", "table", "parameter values by name", {}),
     F("inputs", "table", "inputs held at a constant value", {}),
+    F("table", "table", "inputs fed over time from a table (CSV or Parquet: a 'time' column and a column per input)",
+      COMPUTED, default_doc="none", example={"file": "price.csv", "interpolation": "hold"}),
 ), )
+
+TABLE_INPUT = Table("fmus.NAME.table", "inputs fed over time from a table (fmpy's input convention): a column "
+                                       "'time' (s, non-decreasing) and one column per input of the FMU, named as "
+                                       "the input; before the first and after the last time the end values hold", (
+    F("file", "string", "a .csv or .parquet file, relative to the scenario", example="price.csv"),
+    F("interpolation", "string", "linear between the rows, or each row held until the next", "linear",
+      choices=("linear", "hold")),
+))
 
 SYSTEM = Table("system", "the FMUs, connections and parameters of an SSP", (
     F("ssp", "string", "an .ssp file, or a folder holding SystemStructure.ssd", example="ssp/fixed_demand"),
@@ -196,7 +206,7 @@ SWEEP = Table("sweep", "a Monte Carlo sweep (nesc-cosim sweep)", (
     F("grid", "table", "field = [values]: the grid of points", {}, example={"noise.sigma": [250.0, 500.0]}),
 ))
 
-TABLES = (TOP, RUN, RECORD, ANALYSIS, SOLVER, FMU, SYSTEM, CONNECTION, NOISE, AGENT, ACTION, NASH, SWEEP)
+TABLES = (TOP, RUN, RECORD, ANALYSIS, SOLVER, FMU, TABLE_INPUT, SYSTEM, CONNECTION, NOISE, AGENT, ACTION, NASH, SWEEP)
 BY_PATH = {t.path: t for t in TABLES}
 
 
@@ -263,7 +273,7 @@ def json_schema(tables: dict[str, Table] | None = None) -> dict:
                                                         "description": T["agents.NAME"].field("actions").doc}})
     agent.pop("required", None)            # drives and kappa go into each action of a vector agent
     agent["required"] = ["algorithm", "measures", "gamma"]
-    fmu = table_schema(T["fmus.NAME"])
+    fmu = table_schema(T["fmus.NAME"], {"table": table_schema(T["fmus.NAME.table"])})
     subs = {name: table_schema(T[name]) for name in ("run", "record", "analysis", "solver", "system", "noise", "sweep")}
     subs.update({
         "fmus": named(T["fmus.NAME"], fmu),

@@ -72,7 +72,8 @@ class Ctx(ctypes.Structure):
                 ("dlast", c_void_p), ("ref", c_void_p), ("Ws", c_void_p), ("Ws2", c_void_p), ("As", c_void_p),
                 ("Rs2", c_void_p), ("Rmax", c_void_p), ("Rmin", c_void_p),
                 ("gwatch", c_int64), ("glim", c_void_p), ("alim", c_void_p), ("gstep", c_void_p), ("gcol", c_void_p),
-                ("gok", c_void_p), ("gval", c_void_p)]
+                ("gok", c_void_p), ("gval", c_void_p),
+                ("ntab", c_int64), ("tab_k0", c_int64), ("tab_dst", c_void_p), ("tab_block", c_void_p)]
 
 
 def _build(header: str | None = None) -> Path:
@@ -273,6 +274,12 @@ def context(ens, trace, samples) -> tuple[Ctx, list]:
     ctx.nchk, ctx.chk, ctx.nrec, ctx.rec_cols = len(chk), _p(chk), len(rec), _p(rec)
     ctx.trace_vars = trace.vars.ctypes.data
     _metrics(ctx, ens.metrics)
+    tab_dst = np.ascontiguousarray(ens.plan.tab_dst, dtype=np.int64)
+    from .master import NOISE_BLOCK
+
+    ens._tab_block = np.zeros((NOISE_BLOCK, max(1, len(tab_dst))))
+    keep += [tab_dst]
+    ctx.ntab, ctx.tab_k0, ctx.tab_dst, ctx.tab_block = len(tab_dst), 0, _p(tab_dst), _p(ens._tab_block)
     ctx.gwatch = int(bool((ens.gstep < 0).any()) and len(chk) > 0)
     for name in ("glim", "alim", "gstep", "gcol", "gok", "gval"):
         setattr(ctx, name, _p(getattr(ens, name)))
@@ -294,6 +301,7 @@ def run_compiled(plan, st, trace, samples):
     is drawn inside, in C. Advances the state ``st`` (an Ensemble's) by the plan; returns (steps
     done, the time reached, status, message)."""
     from .master import NOISE_BLOCK
+    from .plan import table_values
     from .plant import FMUError
 
     sc = plan.sc
@@ -304,6 +312,9 @@ def run_compiled(plan, st, trace, samples):
     try:
         while k < N:
             k1 = min(N, k + NOISE_BLOCK)
+            if ctx.ntab:           # the table inputs over this slice, as the plain engine fills them
+                table_values(plan, k, k1, st._tab_block)
+                ctx.tab_k0 = k
             done = run(ctx, k, k1, lib)
             stopped = k + done < k1      # a strict fault stopped the slice
             k = k + done

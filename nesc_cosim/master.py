@@ -27,7 +27,7 @@ import numpy as np
 
 from . import controllers, plant
 from .metrics import Metrics
-from .plan import Plan, build as build_plan
+from .plan import Plan, build as build_plan, table_values
 from .plant import FMUError
 from .scenario import FIELDS, Scenario, n_rows  # noqa: F401 - FIELDS and n_rows are used through master too
 
@@ -448,6 +448,9 @@ def run_plain(plan: Plan, st: Ensemble, trace: Trace, samples: Samples):
     SIG, groups, meas_idx = st.SIG, st.groups, plan.meas_idx
     held_src, held_dst = plan.held_src, plan.held_dst
     held = len(held_src) > 0
+    tab_dst = plan.tab_dst
+    tabled = len(tab_dst) > 0
+    tblock = np.zeros((NOISE_BLOCK, len(tab_dst)))
     u_src, u_dst = plan.u_src, plan.u_dst
     u_sources = len(u_src) > 0
     bounded, lo, hi, clip = plan.bounded, plan.lo, plan.hi, np.clip
@@ -493,6 +496,11 @@ def run_plain(plan: Plan, st: Ensemble, trace: Trace, samples: Samples):
                 SIG[:, u_dst] = Ua[:, u_src]
             if held:
                 SIG[:, held_dst] = SIG[:, held_src]
+            if tabled:
+                j = k % NOISE_BLOCK
+                if j == 0:
+                    table_values(plan, k, min(N, k + NOISE_BLOCK), tblock)
+                SIG[:, tab_dst] = tblock[j]
             # the row of t_k: the state, the applied action, and the outputs and measurement as they
             # are at t_k (read at the end of the previous step, or after initialisation)
             if k % every == 0:

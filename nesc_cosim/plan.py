@@ -38,6 +38,8 @@ class Plan:
     u_dst: np.ndarray
     held_src: np.ndarray          # delayed connections: SIG columns copied at the start of a step
     held_dst: np.ndarray
+    tab_dst: np.ndarray           # inputs fed from tables: their SIG columns ...
+    tables: tuple                 # ... and, per FMU with a table, (its InputTable, its first column's index)
     T: np.ndarray                 # 3 x 4 x K x n: the controllers' exact one-step transitions
     rot: tuple                    # (cos, sin) of one step of each oscillator, K x n
     init: np.ndarray              # K x n x 4: z0, u0, xi0, 0
@@ -103,6 +105,15 @@ def _layout(sc: Scenario) -> dict:
             names.append(f"{c.src} (start of step)")
             w += 1
     in_vars: list[list] = [[] for _ in sc.fmus]
+    tab_dst, tables = [], []      # inputs fed from tables: a column each, written at the start of every step
+    for i, f in enumerate(sc.fmus):
+        if f.table is not None:
+            tables.append((f.table, len(tab_dst)))
+            for r in f.table.refs:
+                in_vars[i].append((r, w))
+                tab_dst.append(w)
+                names.append(f"{r} (table)")
+                w += 1
     for j, a in enumerate(sc.agents):
         for r in a.drives:
             in_vars[spec_index[r.instance]].append((r, j))
@@ -116,7 +127,17 @@ def _layout(sc: Scenario) -> dict:
                 meas_idx=idx([col[str(a.measures)] for a in sc.agents]),
                 chk_cols=idx(sorted({col[str(r)] for r in exchanged})),
                 rec_cols=idx([col[str(r)] for r in sc.record.variables]),
-                u_src=idx(u_src), u_dst=idx(u_dst), held_src=idx(held_src), held_dst=idx(held_dst))
+                u_src=idx(u_src), u_dst=idx(u_dst), held_src=idx(held_src), held_dst=idx(held_dst),
+                tab_dst=idx(tab_dst), tables=tuple(tables))
+
+
+def table_values(plan: "Plan", k0: int, k1: int, out: np.ndarray) -> None:
+    """The table inputs' values at the steps k0 .. k1-1 into out[: k1 - k0] (rows: steps, columns:
+    plan.tab_dst): the same numbers for both engines."""
+    sc = plan.sc
+    t = sc.start_time + np.arange(k0, k1) * sc.step
+    for table, first in plan.tables:
+        out[: k1 - k0, first: first + len(table.refs)] = table.at(t)
 
 
 def _controllers(members: list[Scenario]) -> dict:

@@ -60,6 +60,28 @@ class FmuInstance:
     substeps: int = 4          # model exchange: RK4 sub-steps per communication step
     logging: bool = False      # print the FMU's log messages as they arrive
     inputs: tuple[tuple[str, int, str, Any], ...] = ()  # inputs held at a constant value (name, vr, type, value)
+    table: "InputTable | None" = None   # inputs fed over time (their values at the start are among inputs)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class InputTable:
+    """Inputs of one FMU instance fed over time from a table: the value of each at t (linear
+    between rows, or each row held), the end values held outside the table's times."""
+    file: Path
+    refs: tuple                # the VarRefs of the inputs, in the table's column order
+    times: Any                 # (rows,) non-decreasing
+    values: Any                # (rows, inputs)
+    interpolation: str         # linear | hold
+
+    def at(self, t):
+        """The inputs' values at the times t (an array): (len(t), inputs)."""
+        import numpy as np
+
+        t = np.asarray(t, dtype=float)
+        if self.interpolation == "hold":
+            i = np.clip(np.searchsorted(self.times, t, side="right") - 1, 0, len(self.times) - 1)
+            return self.values[i]
+        return np.stack([np.interp(t, self.times, self.values[:, j]) for j in range(len(self.refs))], axis=-1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -562,7 +584,7 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
     run = _read_run(_Table(file, "run", top["run"]))
     rec = _read_record(_Table(file, "record", top["record"]), run["n_steps"])
     analysis = _read_analysis(_Table(file, "analysis", top["analysis"]), run)
-    ctx = _Plants(file)
+    ctx = _Plants(file, run["start_time"])
     if top["system"] is not None:
         ctx.read_system(_Table(file, "system", top["system"]))
     _read_fmus(ctx, _Table(file, "fmus", top["fmus"]))
@@ -655,10 +677,78 @@ def _read_fmus(ctx: "_Plants", t: _Table) -> None:
 
         ctx.add(name, path, source, ft.field("fmu"), params, err, kind=f["kind"], kind_field="kind",
                 substeps=f["substeps"], logging=f["logging"], inputs=inputs)
+        if f["table"] is not None:
+            _read_input_table(ctx, ft.table("table"), name)
         if f["substeps"] != 4 and ctx.instances[-1].kind != "me":
             raise ft.err("substeps", "applies to model exchange only (kind = \"me\")")
         ft.done()
     t.done()
+
+
+def _read_input_table(ctx: "_Plants", t: _Table, name: str) -> None:
+    """[fmus.NAME.table]: a CSV or Parquet file of a time column and one column per input of the
+    instance (each an input driven by nothing else); their values at the start time are set
+    before the FMU is initialised, like constant inputs."""
+    import numpy as np
+
+    d = t.read(D.TABLE_INPUT)
+    path = Path(d["file"]) if Path(d["file"]).is_absolute() else ctx.file.parent / d["file"]
+    cols = _table_columns(t, path)
+    if "time" not in cols:
+        raise t.err("file", f"{path} has no 'time' column (its columns: {', '.join(cols) or 'none'})")
+    times = np.asarray(cols.pop("time"), dtype=float)
+    if not len(times) or not np.isfinite(times).all() or (np.diff(times) < 0).any():
+        raise t.err("file", f"{path}: the times must be finite and non-decreasing, with at least one row")
+    if not cols:
+        raise t.err("file", f"{path} has no column besides 'time': name each after an input of '{name}'")
+    inputs = [v.name for v in ctx.variables[name].values() if v.causality == "input"]
+    refs, values = [], []
+    for col, vals in cols.items():
+        if col not in inputs:
+            close = difflib.get_close_matches(col, inputs, n=1)
+            hint = f"did you mean '{close[0]}'? " if close else ""
+            raise t.err("file", f"{path}: column '{col}' is not an input of '{name}' ({hint}its inputs: "
+                                f"{', '.join(inputs) or 'none'})")
+        r = ctx.ref(t, "file", f"{name}.{col}", "input")
+        ctx.claim(t, "file", r, f"the table {path.name}")
+        v = np.asarray(vals, dtype=float)
+        if not np.isfinite(v).all():
+            raise t.err("file", f"{path}: column '{col}' holds a value that is not a finite number")
+        refs.append(r)
+        values.append(v)
+    table = InputTable(path, tuple(refs), times, np.stack(values, axis=1), d["interpolation"])
+    inst = ctx.instances[-1]
+    start = table.at(np.array([_start_time_of(ctx)]))[0]
+    held = tuple((r.name, r.vr, r.type, float(v)) for r, v in zip(refs, start))
+    ctx.instances[-1] = dataclasses.replace(inst, inputs=inst.inputs + held, table=table)
+
+
+def _start_time_of(ctx: "_Plants") -> float:
+    return ctx.start_time
+
+
+def _table_columns(t: _Table, path: Path) -> dict:
+    """The columns of a CSV (a header row of names) or Parquet file, by name."""
+    if not path.is_file():
+        raise t.err("file", f"no such file: {path}")
+    try:
+        if path.suffix.lower() == ".parquet":
+            import pyarrow.parquet as pq
+
+            tab = pq.read_table(path)
+            return {n: tab.column(n).to_numpy() for n in tab.column_names}
+        import csv
+
+        with open(path, newline="") as fh:
+            rows = list(csv.reader(row for row in fh if row.strip() and not row.startswith("#")))
+        head, body = [h.strip() for h in rows[0]], rows[1:]
+        if any(len(r) != len(head) for r in body):
+            raise ValueError("its rows do not all have one value per column")
+        return {h: [float(r[i]) for r in body] for i, h in enumerate(head)}
+    except (ValueError, IndexError, OSError) as exc:
+        raise t.err("file", f"cannot read {path} as a table ({exc})") from None
+    except Exception as exc:  # noqa: BLE001 - pyarrow raises its own kinds
+        raise t.err("file", f"cannot read {path} as a table ({exc})") from None
 
 
 def _read_connections(ctx: "_Plants", conn_list: Any) -> list:
@@ -779,8 +869,8 @@ class _Plants:
     descriptions' variables, and which inputs are driven by what; resolves 'instance.variable'
     references for the tables that name them."""
 
-    def __init__(self, file: Path):
-        self.file = file
+    def __init__(self, file: Path, start_time: float = 0.0):
+        self.file, self.start_time = file, start_time
         self.instances: list[FmuInstance] = []
         self.variables: dict[str, dict[str, Any]] = {}
         self.feedthrough: dict[str, dict[str, bool]] = {}
