@@ -90,6 +90,7 @@ class SteadyStateEvaluator:
             raise
         self.index = {f.name: i for i, f in enumerate(sc.fmus)}
         self.by_name = {f.name: inst for f, inst in self.instances}
+        self.steppers = [_stepper(inst) for _, inst in self.instances]
         self.order = list(sc.order) if sc.order else list(range(len(self.instances)))
         # along connections, outputs need up to one pass per FMU to reach every input
         self.passes = len(sc.fmus) + 1 if sc.connections else 1
@@ -117,7 +118,7 @@ class SteadyStateEvaluator:
                 self._set(c.dst, self._get(c.src))
         for i in self.order:
             self._crumb(3 * i + 1)
-            self.instances[i][1].step(self.t, sc.step)
+            self.steppers[i](self.t, sc.step)
         self.t += sc.step
 
     def measure(self, u: np.ndarray) -> np.ndarray:
@@ -128,30 +129,52 @@ class SteadyStateEvaluator:
         for a, value in zip(sc.agents, u):
             for r in a.drives:
                 self._set(r, float(value))
-        prev, last_delta, settled = None, None, 0
+        # settled: three steps without any change (a static plant), or, for a plant with dynamics,
+        # a geometric estimate of the change still to come below the tolerance, taken on the largest
+        # change per window of WINDOW steps (an oscillating decay shrinks window by window, not
+        # step by step)
+        prev, zeros, win, last_win, settled = None, 0, 0.0, None, 0
         for k in range(1, self.max_steps + 1):
             self._step_all(u)
             y = np.array([self._get(a.measures) for a in sc.agents])
             if prev is not None and k >= self.passes:
                 delta = float(np.max(np.abs(y - prev) / (1.0 + np.abs(y))))
-                if delta == 0.0:
-                    remaining = 0.0
-                elif last_delta and delta < last_delta:
-                    rho = delta / last_delta
-                    remaining = delta * rho / (1.0 - rho)
-                else:
-                    remaining = np.inf
-                settled = settled + 1 if remaining <= self.settle_tol else 0
-                last_delta = delta
-                if settled >= 3:
-                    self.longest = max(self.longest, k)
-                    if k > self.passes + 3:
-                        self.dynamic = True
-                    return y
+                zeros = zeros + 1 if delta == 0.0 else 0
+                if zeros >= 3:
+                    return self._settled(k, y)
+                win = max(win, delta) if delta == delta else np.inf
+                if k % WINDOW == 0:
+                    if win == 0.0:
+                        remaining = 0.0
+                    elif last_win and win < last_win:
+                        rho = win / last_win
+                        remaining = win * rho / (1.0 - rho)
+                    else:
+                        remaining = np.inf
+                    settled = settled + 1 if remaining <= self.settle_tol else 0
+                    last_win, win = win, 0.0
+                    if settled >= 2:
+                        return self._settled(k, y)
             prev = y
         raise NashError(f"the measured outputs did not settle within {self.max_steps * sc.step:g} s of simulated "
                         f"time at u = {np.array2string(u, precision=4)} (no steady state there; raise "
                         "solver.max_settle_time if the plant is slow)")
+
+    def _settled(self, k: int, y: np.ndarray) -> np.ndarray:
+        self.longest = max(self.longest, k)
+        if k > self.passes + 3:
+            self.dynamic = True
+        return y
+
+    def probe(self, u: np.ndarray) -> None:
+        """Whether the plants have dynamics, found by a step in each action from u (a plant that
+        starts at its steady state looks static at u itself)."""
+        self.measure(u)
+        for i in range(len(u)):
+            v = u.copy()
+            v[i] += 1e-3 * max(1.0, abs(u[i]))
+            self.measure(v)
+        self.measure(u)
 
     @property
     def settle_time(self) -> float:
@@ -161,6 +184,30 @@ class SteadyStateEvaluator:
         for _, inst in self.instances:
             inst.free()
         self.instances = []
+
+
+WINDOW = 20       # steps per window of the settling test
+
+
+def _stepper(inst):
+    """The instance's step: for model exchange the compiled adapter's (``_slaves.c``'s me_step,
+    the same RK4 and event handling as the plain Python one, statement for statement) where the
+    compiled engine is built, else the plain step."""
+    import ctypes
+
+    from . import fastpath
+
+    clib = fastpath.library() if inst.kind == "me" else None
+    if clib is None:
+        return inst.step
+    handle, _, address, _, _ = inst.compiled(clib)
+    fn = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int)(address)
+
+    def step(t: float, h: float) -> None:
+        plant._check(fn(handle, t, h, 1), inst.name, inst.function_name(1), t)
+
+    step.keep = fn            # the ctypes callable lives as long as the stepper
+    return step
 
 
 def pseudogradient(ev: SteadyStateEvaluator, u: np.ndarray, rel_step: float = 1e-5) -> np.ndarray:
@@ -201,7 +248,7 @@ def solve(sc: Scenario, u0: np.ndarray | None = None, *, tol: float = 1e-10, hea
 
         rel_step = 1e-5
         try:
-            ev.measure(x0)                     # settles the plants once and tells whether they are dynamic
+            ev.probe(x0)                       # settles the plants and steps each action: are they dynamic?
             if ev.dynamic:
                 rel_step = 1e-4                # settled values carry ~1e-12 relative error: larger differences
             G0 = residual_map(x0)

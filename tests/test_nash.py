@@ -81,3 +81,20 @@ def test_solver_restarts_where_a_kink_of_the_plant_stalls_it():
     assert all(a.u0 == 0.0 for a in sc.agents)
     sol = nash.solve(sc)
     assert np.allclose(sol.u, problems._market_ne(3), rtol=1e-8, atol=1e-8)
+
+
+@pytest.mark.parametrize("kind", ["cs", "me"])
+def test_a_dynamic_plant_started_at_its_steady_state_is_solved(tmp_path, kind):
+    """A generator with a 2 s lag, started at rest at u0 = P(0) = 0: at u0 it looks static, so the
+    solver probes a step in each action to learn that it has dynamics (and takes its differences
+    accordingly). Model exchange is stepped by the compiled RK4 (the plain Python one took about a
+    minute here and stopped at |F| = 8e-5)."""
+    text = (SCENARIOS / "lag_generator_me.toml").read_text().replace("tau = 0.2", "tau = 2.0")
+    text = text.replace('kind = "me"', f'kind = "{kind}"').replace("u0 = 1.0", "u0 = 0.0")
+    text = text.replace("[nash]\ngen = 4.0", "")
+    path = tmp_path / f"rest_{kind}.toml"
+    path.write_text(text)
+    sc = scenario.load(path)
+    sol = nash.solve(sc)
+    assert sol.u[0] == pytest.approx(4.0, abs=1e-8) and sol.residual <= 1e-8
+    assert 20.0 < sol.settle_time < 100.0
