@@ -40,6 +40,12 @@ CAUSALITIES = ("parameter", "input", "output", "local")
 UNITS = {  # unit name -> BaseUnit attributes, for the UnitDefinitions of the model description
     "kW": {"kg": "1", "m": "2", "s": "-3", "factor": "1000"},
     "s": {"s": "1"},
+    "1/s": {"s": "-1"},
+    "m": {"m": "1"},
+    "m/s": {"m": "1", "s": "-1"},
+    "kg": {"kg": "1"},
+    "N": {"kg": "1", "m": "1", "s": "-2"},
+    "N/m": {"kg": "1", "s": "-2"},
 }
 
 
@@ -204,6 +210,10 @@ def _units(table: ModelTable) -> list[str]:
     if not units:
         return []
     out = ["  <UnitDefinitions>"]
+    unknown = [u for u in units if u not in UNITS]
+    if unknown:
+        raise BuildError(f"plant '{table.name}': unit '{unknown[0]}' is not one the library knows "
+                         f"(known: {', '.join(UNITS)}; add it to fmu_build.UNITS)")
     for u in units:
         attrs = " ".join(f'{k}="{val}"' for k, val in UNITS[u].items())
         out.append(f'    <Unit name="{u}"><BaseUnit {attrs}/></Unit>')

@@ -91,6 +91,18 @@ class SteadyStateEvaluator:
         self.index = {f.name: i for i, f in enumerate(sc.fmus)}
         self.by_name = {f.name: inst for f, inst in self.instances}
         self.steppers = [_stepper(inst) for _, inst in self.instances]
+        # every Real output of every FMU is watched for settling (a cost at its optimum barely moves
+        # while the state still does), each relative to the largest magnitude it has shown
+        from .scenario import REAL_TYPES, _model_description
+
+        self.watch = []
+        for i, (f, _) in enumerate(self.instances):
+            md = _model_description(f.path, sc.file, "fmus")
+            vrs = [v.valueReference for v in md.modelVariables if v.causality == "output" and v.type in REAL_TYPES
+                   and not getattr(v, "dimensions", None)]
+            if vrs:
+                self.watch.append((i, vrs))
+        self.wscale = None
         self.order = list(sc.order) if sc.order else list(range(len(self.instances)))
         # along connections, outputs need up to one pass per FMU to reach every input
         self.passes = len(sc.fmus) + 1 if sc.connections else 1
@@ -137,8 +149,9 @@ class SteadyStateEvaluator:
         for k in range(1, self.max_steps + 1):
             self._step_all(u)
             y = np.array([self._get(a.measures) for a in sc.agents])
+            w = self._watched(y)
             if prev is not None and k >= self.passes:
-                delta = float(np.max(np.abs(y - prev) / (1.0 + np.abs(y))))
+                delta = float(np.max(np.abs(w - prev) / self.wscale))
                 zeros = zeros + 1 if delta == 0.0 else 0
                 if zeros >= 3:
                     return self._settled(k, y)
@@ -155,10 +168,21 @@ class SteadyStateEvaluator:
                     last_win, win = win, 0.0
                     if settled >= 2:
                         return self._settled(k, y)
-            prev = y
+            prev = w
         raise NashError(f"the measured outputs did not settle within {self.max_steps * sc.step:g} s of simulated "
                         f"time at u = {np.array2string(u, precision=4)} (no steady state there; raise "
                         "solver.max_settle_time if the plant is slow)")
+
+    def _watched(self, y: np.ndarray) -> np.ndarray:
+        """The measurements and every FMU output now; their scales grow with what they have shown."""
+        parts = [y]
+        for i, vrs in self.watch:
+            self._crumb(3 * i + 2)
+            parts.append(np.asarray(self.instances[i][1].get(vrs, self.t)))
+        w = np.concatenate(parts)
+        a = np.abs(w)
+        self.wscale = np.maximum(a, 1e-300) if self.wscale is None else np.maximum(self.wscale, a)
+        return w
 
     def _settled(self, k: int, y: np.ndarray) -> np.ndarray:
         self.longest = max(self.longest, k)
@@ -252,7 +276,11 @@ def solve(sc: Scenario, u0: np.ndarray | None = None, *, tol: float = 1e-10, hea
             if ev.dynamic:
                 rel_step = 1e-4                # settled values carry ~1e-12 relative error: larger differences
             G0 = residual_map(x0)
-            scale = max(1.0, float(np.linalg.norm(G0)))
+            # success is a residual a millionth of the plant's own size: the larger of the residual at
+            # u0 and at u0 moved by a thousandth (u0 may be the NE itself); never an absolute 1 (a stiff
+            # mass-damper's cost moves by 1e-7 per newton: at u0 = 0 its |F| is 2e-7)
+            nudge = x0 + 1e-3 * np.maximum(1.0, np.abs(x0))
+            scale = max(float(np.linalg.norm(G0)), float(np.linalg.norm(residual_map(np.clip(nudge, lo, hi)))), 1e-300)
             # hybr from u0; where it stalls (a kink of the plant, e.g. a generator that cannot produce
             # below zero, makes its Jacobian singular) again from one and a tenth of a step of the
             # natural map, x - G(x), from u0 and from the best point so far

@@ -98,3 +98,35 @@ def test_a_dynamic_plant_started_at_its_steady_state_is_solved(tmp_path, kind):
     sol = nash.solve(sc)
     assert sol.u[0] == pytest.approx(4.0, abs=1e-8) and sol.residual <= 1e-8
     assert 20.0 < sol.settle_time < 100.0
+
+
+STIFF = """title = "stiff mass-damper"
+[run]
+step = 0.01
+stop_time = 600.0
+[fmus.md]
+fmu = "MassDamper"
+kind = "{kind}"
+[agents.force]
+algorithm = "nesc"
+drives = "md.u"
+measures = "md.J"
+a = 0.5
+gamma = 0.1
+epsilon = 0.2
+kappa = 0.3
+"""
+
+
+@pytest.mark.parametrize("kind", ["me", "cs"])
+def test_a_stiff_ringing_plant_with_tiny_gradients_is_solved(tmp_path, kind):
+    """MassDamper (k = 1e4 N/m, 100 rad/s, decaying at 2.5 1/s): its cost moves by 2e-7 per newton
+    at u = 0, which an absolute test of |F| took for a solution; the NE is u* = x_ref k / (1 + w k^2)
+    = 10 / 1.1. Settling is judged on every output (the position still rings while the cost at
+    the optimum barely moves)."""
+    path = tmp_path / f"stiff_{kind}.toml"
+    path.write_text(STIFF.format(kind=kind))
+    sc = scenario.load(path)
+    sol = nash.solve(sc)
+    assert sol.u[0] == pytest.approx(1e-3 * 1e4 / (1 + 1e-9 * 1e8), rel=1e-8)
+    assert sol.residual <= 1e-8 * 2e-7 and 5.0 < sol.settle_time < 60.0
