@@ -52,6 +52,9 @@ class Probe:
     slope: float                # dJ/du at u0
     settle: float               # time for the measurement to settle after a step of the action, s
     tau: float                  # the equivalent first-order time constant, s (0: static)
+    curvature: float = math.nan # dF_i/du_i at u0 (F: the gradient the agent descends)
+    distance: float = math.nan  # |u0 - u*| (u* from [nash], else one Newton step u0 - F/curvature)
+    predicted: float = math.nan # the averaged dynamics' time to come within 1 % of u*, s
 
 
 @dataclass
@@ -65,8 +68,10 @@ class Advice:
         if self.probes:
             from .summary import format_table
 
-            rows = [("agent", "J (largest of u0, u*)", "dJ/du at u0", "settling time s", "time constant s")]
-            rows += [(p.name, f"{p.J0:.4g}", f"{p.slope:.4g}", f"{p.settle:.3g}", f"{p.tau:.3g}") for p in self.probes]
+            rows = [("agent", "J (largest of u0, u*)", "dJ/du at u0", "curvature", "settling time s",
+                     "time constant s", "predicted time to the NE s")]
+            rows += [(p.name, f"{p.J0:.4g}", f"{p.slope:.4g}", f"{p.curvature:.4g}", f"{p.settle:.3g}",
+                      f"{p.tau:.3g}", f"{p.predicted:.4g}") for p in self.probes]
             lines.append(format_table(rows))
         if self.warnings:
             lines += ["", *[f"warning: {w}" for w in self.warnings]]
@@ -202,8 +207,17 @@ def probe(sc: Scenario, header=None) -> list[Probe]:
             if a.algorithm == "gradient":
                 continue
             settle, tau = _step_response(ev, u0, j, max(a.a, 1e-3))
+            d = 1e-3 * max(1.0, abs(u0[j]))
+            up, dn = u0.copy(), u0.copy()
+            up[j] += d
+            dn[j] -= d
+            curv = float((pseudogradient(ev, up)[j] - pseudogradient(ev, dn)[j]) / (2 * d))
+            if sc.nash is not None and sc.nash[j] == sc.nash[j]:
+                dist = abs(u0[j] - sc.nash[j])
+            else:
+                dist = abs(F0[j] / curv) if curv else math.inf
             out.append(Probe(a.name, float(max(abs(y0[j]), abs(yne[j]))), float(F0[j] if a.kind == "cost" else -F0[j]),
-                             settle, tau))
+                             settle, tau, curv, float(dist)))
         return out
     finally:
         ev.close()
@@ -238,6 +252,58 @@ def _step_response(ev, u0: np.ndarray, j: int, du: float) -> tuple[float, float]
     return settle, settle / 4.0                       # 2 % of a first-order lag: about 4 time constants
 
 
+def slow_rate(algorithm: str, g: float) -> float:
+    """The slowest rate of an agent's averaged dynamics near its NE, in units of gamma epsilon, with
+    g = gain x curvature (its estimate is gain x F, F ~ curvature (u - u*)): for nesc the
+    (z, u) pair with xi = g (u - u*), eigenvalues of [[-1, 1], [1, -1 - g]]; for the Frihauf
+    schemes u' = -gamma epsilon g (u - u*)."""
+    if g <= 0:
+        return 0.0
+    if algorithm == "nesc":
+        return ((2 + g) - math.sqrt(4 + g * g)) / 2
+    return g
+
+
+def gain_for_rate(algorithm: str, rate: float) -> float:
+    """The g that gives ``slow_rate`` = rate (nesc: rate < 1, g = L (2 - L) / (1 - L))."""
+    if algorithm == "nesc":
+        return rate * (2 - rate) / (1 - rate)
+    return rate
+
+
+def _scale_advice(sc: Scenario, adv: Advice, a: Agent, p: Probe, gamma: float, eps: float, w: float) -> None:
+    """The predicted time to the NE (the averaged dynamics from u0, to 1 % of max(|u*|, 1)); where
+    it does not fit the run before its analysis window, the gain (and, where gain alone cannot,
+    gamma) that brings it to half of that time."""
+    g = a.gain * p.curvature
+    rate = slow_rate(a.algorithm, g) * gamma * eps
+    ne = sc.nash[sc.agent_names.index(a.name)] if sc.nash is not None else math.nan
+    tol = 0.01 * max(1.0, abs(ne) if ne == ne else 1.0)
+    ratio = max(p.distance / tol, 1.0) if math.isfinite(p.distance) else math.e
+    p.predicted = math.log(ratio) / rate if rate > 0 else math.inf
+    room = sc.stop_time - sc.start_time - sc.analysis_window
+    if not (p.curvature > 0) or p.predicted <= room:
+        return
+    want = math.log(ratio) / (room / 2)                  # the rate that arrives in half the room
+    L = want / (gamma * eps)
+    new_gamma = gamma
+    if a.algorithm == "nesc" and L >= 0.5:               # gain alone cannot pass the rate of z: raise gamma too,
+        L = 0.5                                          # as far as the filter may go (gamma <= 0.2 omega)
+        new_gamma = min(want / (L * eps), 0.2 * w)
+    new_gain = gain_for_rate(a.algorithm, L) / p.curvature
+    then = math.log(ratio) / (slow_rate(a.algorithm, gain_for_rate(a.algorithm, L)) * new_gamma * eps)
+    longer = ("" if then <= room * 1.01 else
+              f"; even so the run is short: it needs stop_time >= {sc.start_time + sc.analysis_window + then:.4g} s")
+    adv.warnings.append(f"agent '{a.name}': the plant's curvature dF/du = {p.curvature:.3g} is small against "
+                        f"gain = {a.gain:g}: the averaged dynamics need ~{p.predicted:.3g} s to come within 1 % of "
+                        f"the NE, and the run has {room:.3g} s before its analysis window: use gain = "
+                        f"{new_gain:.3g}" + (f" and gamma = {new_gamma:.3g}" if new_gamma != gamma else "")
+                        + f" (predicted time to the NE then {then:.3g} s{longer})")
+    _propose(adv, a, "gain", new_gain)
+    if new_gamma != gamma:
+        _propose(adv, a, "gamma", new_gamma)
+
+
 def with_probes(sc: Scenario, probes: list[Probe]) -> Advice:
     adv = static(sc)
     adv.probes = probes
@@ -269,4 +335,6 @@ def with_probes(sc: Scenario, probes: list[Probe]) -> Advice:
                                     f"gamma^2 epsilon) = {stall:.4g}): use gamma <= {g_new:.3g}, or a washout filter "
                                     f"(washout = {a.kappa / 5:.3g})")
                 _propose(adv, a, "gamma", g_new)
+        gamma = adv.proposals.get(_field(a, "gamma") or "", gamma)
+        _scale_advice(sc, adv, a, p, gamma, eps, w)
     return adv

@@ -249,3 +249,23 @@ def test_the_regulator_reading_nominal_supply_removes_the_price_offset():
         short = scenario.load(SCENARIOS / "fixed_demand_nominal.toml", [("run.stop_time", 100.0)])
         (_, tp), (_, tc) = master.simulate(short, engine="plain"), master.simulate(short, engine="compiled")
         assert np.array_equal(tp.data[: tp.rows], tc.data[: tc.rows], equal_nan=True)
+
+
+def test_tune_proposes_the_gain_a_plant_with_tiny_gradients_needs(cli, tmp_path):
+    """The stiff mass-damper's cost moves by 2e-7 per newton: at gain 1 NESC would need ~3e10 s.
+    tune measures the curvature, predicts the time to the NE, and proposes a gain (and a gamma,
+    within the dither rule) with which the run converges."""
+    path = tmp_path / "stiff.toml"
+    path.write_text('title = "stiff"\n[run]\nstep = 0.01\nstop_time = 600.0\n[fmus.md]\nfmu = "MassDamper"\n'
+                    'kind = "me"\n[agents.force]\nalgorithm = "nesc"\ndrives = "md.u"\nmeasures = "md.J"\na = 0.5\n'
+                    "gamma = 0.1\nepsilon = 0.2\nkappa = 0.124\n")
+    r = cli("tune", str(path))
+    assert r.returncode == 0, r.stderr
+    assert "the plant's curvature dF/du = 2.2e-08 is small against gain = 1" in r.stdout
+    assert "predicted time to the NE" in r.stdout
+    proposed = r.stdout.split("proposed (as --set arguments):")[1].split()
+    assert "agents.force.gain" in " ".join(proposed)
+    r = cli("run", str(path), "--no-progress", "--out", str(tmp_path / "s.rrd"), "--require-convergence", *proposed)
+    assert r.returncode == 0, r.stdout + r.stderr
+    r0 = cli("run", str(path), "--no-progress", "--out", str(tmp_path / "s0.rrd"))
+    assert "verdict: not converged" in r0.stdout
