@@ -79,7 +79,7 @@ typedef struct {
     int64_t cur;
     double *tmp;           /* K x n scratch */
     double *tmp3;          /* 3 x K x n scratch */
-    int64_t bounded;       /* clip the applied action and u into [lo, hi] */
+    int64_t bounded;       /* keep the applied action and u in [lo, hi], the dither shrunk to the room left */
     const double *lo, *hi; /* K x n */
     int64_t nusrc;         /* agents' nominal actions as connection sources */
     const int64_t *u_src, *u_dst; /* channel -> SIG column */
@@ -112,6 +112,8 @@ typedef struct {
     int64_t ntab, tab_k0;
     const int64_t *tab_dst;
     const double *tab_block;
+    double amin;           /* bounds: the shrunk dither's floor, a fraction of a (master.BOUND_DITHER_FLOOR) */
+    double *coefb;         /* K x n: bounded agents' demodulation gains this step, coef a / a_eff */
 } Ctx;
 
 /* The analysis update at step k with the state U = u_k: the same operations, in the same order,
@@ -237,6 +239,7 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
     const double *const rc = x->rc, *const rs = x->rs, *const T = x->T, *const sigma = x->sigma;
     const double *const lo = x->lo, *const hi = x->hi, *const wc = x->wc;
     double *const amp = x->amp, *const coef = x->coef, *const eta = x->eta, *const Yw = x->Yw, *const zs = x->zs;
+    const double *const cf = bounded ? x->coefb : coef;   /* this step's demodulation gains */
     double *const trace_t = x->trace_t, *const trace_data = x->trace_data, *const sample_u = x->sample_u;
     bitgen_t **const bg = x->bg;
     int64_t *const header = x->header, *const failed = x->failed;
@@ -254,14 +257,20 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
         const int anyfail = nf0 != 0;
         header[1] = k;
         /* 1. applied actions u + a mu_1 into each member's SIG row */
-        if (bounded)
+        if (bounded)   /* master.bounded_applied: the same operations in the same order */
             for (m = 0; m < K; m++)
                 for (a = 0; a < n; a++) {
-                    double d = amp[m * n + a] * mc[m * n + a];
-                    double v = U[m * n + a] + d;
-                    if (v < lo[m * n + a]) v = lo[m * n + a];
-                    if (v > hi[m * n + a]) v = hi[m * n + a];
+                    const int64_t e = m * n + a;
+                    const double A = amp[e], r = U[e] - lo[e], s = hi[e] - U[e], fl = A * x->amin;
+                    double room = r < s ? r : s, ae, d, v;
+                    ae = room > fl ? room : fl;
+                    if (ae > A) ae = A;
+                    d = ae * mc[e];
+                    v = U[e] + d;
+                    if (v < lo[e]) v = lo[e];
+                    if (v > hi[e]) v = hi[e];
                     SIG[m * W + a] = v;
+                    x->coefb[e] = coef[e] * (A > 0.0 ? A / ae : 1.0);
                 }
         else
             for (m = 0; m < K; m++)
@@ -415,7 +424,7 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
             }
             if (!washed)
                 for (a = 0; a < n; a++) {
-                    double d = coef[m * n + a] * Ym[a];
+                    double d = cf[m * n + a] * Ym[a];
                     F[m * n + a] = d * mc[m * n + a];
                 }
         }
@@ -427,7 +436,7 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
                 Yw[i] = yw;
                 eta[i] = eta[i] + d;
             }
-            for (i = 0; i < KN; i++) { double d = coef[i] * Yw[i]; F[i] = d * mc[i]; }
+            for (i = 0; i < KN; i++) { double d = cf[i] * Yw[i]; F[i] = d * mc[i]; }
         }
         if (k == next_sample) {
             double *sm = sample_u + js * KN;

@@ -73,7 +73,8 @@ class Ctx(ctypes.Structure):
                 ("Rs2", c_void_p), ("Rmax", c_void_p), ("Rmin", c_void_p),
                 ("gwatch", c_int64), ("glim", c_void_p), ("alim", c_void_p), ("gstep", c_void_p), ("gcol", c_void_p),
                 ("gok", c_void_p), ("gval", c_void_p),
-                ("ntab", c_int64), ("tab_k0", c_int64), ("tab_dst", c_void_p), ("tab_block", c_void_p)]
+                ("ntab", c_int64), ("tab_k0", c_int64), ("tab_dst", c_void_p), ("tab_block", c_void_p),
+                ("amin", c_double), ("coefb", c_void_p)]
 
 
 def _build(header: str | None = None) -> Path:
@@ -280,6 +281,10 @@ def context(ens, trace, samples) -> tuple[Ctx, list]:
     ens._tab_block = np.zeros((NOISE_BLOCK, max(1, len(tab_dst))))
     keep += [tab_dst]
     ctx.ntab, ctx.tab_k0, ctx.tab_dst, ctx.tab_block = len(tab_dst), 0, _p(tab_dst), _p(ens._tab_block)
+    from .master import BOUND_DITHER_FLOOR
+
+    ens._coefb = np.zeros((K, n))
+    ctx.amin, ctx.coefb = BOUND_DITHER_FLOOR, _p(ens._coefb)
     ctx.gwatch = int(bool((ens.gstep < 0).any()) and len(chk) > 0)
     for name in ("glim", "alim", "gstep", "gcol", "gok", "gval"):
         setattr(ctx, name, _p(getattr(ens, name)))

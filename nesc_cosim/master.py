@@ -32,6 +32,27 @@ from .plant import FMUError
 from .scenario import FIELDS, Scenario, n_rows  # noqa: F401 - FIELDS and n_rows are used through master too
 
 NOISE_BLOCK = 4096
+# Bounds without bias: near a bound the dither's amplitude shrinks to the room left (never below
+# this fraction of a), so that the applied action's average stays u and the others' estimates are
+# not biased by a clipped dither; the demodulation gain grows by a / a_eff, so the estimate stays
+# the gradient's (both engines; _stepper.c reads it from its Ctx).
+BOUND_DITHER_FLOOR = 0.05
+
+
+def bounded_applied(U, amp, mc, lo, hi, applied, ratio) -> None:
+    """The applied actions of bounded agents, and their demodulation ratios a / a_eff (the
+    operations of _stepper.c's bounded branch, in its order)."""
+    with np.errstate(all="ignore"):
+        r = U - lo
+        s = hi - U
+        room = np.where(r < s, r, s)
+        floor = amp * BOUND_DITHER_FLOOR
+        ae = np.where(room > floor, room, floor)
+        ae = np.where(ae > amp, amp, ae)
+        np.multiply(ae, mc, out=applied)
+        np.add(U, applied, out=applied)
+        np.clip(applied, lo, hi, out=applied)
+        np.copyto(ratio, np.where(amp > 0.0, amp / ae, 1.0))
 # The noise stream, by name: version 2 draws, per member and step, one standard normal per noise
 # slot whose sigma is non-zero (version 1 drew one for every agent, sigma = 0 included). Part of
 # what keys a sweep's stored chunks.
@@ -281,10 +302,11 @@ class Ensemble:
         Za, Ua, XIa = cur[0], cur[1], cur[2]
         if status == "ok":     # the final row: the state at the stop time, and what it would apply there
             applied = self.SIG[:, : self.n]
-            np.multiply(self.amp, self.mu[0], out=applied)
-            np.add(Ua, applied, out=applied)
             if self.bounded:
-                np.clip(applied, self.lo, self.hi, out=applied)
+                bounded_applied(Ua, self.amp, self.mu[0], self.lo, self.hi, applied, np.ones_like(Ua))
+            else:
+                np.multiply(self.amp, self.mu[0], out=applied)
+                np.add(Ua, applied, out=applied)
             self._trace_row(trace, t, Za, Ua, XIa)
             with np.errstate(all="ignore"):
                 self.metrics.step(k, Ua)
@@ -467,6 +489,8 @@ def run_plain(plan: Plan, st: Ensemble, trace: Trace, samples: Samples):
     t1, t2, t3, t4 = (np.zeros((K, n)) for _ in range(4))
     tmp3 = np.zeros((3, K, n))
     amp, coef, sigma = st.amp, st.coef, plan.sigma
+    ratio = np.ones((K, n))
+    coefb = np.zeros((K, n)) if plan.bounded else coef      # the demodulation gains this step
     T0, T1, T2, T3 = (plan.T[:, j] for j in range(4))   # each 3 x K x n
     # views of both state buffers, made once: (z, u, xi, F, the first three rows)
     V = [(X[0], X[1], X[2], X[3], X[:3]) for X in st.X]
@@ -488,10 +512,12 @@ def run_plain(plan: Plan, st: Ensemble, trace: Trace, samples: Samples):
             t = t0 + k * h
             hdr[1] = k
             Za, Ua, XIa, Fa, _ = V[cur]
-            mul(amp, mc, out=tmp)
-            add(Ua, tmp, out=applied)
             if bounded:
-                clip(applied, lo, hi, out=applied)
+                bounded_applied(Ua, amp, mc, lo, hi, applied, ratio)
+                mul(coef, ratio, out=coefb)
+            else:
+                mul(amp, mc, out=tmp)
+                add(Ua, tmp, out=applied)
             if u_sources:
                 SIG[:, u_dst] = Ua[:, u_src]
             if held:
@@ -565,9 +591,9 @@ def run_plain(plan: Plan, st: Ensemble, trace: Trace, samples: Samples):
                 sub(Y, eta, out=Yw)
                 mul(wc, Yw, out=dw)
                 add(eta, dw, out=eta)
-                mul(coef, Yw, out=tmp)
+                mul(coefb, Yw, out=tmp)
             else:
-                mul(coef, Y, out=tmp)
+                mul(coefb, Y, out=tmp)
             mul(tmp, mc, out=Fa)
             if k == next_sample:
                 sample_u[js] = Ua

@@ -10,7 +10,7 @@ import re
 import numpy as np
 import pytest
 
-from nesc_cosim import fastpath, master, nash, recording, scenario
+from nesc_cosim import fastpath, master, nash, recording, scenario, summary
 from conftest import ROOT, SCENARIOS
 
 FIRM = """
@@ -269,3 +269,25 @@ def test_tune_proposes_the_gain_a_plant_with_tiny_gradients_needs(cli, tmp_path)
     assert r.returncode == 0, r.stdout + r.stderr
     r0 = cli("run", str(path), "--no-progress", "--out", str(tmp_path / "s0.rrd"))
     assert "verdict: not converged" in r0.stdout
+
+
+def test_bounds_without_bias_the_firm_at_its_bound_leaves_the_others_unbiased(tmp_path):
+    """The bench's three-firm Cournot market, firm 3 at its bound q = 0 at the NE: a dither clipped
+    at the bound applied an average of a / pi there and biased the others (firm 1's window mean
+    1.0 % below q1* = 3.5). Near a bound the dither now shrinks to the room left (at least 5 % of
+    a), its demodulation gain growing with it: every firm within 0.5 % of the box-constrained NE,
+    and both engines agree to the bit."""
+    from nesc_cosim import problems
+
+    raw = problems.scenario_dict("cournot", "nesc", {})
+    path = tmp_path / "cournot.toml"
+    path.write_text(scenario._dump_toml(raw))
+    sc = scenario.load(path)
+    (rp, tp), (rc, tc) = master.simulate(sc, engine="plain"), master.simulate(sc, engine="compiled")
+    assert np.array_equal(tp.data[: tp.rows], tc.data[: tc.rows])
+    s = summary.summarize(sc, tc, rc)
+    for a in s.agents:
+        assert abs(a.bias) / max(abs(a.nash), 1.0) < 0.005, (a.name, a.bias)
+    applied = tc.column("applied")[:, 0, :]
+    assert applied.min() >= 0.0                               # inside the box, always
+    assert applied[-5000:, 2].mean() < 1.1 * 0.05 * 0.2 / np.pi   # firm 3: about a_min / pi (a / pi before)
