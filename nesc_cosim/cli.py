@@ -223,6 +223,42 @@ def cmd_tune(args) -> int:
     return 0
 
 
+def fmu_problems(path: Path) -> list[str]:
+    """What keeps an FMU from running here, without running any of it: fmpy's validation of the
+    model description (schema, names, ModelStructure, start values, causality and variability,
+    units) and this tool's checks (a readable archive with nothing outside its folder, FMI 2.0 or
+    3.0, co-simulation or model exchange offered, a binary for this platform for each kind)."""
+    from fmpy import read_model_description
+    from fmpy.validation import validate_fmu
+
+    from .scenario import REAL_TYPES, _binary_check
+
+    if not path.is_file():
+        raise ScenarioError(path, None, "no such FMU file")
+    try:
+        out = [" ".join(str(p).split()) for p in validate_fmu(str(path))]
+    except Exception as exc:  # noqa: BLE001 - fmpy raises many kinds for a broken archive
+        return [f"not a readable FMU ({' '.join(str(exc).split())})"]
+    try:
+        md = read_model_description(str(path), validate=False)
+    except Exception as exc:  # noqa: BLE001
+        return out + [f"cannot read the model description ({' '.join(str(exc).split())})"]
+    if md.fmiVersion != "2.0" and not md.fmiVersion.startswith("3."):
+        out.append(f"FMI {md.fmiVersion}: nesc-cosim runs FMI 2.0 and 3.0 FMUs")
+        return out
+    kinds = [k for k, iface in (("cs", md.coSimulation), ("me", md.modelExchange)) if iface is not None]
+    if not kinds:
+        out.append("offers neither co-simulation nor model exchange")
+    for k in kinds:
+        why = _binary_check(md, path, k)
+        if why:
+            out.append(why.replace(f"{path} ", "", 1))
+    reals = [v for v in md.modelVariables if v.type in REAL_TYPES and not getattr(v, "dimensions", None)]
+    if not any(v.causality == "output" for v in reals):
+        out.append("has no scalar Real output: nothing an agent could measure")
+    return out
+
+
 def fmu_info(path: Path) -> str:
     """What a scenario can do with an FMU: its standard and kinds, and its variables by role."""
     from fmpy import read_model_description
@@ -281,6 +317,16 @@ def cmd_fmus(args) -> int:
 
     from . import fmu_build
 
+    if args.action == "validate":
+        if not args.names:
+            raise ScenarioError("fmus validate", None, "name an .fmu file (nesc-cosim fmus validate FILE.fmu)")
+        problems = [f"{name}: {p}" for name in args.names for p in fmu_problems(Path(name))]
+        for line in problems:
+            print(line)
+        if not problems:
+            print(f"{', '.join(args.names)}: valid (fmpy's checks of the model description and nesc-cosim's "
+                  "of the archive, the standard, the kinds and the binaries)")
+        return 1 if problems else 0
     if args.action == "info":
         if not args.names:
             raise ScenarioError("fmus info", None, "name an .fmu file (nesc-cosim fmus info FILE.fmu)")
@@ -498,8 +544,9 @@ def parser() -> argparse.ArgumentParser:
     fig.add_argument("--quick", action="store_true", help="short runs and a small noise study (for a look)")
     fig.add_argument("--no-progress", action="store_true")
     fig.set_defaults(func=cmd_figures)
-    f = sub.add_parser("fmus", help="build or list the plants of the FMU library; describe any FMU (info)")
-    f.add_argument("action", choices=("build", "list", "info"))
+    f = sub.add_parser("fmus", help="build or list the plants of the FMU library; describe any FMU (info) or "
+                                    "check it (validate)")
+    f.add_argument("action", choices=("build", "list", "info", "validate"))
     f.add_argument("names", nargs="*", help="plants (default: all); for info, .fmu files or plants")
     f.add_argument("--fmi", type=int, choices=(2, 3), default=2, help="FMI version to build (default 2)")
     f.add_argument("--build", action="append", metavar="PARAM=N", help="build parameter, e.g. N=10")
@@ -536,7 +583,10 @@ def entry() -> None:
     0.1 s with rerun loaded). Everything is already flushed and closed by then: the recording
     finished and renamed, helpers and children waited for, shared memory unlinked; what is left
     is done here (the streams flushed, FMUs this process extracted removed)."""
-    rc = main()
+    try:
+        rc = main()
+    except BrokenPipeError:       # the reader went away (| head): what it read is all it wanted
+        rc = 0
     try:
         sys.stdout.flush()
         sys.stderr.flush()

@@ -307,3 +307,28 @@ def test_fmus_info_describes_a_foreign_fmu_in_scenario_words(cli):
     assert "u " in out and "lambda" in out and "P " in out and "tau" in out
     r = cli("fmus", "info", "/no/such.fmu")
     assert r.returncode == 2 and "no such FMU file" in r.stderr
+
+
+def test_fmus_validate_names_what_keeps_an_fmu_from_running(cli, tmp_path):
+    """fmus validate: fmpy's validation of the model description plus this tool's own checks,
+    nothing of the FMU run; exit 0 when valid, 1 with a line per problem, 2 for no file."""
+    import zipfile
+
+    from nesc_cosim import fmu_build
+
+    good = fmu_build.build_fmu("MassDamper")
+    r = cli("fmus", "validate", str(good))
+    assert r.returncode == 0 and "valid" in r.stdout, r.stdout + r.stderr
+    stripped = tmp_path / "nobinary.fmu"                      # the same FMU without its binaries
+    with zipfile.ZipFile(good) as src, zipfile.ZipFile(stripped, "w") as dst:
+        for item in src.infolist():
+            if not item.filename.startswith("binaries/"):
+                dst.writestr(item, src.read(item.filename))
+    r = cli("fmus", "validate", str(stripped))
+    assert r.returncode == 1 and "has no binary for this platform" in r.stdout and "Traceback" not in r.stderr
+    junk = tmp_path / "junk.fmu"
+    junk.write_text("not an archive")
+    r = cli("fmus", "validate", str(junk))
+    assert r.returncode == 1 and "not a readable FMU" in r.stdout
+    r = cli("fmus", "validate", str(tmp_path / "none.fmu"))
+    assert r.returncode == 2 and "no such FMU file" in r.stderr and "Traceback" not in r.stderr
