@@ -54,6 +54,10 @@ def cmd_run(args) -> int:
         recording.check_output(out)          # before anything runs
     except recording.RecordingError as exc:
         return _fail(f"{args.scenario}: {exc}", EXIT_BAD_INPUT)
+    if out.suffix.lower() != ".rrd":
+        return _fail(f"--out {out}: a recording is an .rrd file (rerun's format); run to an .rrd and then "
+                     f"nesc-cosim export it --to {out.name}" if out.suffix else
+                     f"--out {out}: name the recording's file, ending in .rrd", EXIT_BAD_INPUT)
     replacing = out.is_file() and out.stat().st_size > 0
     check_sizes(sc, out, args.in_process)
     live = None
@@ -448,6 +452,9 @@ def cmd_export(args) -> int:
         return _fail(f"{src}: no such recording", EXIT_BAD_INPUT)
     if Path(args.to).suffix.lower() not in (".parquet", ".csv", ".mat"):
         return _fail(f"--to {args.to}: export writes .parquet, .csv or .mat files", EXIT_BAD_INPUT)
+    with open(src, "rb") as fh:
+        if fh.read(4) != b"RRF2":
+            return _fail(f"{src}: not a rerun recording (a .rrd file that nesc-cosim run wrote)", EXIT_BAD_INPUT)
     out = api.export(src, args.to)
     print(f"{out} (and {out.name}.json, the summary)")
     return 0

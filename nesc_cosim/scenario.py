@@ -290,9 +290,19 @@ def parse_set(item: str) -> tuple[str, Any]:
 
 
 def apply_sets(raw: dict, sets: list[tuple[str, Any]], file: Path) -> dict:
+    """The scenario with ``field.path = value`` overrides. A table of named entries (agents, fmus)
+    is not extended by an override: a name it does not hold is refused, with the nearest one."""
     raw = copy.deepcopy(raw)
     for key, value in sets:
         parts = key.split(".")
+        if len(parts) >= 3 and parts[0] in ("agents", "fmus") and isinstance(raw.get(parts[0]), dict) \
+                and parts[1] not in raw[parts[0]]:
+            names = list(raw[parts[0]])
+            close = difflib.get_close_matches(parts[1], names, n=1)
+            what = "agent" if parts[0] == "agents" else "FMU instance"
+            hint = f"did you mean '{close[0]}'? " if close else ""
+            raise ScenarioError(file, key, f"--set {key}: the scenario has no {what} '{parts[1]}' ({hint}"
+                                           f"{parts[0]}: {', '.join(names)})")
         node = raw
         for i, part in enumerate(parts[:-1]):
             nxt = node.setdefault(part, {})

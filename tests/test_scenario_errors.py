@@ -146,3 +146,19 @@ def test_names_that_no_reference_could_reach_are_refused(tmp_path, table, what):
     with pytest.raises(scenario.ScenarioError) as err:
         scenario.load(path)
     assert f"{table}.odd.name: {what}'s name cannot be empty or contain '.'" in str(err.value)
+
+
+def test_mistakes_in_set_out_and_export_are_one_line(cli, tmp_path):
+    """--set on an agent the scenario does not have (it used to create one silently), a recording
+    --out that is not an .rrd, and an export of a file that is not a recording."""
+    r = cli("check", str(FIXED), "--set", "agents.producr1.gamma=0.1")
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+    assert "agents.producr1.gamma: --set agents.producr1.gamma: the scenario has no agent 'producr1' (did you " \
+           "mean 'producer1'?" in r.stderr
+    r = cli("check", str(FIXED), "--set", "fmus.markt.parameters.U_d=300")
+    assert r.returncode == 2 and "no FMU instance 'markt' (did you mean 'market'?" in r.stderr
+    r = cli("run", str(FIXED), "--out", str(tmp_path / "x.csv"), "--no-progress")
+    assert r.returncode == 2 and "a recording is an .rrd file" in r.stderr and not (tmp_path / "x.csv").exists()
+    (tmp_path / "notes.txt").write_text("not a recording")
+    r = cli("export", str(tmp_path / "notes.txt"), "--to", str(tmp_path / "y.csv"))
+    assert r.returncode == 2 and "not a rerun recording" in r.stderr and "Traceback" not in r.stderr
