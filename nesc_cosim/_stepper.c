@@ -93,12 +93,12 @@ typedef struct {
     double *trace_vars;    /* rows x K x nrec */
     /* the full-rate analysis (nesc_cosim/metrics.py says what each is) */
     int64_t band, nd, kw, LKN, wpos, L;
-    double *ring, *psum, *avg, *old;  /* L x K x n; K x n */
+    double *ring, *psum, *avg;  /* L x K x n; K x n */
     int64_t *rpos;         /* K x n: flat index of u_{k-m} in the ring */
     const int64_t *mlen, *Mmax; /* K x n, K */
     const double *f, *inv_p, *ne, *inv_scale, *Q; /* K x n; Q: K x nd x n */
     double tol;
-    double *r, *c;         /* K x n, K scratch */
+    double *r;             /* K x n scratch (the projection onto an NE set) */
     int64_t *last_out;     /* K */
     double *ierr, *dmax, *dlast; /* K */
     double *ref, *Ws, *Ws2, *As, *Rs2, *Rmax, *Rmin; /* K x n */

@@ -85,11 +85,9 @@ class RunResult:
 
 def _from_trace(sc: Scenario, trace, summ) -> RunResult:
     rows = trace.rows
-    import json
-
     from .recording import summary_data
 
-    data = json.loads(summary_data(sc, summ))
+    data = summary_data(sc, summ)
     res = RunResult(t=trace.t[:rows].copy(), agents=sc.agent_names, status=summ.status, message=summ.message,
                     verdict=summ.verdict, verdict_reason=summ.verdict_reason, summary=summ,
                     summary_text=summ.markdown(), units=data["units"], summary_data=data)

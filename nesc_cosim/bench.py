@@ -38,7 +38,6 @@ from . import problems as pb
 from . import scenario as scn
 from . import sweep
 
-SAMPLES = 400                   # per member, over the whole run
 TUNABLE = ("stop_time", "gamma", "epsilon", "a", "kappa", "sigma")   # what every problem's template takes
 
 
@@ -142,9 +141,10 @@ def cells(spec: BenchSpec) -> list[Cell]:
 def _sweep_of(spec: BenchSpec, cell: Cell) -> sweep.SweepSpec:
     sc = scn.load(cell.file)
     length = sc.stop_time - sc.start_time
-    every = max(1, round(length / SAMPLES / sc.step)) * sc.step
     sw = sweep.spec_from(cell.file, runs=spec.seeds, seed=spec.seed, chunk=spec.chunk, window=length)
-    return dataclasses.replace(sw, sample_every=every)
+    # every figure of a cell is its members' full-rate metrics: the sweep's samples (the histograms'
+    # input) are not read, so each member keeps only its final one
+    return dataclasses.replace(sw, sample_every=sc.n_steps * sc.step)
 
 
 def run(spec: BenchSpec, executor, *, progress: bool = True, fresh: bool = False) -> "BenchResult":

@@ -311,7 +311,7 @@ def _default_text(f: Field) -> str:
 
 def _type_text(f: Field) -> str:
     if f.choices:
-        return " \\| ".join(json.dumps(c) for c in f.choices)
+        return " | ".join(json.dumps(c) for c in f.choices)
     extra = []
     if f.positive:
         extra.append("> 0")
@@ -337,7 +337,7 @@ def markdown(tables: tuple[Table, ...] | None = None) -> str:
             out.append("| field | type | default | what |")
             out.append("|---|---|---|---|")
             for f in t.fields:
-                out.append(f"| `{f.name}` | {_cell(_type_text(f)).replace(chr(92) * 2, chr(92))} | {_default_text(f)} | "
+                out.append(f"| `{f.name}` | {_cell(_type_text(f))} | {_default_text(f)} | "
                            f"{_cell(f.doc)} |")
         out.append("")
     return "\n".join(out).rstrip() + "\n"

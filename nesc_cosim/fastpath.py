@@ -65,10 +65,10 @@ class Ctx(ctypes.Structure):
                 ("nchk", c_int64), ("chk", c_void_p), ("nrec", c_int64), ("rec_cols", c_void_p),
                 ("trace_vars", c_void_p),
                 ("band", c_int64), ("nd", c_int64), ("kw", c_int64), ("LKN", c_int64), ("wpos", c_int64),
-                ("L", c_int64), ("ring", c_void_p), ("psum", c_void_p), ("avg", c_void_p), ("old", c_void_p),
+                ("L", c_int64), ("ring", c_void_p), ("psum", c_void_p), ("avg", c_void_p),
                 ("rpos", c_void_p), ("mlen", c_void_p), ("Mmax", c_void_p), ("f", c_void_p), ("inv_p", c_void_p),
                 ("ne", c_void_p), ("inv_scale", c_void_p), ("Q", c_void_p), ("tol", c_double), ("r", c_void_p),
-                ("c", c_void_p), ("last_out", c_void_p), ("ierr", c_void_p), ("dmax", c_void_p),
+                ("last_out", c_void_p), ("ierr", c_void_p), ("dmax", c_void_p),
                 ("dlast", c_void_p), ("ref", c_void_p), ("Ws", c_void_p), ("Ws2", c_void_p), ("As", c_void_p),
                 ("Rs2", c_void_p), ("Rmax", c_void_p), ("Rmin", c_void_p),
                 ("gwatch", c_int64), ("glim", c_void_p), ("alim", c_void_p), ("gstep", c_void_p), ("gcol", c_void_p),
@@ -275,14 +275,12 @@ def context(ens, trace, samples) -> tuple[Ctx, list]:
     ctx.nchk, ctx.chk, ctx.nrec, ctx.rec_cols = len(chk), _p(chk), len(rec), _p(rec)
     ctx.trace_vars = trace.vars.ctypes.data
     _metrics(ctx, ens.metrics)
-    tab_dst = np.ascontiguousarray(ens.plan.tab_dst, dtype=np.int64)
-    from .master import NOISE_BLOCK
+    from .master import BOUND_DITHER_FLOOR, NOISE_BLOCK
 
+    tab_dst = np.ascontiguousarray(ens.plan.tab_dst, dtype=np.int64)
     ens._tab_block = np.zeros((NOISE_BLOCK, max(1, len(tab_dst))))
     keep += [tab_dst]
     ctx.ntab, ctx.tab_k0, ctx.tab_dst, ctx.tab_block = len(tab_dst), 0, _p(tab_dst), _p(ens._tab_block)
-    from .master import BOUND_DITHER_FLOOR
-
     ens._coefb = np.zeros((K, n))
     ctx.amin, ctx.coefb = BOUND_DITHER_FLOOR, _p(ens._coefb)
     ctx.gwatch = int(bool((ens.gstep < 0).any()) and len(chk) > 0)
@@ -295,8 +293,7 @@ def _metrics(ctx: Ctx, mt) -> None:
     """The full-rate analysis' arrays (metrics.Metrics owns them; the loop updates them in place)."""
     ctx.band, ctx.nd, ctx.kw, ctx.LKN, ctx.wpos, ctx.L = int(mt.band), mt.d, mt.kw, mt.ring.size, mt.wpos, mt.L
     ctx.tol = mt.tol
-    for name in ("ring", "psum", "avg", "old", "rpos", "mlen", "Mmax", "f", "inv_p", "ne", "inv_scale", "Q", "r", "c",
-                 "last_out", "ierr", "dmax", "dlast", "ref", "Ws", "Ws2", "As", "Rs2", "Rmax", "Rmin"):
+    for name in ("ring", "psum", "avg", "rpos", "mlen", "Mmax", "f", "inv_p", "ne", "inv_scale", "Q", "r", "last_out", "ierr", "dmax", "dlast", "ref", "Ws", "Ws2", "As", "Rs2", "Rmax", "Rmin"):
         setattr(ctx, name, _p(getattr(mt, name)))
 
 

@@ -32,6 +32,11 @@ from .plant import FMUError
 from .scenario import FIELDS, Scenario, n_rows  # noqa: F401 - FIELDS and n_rows are used through master too
 
 NOISE_BLOCK = 4096
+# The noise stream, by name: version 2 draws, per member and step, one standard normal per noise
+# slot whose sigma is non-zero (version 1 drew one for every agent, sigma = 0 included). Part of
+# what keys a sweep's stored chunks.
+NOISE_STREAM = 2
+
 # Bounds without bias: near a bound the dither's amplitude shrinks to the room left (never below
 # this fraction of a), so that the applied action's average stays u and the others' estimates are
 # not biased by a clipped dither; the demodulation gain grows by a / a_eff, so the estimate stays
@@ -53,10 +58,8 @@ def bounded_applied(U, amp, mc, lo, hi, applied, ratio) -> None:
         np.add(U, applied, out=applied)
         np.clip(applied, lo, hi, out=applied)
         np.copyto(ratio, np.where(amp > 0.0, amp / ae, 1.0))
-# The noise stream, by name: version 2 draws, per member and step, one standard normal per noise
-# slot whose sigma is non-zero (version 1 drew one for every agent, sigma = 0 included). Part of
-# what keys a sweep's stored chunks.
-NOISE_STREAM = 2
+
+
 HEADER = 8  # int64 words before the trace arrays: rows written, step, crumb, phase, rows drained, capacity
 H_ROWS, H_STEP, H_CRUMB, H_PHASE, H_DRAINED, H_CAP = range(6)
 
@@ -465,8 +468,7 @@ def run_plain(plan: Plan, st: Ensemble, trace: Trace, samples: Samples):
     faults = st.faults
     t0, h, N = sc.start_time, sc.step, sc.n_steps
     every = sc.record.every
-    hdr, tcol, D = trace.header, trace.t, trace.data
-    ring, cap = trace.ring, trace.capacity
+    hdr = trace.header
     SIG, groups, meas_idx = st.SIG, st.groups, plan.meas_idx
     held_src, held_dst = plan.held_src, plan.held_dst
     held = len(held_src) > 0
@@ -482,7 +484,6 @@ def run_plain(plan: Plan, st: Ensemble, trace: Trace, samples: Samples):
     chk_cols, outs = plan.chk_cols, np.zeros((K, len(plan.chk_cols)))
     absout, over, glim = np.zeros_like(outs), np.zeros(outs.shape, dtype=bool), st.glim
     watch = bool((st.gstep < 0).any()) and outs.size > 0
-    R, rec_cols, VR = plan.R, plan.rec_cols, trace.vars
     applied = SIG[:, :n]
     Y, tmp = st.Y, np.zeros((K, n))
     metrics_step = st.metrics.step
@@ -501,7 +502,6 @@ def run_plain(plan: Plan, st: Ensemble, trace: Trace, samples: Samples):
     take, mul, add, sub = np.take, np.multiply, np.add, np.subtract
     isfinite = math.isfinite
     retries = sc.max_discard_retries
-    r = int(hdr[0])
     next_sample, sample_steps, sample_u, js = samples.next, samples.steps, samples.u, samples.js
     k, t = 0, t0
     status, message = "ok", ""
@@ -530,19 +530,7 @@ def run_plain(plan: Plan, st: Ensemble, trace: Trace, samples: Samples):
             # the row of t_k: the state, the applied action, and the outputs and measurement as they
             # are at t_k (read at the end of the previous step, or after initialisation)
             if k % every == 0:
-                if ring:
-                    trace.wait_for_room(r)
-                tcol[r % cap] = t
-                Dr = D[r % cap]
-                Dr[:, :, 0] = Ua
-                Dr[:, :, 1] = Za
-                Dr[:, :, 2] = XIa
-                Dr[:, :, 3] = applied
-                Dr[:, :, 4] = Y
-                if R:
-                    take(SIG, rec_cols, axis=1, out=VR[r % cap])
-                r += 1
-                hdr[0] = r
+                st._trace_row(trace, t, Za, Ua, XIa)
             metrics_step(k, Ua)
             for idx, IN, comps in groups:
                 take(SIG, idx, axis=1, out=IN)

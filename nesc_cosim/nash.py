@@ -198,7 +198,6 @@ class SteadyStateEvaluator:
             v = u.copy()
             v[i] += 1e-3 * max(1.0, abs(u[i]))
             self.measure(v)
-        self.measure(u)
 
     @property
     def settle_time(self) -> float:

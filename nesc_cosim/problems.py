@@ -268,8 +268,7 @@ def ne_gap(problem: str, params: dict, u) -> float:
         return math.nan
     p = {**pr.defaults, **params}
     N = int(p.pop("N"))
-    keep = {k: v for k, v in p.items() if k not in ("stop_time", "gamma", "epsilon", "a", "kappa", "sigma")}
-    F = pr.pseudogradient(N, list(u), **keep)
+    F = pr.pseudogradient(N, list(u), **p)        # each takes the template's parameters it needs (**_)
     return max(abs(ui - max(pr.lower, ui - fi)) for ui, fi in zip(u, F))
 
 

@@ -11,6 +11,7 @@ fresh recording id (the viewer merges files that share one).
 
 from __future__ import annotations
 
+import json
 import uuid
 from pathlib import Path
 
@@ -321,7 +322,8 @@ class Writer:
             if not self.stopped or _room(self.partial) > 64 * 1024:
                 self.rec.log("/summary", rr.TextDocument(summary.markdown(), media_type=rr.MediaType.MARKDOWN),
                              static=True)
-                self.rec.log("/summary_data", rr.TextDocument(summary_data(self.sc, summary)), static=True)
+                self.rec.log("/summary_data", rr.TextDocument(json.dumps(summary_data(self.sc, summary),
+                                                                         allow_nan=False)), static=True)
                 if summary.status != "ok" and not self.stopped:
                     self.rec.log("/fault", rr.TextDocument(f"{summary.status} at t = {summary.time:g} s: "
                                                            f"{summary.message}"), static=True)
@@ -341,11 +343,10 @@ class Writer:
         return self.path
 
 
-def summary_data(sc: Scenario, summary: Summary) -> str:
-    """The summary as JSON, with what a reader needs to use the series: the time grid (every row is
-    at start_time + k step), the NE and each signal's unit from the FMUs' model descriptions."""
-    import json
-
+def summary_data(sc: Scenario, summary: Summary) -> dict:
+    """The summary as plain data (no NaN: JSON), with what a reader needs to use the series: the time
+    grid (every row is at start_time + k step), the NE and each signal's unit from the FMUs' model
+    descriptions."""
     d = summary.as_dict()
     d.update({"start_time": sc.start_time, "step": sc.step, "every": sc.record.every,
               "nash": {a.name: (None if sc.nash is None or sc.nash[j] != sc.nash[j] else sc.nash[j])
@@ -355,7 +356,7 @@ def summary_data(sc: Scenario, summary: Summary) -> str:
                                              a.drives[0].unit if a.drives else "")
                            for a in sc.agents for f in ("u", "z", "applied", "measured")},
                         **{str(r): r.unit for r in sc.record.variables}}})
-    return json.dumps(d, allow_nan=False)
+    return d
 
 
 def write(path: str | Path, sc: Scenario, trace: Trace, summary: Summary, member: int = 0) -> Path:

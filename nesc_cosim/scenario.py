@@ -728,13 +728,9 @@ def _read_input_table(ctx: "_Plants", t: _Table, name: str) -> None:
         values.append(v)
     table = InputTable(path, tuple(refs), times, np.stack(values, axis=1), d["interpolation"])
     inst = ctx.instances[-1]
-    start = table.at(np.array([_start_time_of(ctx)]))[0]
+    start = table.at(np.array([ctx.start_time]))[0]
     held = tuple((r.name, r.vr, r.type, float(v)) for r, v in zip(refs, start))
     ctx.instances[-1] = dataclasses.replace(inst, inputs=inst.inputs + held, table=table)
-
-
-def _start_time_of(ctx: "_Plants") -> float:
-    return ctx.start_time
 
 
 def _table_columns(t: _Table, path: Path) -> dict:
