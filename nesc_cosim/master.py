@@ -246,7 +246,12 @@ class Ensemble:
             raise
         return groups
 
-    GROWTH, ACTION_RANGE = 1e9, 1e6
+    # An output beyond GROWTH times its start, with every action within ACTION_RANGE times its own
+    # scale, grew by itself. ACTION_RANGE is about GROWTH^0.45: a cost quadratic in a diverging
+    # action reaches GROWTH when the action has grown by GROWTH^0.5 (3e4), and is the controller's;
+    # an FMU whose own integrator blew up (FaultInjector mode 8) had the actions at ~5e3 there.
+    # A cost of higher degree in a diverging action would be blamed on the FMU (a limit of this rule).
+    GROWTH, ACTION_RANGE = 1e9, 1e4
 
     def _growth_watch(self, members: list[Scenario]) -> None:
         """Where an FMU output grows without bound: an exchanged output beyond GROWTH times its

@@ -116,3 +116,19 @@ def test_an_fmu_whose_own_integrator_diverges_is_blamed_not_the_controller(cli, 
     assert "controller diverged" not in err[0]
     rec = recording.read(out)
     assert "/fault" in rec
+
+
+def test_a_controller_that_drives_a_quadratic_cost_away_is_blamed(cli, tmp_path):
+    """The other side of the growth rule, found by trying it: a lag generator with a gamma far too
+    large for its slow dither. Its cost (quadratic in the action) passes 1e9 times its start when
+    the action has grown ~4e5-fold: the controller is named, not the FMU."""
+    path = tmp_path / "lag.toml"
+    path.write_text('[run]\nstep = 0.01\nstop_time = 900.0\n[fmus.g]\nfmu = "LagGenerator"\nkind = "me"\n'
+                    "parameters = { tau = 5.0, Pref = 3.0, P0 = 4.0 }\ninputs = { lambda = 2.0 }\n[agents.g]\n"
+                    'algorithm = "nesc"\ndrives = "g.u"\nmeasures = "g.J"\na = 0.3\ngamma = 0.1\nepsilon = 0.2\n'
+                    "kappa = 0.02\nu0 = 4.0\n[nash]\ng = 4.0\n")
+    for engine in ("plain", "compiled"):
+        r = cli("run", str(path), "--no-progress", "--out", str(tmp_path / "l.rrd"), "--engine", engine,
+                "--stop-time", "120")
+        assert r.returncode == 1, r.stdout + r.stderr
+        assert "agent 'g': its controller diverged" in r.stderr and "grew without bound" not in r.stderr
