@@ -8,7 +8,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
-enum { TERMINATED = 6, EVENT_NEEDED = 7 };
+enum { TERMINATED = 6, EVENT_NEEDED = 7, CVODE_FAILED = 8 };
 enum { FN_SET_TIME, FN_SET_X, FN_GET_DX, FN_COMPLETED, FN_UPDATE, FN_GET_Z, FN_GET_X, FN_ENTER_EVENT, FN_ENTER_CONT };
 
 typedef struct {
@@ -19,6 +19,7 @@ typedef struct {
     double *x, *k, *y, *z, *zprev;   /* k: 4 rows of max(1, nx) */
     double next_event;
     int64_t has_next_event, events, last_fn;
+    void *cv;                        /* Cv * (below): CVODE integrates; NULL: RK4 */
 } Slave;
 
 typedef int (*set2_t)(void *, const unsigned *, size_t, const double *);
@@ -36,7 +37,10 @@ typedef struct { int need, term, nominals, values, has_next; double next; } Even
 typedef int (*update2_t)(void *, EventInfo2 *);
 typedef int (*update3_t)(void *, bool *, bool *, bool *, bool *, bool *, double *);
 
+static void cv_note_inputs(Slave *s, const unsigned *vr, size_t n, const double *v);
+
 int slave_set(Slave *s, const unsigned *vr, size_t n, const double *v) {
+    if (s->cv) cv_note_inputs(s, vr, n, v);
     return s->fmi == 3 ? ((set3_t)s->set)(s->inst, vr, n, v, n) : ((set2_t)s->set)(s->inst, vr, n, v);
 }
 
@@ -161,6 +165,194 @@ int me_step(Slave *s, double t, double dt, int flag) {
             }
         }
         if (event && (st = event_iteration(s)) > 1) return st;
+    }
+    return 0;
+}
+
+/* ---- model exchange by SUNDIALS' CVODE (the build fmpy ships), both engines ----------------
+ * The entry points come in a table from plant.py (no SUNDIALS headers or link step here); the
+ * prototypes are SUNDIALS 7's (sunrealtype double, sunindextype int64_t, SUNComm int). */
+typedef int (*cv_rhs_t)(double, void *, void *, void *);
+typedef int (*cv_root_t)(double, void *, double *, void *);
+typedef struct {
+    int (*ctx_create)(int, void **);
+    int (*ctx_clear_err)(void *);
+    int (*ctx_free)(void **);
+    void *(*nv_make)(int64_t, double *, void *);
+    double *(*nv_data)(void *);
+    void (*nv_destroy)(void *);
+    void *(*create)(int, void *);
+    int (*init)(void *, cv_rhs_t, double, void *);
+    int (*reinit)(void *, double, void *);
+    int (*svtol)(void *, double, void *);
+    int (*root_init)(void *, int, cv_root_t);
+    int (*set_user_data)(void *, void *);
+    int (*set_max_steps)(void *, long);
+    int (*set_no_root_warn)(void *);
+    int (*set_stop_time)(void *, double);
+    int (*cvode)(void *, double, void *, double *, int);
+    void (*free)(void **);
+    void *(*dense)(int64_t, int64_t, void *);
+    void *(*lin_dense)(void *, void *, void *);
+    int (*set_ls)(void *, void *, void *);
+    int (*ls_free)(void *);
+    void (*mat_destroy)(void *);
+    int (*set_max_step)(void *, double);
+} CvApi;
+
+typedef struct {
+    CvApi *api;
+    void *mem, *ctx, *x, *tol, *A, *LS;
+    double *abstol;         /* max(1, nx): rtol times each state's nominal */
+    double rtol, max_step;
+    int64_t flag, cb_status, cb_fn, steps;
+    double *scratch;        /* nscratch: the values and references of the last set */
+    unsigned *scratch_vr;
+    int64_t nscratch, nlast, restart;
+} Cv;
+
+/* CVODE is restarted where the right-hand side jumps: after an event, and at the start of a
+ * step whose inputs differ from those of the last set (the same references, the same values:
+ * kept here; nothing is read back from the FMU). Unchanged inputs: CVODE goes on with its step
+ * size and order, as fmpy's own loop does between events. */
+static void cv_note_inputs(Slave *s, const unsigned *vr, size_t n, const double *v) {
+    Cv *c = (Cv *)s->cv;
+    size_t i;
+    int same = (int64_t)n == c->nlast;
+    if (!n) return;
+    if ((int64_t)n > c->nscratch) { c->restart = 1; c->nlast = -1; return; }
+    for (i = 0; i < n && same; i++) same = c->scratch_vr[i] == vr[i] && c->scratch[i] == v[i];
+    if (same) return;
+    c->restart = 1;
+    for (i = 0; i < n; i++) { c->scratch_vr[i] = vr[i]; c->scratch[i] = v[i]; }
+    c->nlast = (int64_t)n;
+}
+
+enum { CV_BDF = 2, CV_NORMAL = 1, CV_ROOT_RETURN = 2, FN_CVODE = 9 };
+
+static int cv_rhs(double t, void *y, void *ydot, void *ud) {
+    Slave *s = (Slave *)ud;
+    Cv *c = (Cv *)s->cv;
+    double *dd = c->api->nv_data(ydot);
+    int st;
+    if ((st = ((time_t_)s->set_time)(s->inst, t)) > 1) { c->cb_status = st; c->cb_fn = FN_SET_TIME; return -1; }
+    if (!s->nx) { dd[0] = 0.0; return 0; }
+    if ((st = ((cvec_t)s->set_x)(s->inst, c->api->nv_data(y), (size_t)s->nx)) > 1) {
+        c->cb_status = st; c->cb_fn = FN_SET_X; return -1;
+    }
+    if ((st = ((vec_t)s->get_dx)(s->inst, dd, (size_t)s->nx)) > 1) { c->cb_status = st; c->cb_fn = FN_GET_DX; return -1; }
+    return 0;
+}
+
+static int cv_root(double t, void *y, double *gout, void *ud) {
+    Slave *s = (Slave *)ud;
+    Cv *c = (Cv *)s->cv;
+    int st;
+    if ((st = ((time_t_)s->set_time)(s->inst, t)) > 1) { c->cb_status = st; c->cb_fn = FN_SET_TIME; return -1; }
+    if (s->nx && (st = ((cvec_t)s->set_x)(s->inst, c->api->nv_data(y), (size_t)s->nx)) > 1) {
+        c->cb_status = st; c->cb_fn = FN_SET_X; return -1;
+    }
+    if ((st = ((vec_t)s->get_z)(s->inst, gout, (size_t)s->nz)) > 1) { c->cb_status = st; c->cb_fn = FN_GET_Z; return -1; }
+    return 0;
+}
+
+static int cv_fail(Slave *s, int flag) {
+    Cv *c = (Cv *)s->cv;
+    c->flag = flag;
+    if (c->cb_status > 1) return fail(s, c->cb_fn, (int)c->cb_status);   /* the FMU failed inside CVODE */
+    return fail(s, FN_CVODE, CVODE_FAILED);
+}
+
+/* CVODE's memory for one instance, its state vector over s->x (BDF, dense Newton, roots on
+ * the event indicators); called once, after initialization's event iteration. 0 or a flag. */
+int me_cvode_init(Slave *s, double t0) {
+    Cv *c = (Cv *)s->cv;
+    CvApi *a = c->api;
+    const int64_t w = s->nx > 0 ? s->nx : 1;
+    int r;
+    if (!s->nx) s->x[0] = 1.0;      /* no states: one dummy of constant value, as fmpy does */
+    if ((r = a->ctx_create(0, &c->ctx)) != 0) return r;
+    a->ctx_clear_err(c->ctx);        /* no SUNDIALS prints: the master reports failures in one line */
+    c->x = a->nv_make(w, s->x, c->ctx);
+    c->tol = a->nv_make(w, c->abstol, c->ctx);
+    if (!c->x || !c->tol || !(c->mem = a->create(CV_BDF, c->ctx))) return -20;
+    if ((r = a->init(c->mem, cv_rhs, t0, c->x)) < 0) return r;
+    if ((r = a->svtol(c->mem, c->rtol, c->tol)) < 0) return r;
+    if (s->nz && (r = a->root_init(c->mem, (int)s->nz, cv_root)) < 0) return r;
+    if ((r = a->set_user_data(c->mem, s)) < 0) return r;
+    if (!(c->A = a->dense(w, w, c->ctx)) || !(c->LS = a->lin_dense(c->x, c->A, c->ctx))) return -20;
+    if ((r = a->set_ls(c->mem, c->LS, c->A)) < 0) return r;
+    if ((r = a->set_max_steps(c->mem, 100000)) < 0) return r;
+    if (c->max_step > 0.0 && (r = a->set_max_step(c->mem, c->max_step)) < 0) return r;
+    if ((r = a->set_no_root_warn(c->mem)) < 0) return r;
+    return 0;
+}
+
+void me_cvode_free(Slave *s) {
+    Cv *c = (Cv *)s->cv;
+    CvApi *a = c->api;
+    if (c->mem) a->free(&c->mem);
+    if (c->LS) a->ls_free(c->LS);
+    if (c->A) a->mat_destroy(c->A);
+    if (c->x) a->nv_destroy(c->x);
+    if (c->tol) a->nv_destroy(c->tol);
+    if (c->ctx) a->ctx_free(&c->ctx);
+    c->mem = c->LS = c->A = c->x = c->tol = c->ctx = NULL;
+}
+
+/* One communication step [t, t + dt] by CVODE, inputs held: restarted at t if they changed,
+ * stopped exactly at the step's end and at the FMU's time events, state events
+ * located by CVODE's root finding; every event handled by event iteration, then restarted. */
+int me_cvode_step(Slave *s, double t, double dt, int flag) {
+    Cv *c = (Cv *)s->cv;
+    CvApi *a = c->api;
+    const double tend = t + dt;
+    double time = t, tret = t;
+    int r, st;
+    (void)flag;
+    c->cb_status = 0;
+    if (s->has_next_event && s->next_event <= t) {
+        /* a time event between the last step's end and this start (t + dt of one step and the
+         * next step's t differ in the last bit): handled here, at once */
+        if ((st = ((time_t_)s->set_time)(s->inst, t)) > 1) return fail(s, FN_SET_TIME, st);
+        if ((st = event_iteration(s)) > 1) return st;
+        if (!s->nx) s->x[0] = 1.0;
+        c->restart = 1;
+    }
+    if (c->restart) {
+        c->restart = 0;
+        if ((r = a->reinit(c->mem, t, c->x)) < 0) return cv_fail(s, r);
+    }
+    while (time < tend) {
+        double tnext = tend;
+        int event;
+        if (s->has_next_event && s->next_event > time && s->next_event < tend) tnext = s->next_event;
+        if ((r = a->set_stop_time(c->mem, tnext)) < 0) return cv_fail(s, r);
+        r = a->cvode(c->mem, tnext, c->x, &tret, CV_NORMAL);
+        if (r < 0) return cv_fail(s, r);
+        time = r == CV_ROOT_RETURN ? tret : tnext;
+        c->steps++;
+        if ((st = ((time_t_)s->set_time)(s->inst, time)) > 1) return fail(s, FN_SET_TIME, st);
+        if (s->nx && (st = ((cvec_t)s->set_x)(s->inst, s->x, (size_t)s->nx)) > 1) return fail(s, FN_SET_X, st);
+        if (s->fmi == 2) {
+            int enter = 0, term = 0;
+            st = ((completed2_t)s->completed)(s->inst, 1, &enter, &term);
+            if (st > 1) return fail(s, FN_COMPLETED, st);
+            if (term) return fail(s, FN_COMPLETED, TERMINATED);
+            event = enter != 0;
+        } else {
+            bool enter = false, term = false;
+            st = ((completed3_t)s->completed)(s->inst, true, &enter, &term);
+            if (st > 1) return fail(s, FN_COMPLETED, st);
+            if (term) return fail(s, FN_COMPLETED, TERMINATED);
+            event = enter;
+        }
+        if (r == CV_ROOT_RETURN || (s->has_next_event && s->next_event <= time)) event = 1;
+        if (event) {
+            if ((st = event_iteration(s)) > 1) return st;
+            if (!s->nx) s->x[0] = 1.0;
+            if ((r = a->reinit(c->mem, time, c->x)) < 0) return cv_fail(s, r);
+        }
     }
     return 0;
 }

@@ -26,6 +26,7 @@ KINDS = ("cost", "payoff", "gradient")
 SCHEMES = ("ordered", "jacobi", "gauss-seidel")
 FMU_KINDS = ("cs", "me")
 INTEGRATORS = ("exact", "rk4")
+ME_INTEGRATORS = ("rk4", "cvode")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -124,8 +125,13 @@ FMU = Table("fmus.NAME", "an FMU instance", (
     F("fmi_version", "integer", "library plants: build the FMI 2.0 or 3.0 FMU", 2, choices=(2, 3)),
     F("kind", "string", "run as co-simulation or model exchange", COMPUTED, choices=FMU_KINDS,
       default_doc="cs when offered"),
-    F("substeps", "integer", "model exchange: RK4 sub-steps per communication step", 4, minimum=1,
+    F("integrator", "string", "model exchange: fixed-step RK4 (fastest; events handled at the ends of "
+                              "its sub-steps) or SUNDIALS' CVODE (adaptive BDF for stiff models, state events "
+                              "located by root finding, time events hit exactly)", "rk4", choices=ME_INTEGRATORS),
+    F("substeps", "integer", "model exchange with RK4: sub-steps per communication step", 4, minimum=1,
       maximum=100_000),
+    F("tolerance", "number", "model exchange with CVODE: the relative tolerance (the absolute one is it times "
+                             "each state's nominal)", 1e-6, positive=True),
     F("logging", "boolean", "print the FMU's log messages as they arrive", False),
     F("parameters", "table", "parameter values by name", {}),
     F("inputs", "table", "inputs held at a constant value", {}),

@@ -168,7 +168,8 @@ def _same_structure(members: list[Scenario]) -> None:
         if ([(f.name, f.path) for f in a.fmus] != [(f.name, f.path) for f in b.fmus]
                 or [(x.name, x.algorithm, x.drives, x.measures) for x in a.agents]
                 != [(x.name, x.algorithm, x.drives, x.measures) for x in b.agents]
-                or [(f.kind, f.substeps) for f in a.fmus] != [(f.kind, f.substeps) for f in b.fmus]
+                or [(f.kind, f.substeps, f.integrator, f.tolerance) for f in a.fmus]
+                != [(f.kind, f.substeps, f.integrator, f.tolerance) for f in b.fmus]
                 or a.connections != b.connections or a.order != b.order
                 or (a.start_time, a.step, a.n_steps, a.scheme, a.record.every)
                 != (b.start_time, b.step, b.n_steps, b.scheme, b.record.every)):
@@ -229,7 +230,8 @@ class Ensemble:
                 comps = []
                 for k, m in enumerate(members):
                     name = f.name if K == 1 else f"{f.name}[{k}]"
-                    inst = plant.open_slave(f.path, name, kind=f.kind, logging=f.logging, substeps=f.substeps)
+                    inst = plant.open_slave(f.path, name, kind=f.kind, logging=f.logging, substeps=f.substeps,
+                                            integrator=f.integrator, tolerance=f.tolerance)
                     self.instances.append(inst)
                     inst.initialize(m.start_time, m.stop_time, m.fmus[i].parameters, m.fmus[i].inputs)
                     pin = self.IN[i].ctypes.data + k * nin * 8
@@ -402,7 +404,7 @@ class Faults:
             detail = (f"gave an output that grew without bound: {gname} went from |{gname}| <= {start:.3g} after "
                       f"initialisation to {float(ens.gval[m]):.3g} at t = {tg:g} s while the agents' actions stayed in "
                       f"their range, then {colname} = {value!r}" + self._remedy(ginst))
-            self.fault(m, ginst if plan.K == 1 else f"{ginst}[{m}]", "fmi2DoStep", t, detail)
+            self.fault(m, ginst if plan.K == 1 else f"{ginst}[{m}]", self._step_function(ginst), t, detail)
             return
         if not applied_ok:      # the cause is a controller, not the FMU: name the agent and its state
             j = int(np.argmax(~np.isfinite(SIG[m, : plan.n])))
@@ -415,16 +417,28 @@ class Faults:
             self.fault(m, inst, "", t, "", err=err)
             return
         detail = f"gave a non-finite output {colname} = {value!r}" + self._remedy(inst)
-        self.fault(m, inst if plan.K == 1 else f"{inst}[{m}]", "fmi2DoStep", t, detail)
+        self.fault(m, inst if plan.K == 1 else f"{inst}[{m}]", self._step_function(inst), t, detail)
 
     def _remedy(self, inst: str) -> str:
         """What may help when an FMU's own numbers run away: a co-simulation FMU integrates with
         its own solver over each communication step (an exported explicit Euler, say)."""
         f = next((f for f in self.plan.sc.fmus if f.name == inst), None)
-        if f is None or f.kind != "cs":
+        if f is None or (f.kind == "me" and f.integrator == "cvode"):
             return ""
+        if f.kind == "me":
+            return (f"; the master integrates it by RK4 in {f.substeps} sub-steps per step, which a stiff model "
+                    'outruns: integrator = "cvode" (BDF, adaptive steps) or more substeps')
         return ("; a co-simulation FMU integrates with its own solver over each communication step: run it "
-                'as model exchange (kind = "me") if it offers it, or with a smaller run.step')
+                'as model exchange (kind = "me", integrator = "cvode") if it offers it, or with a smaller run.step')
+
+    def _step_function(self, inst: str) -> str:
+        """The name of the step a fault report gives for an instance (its kind's and integrator's)."""
+        f = next((f for f in self.plan.sc.fmus if f.name == inst), None)
+        if f is None or f.kind == "cs":
+            return "fmi3DoStep" if f is not None and f.fmi == 3 else "fmi2DoStep"
+        if f.integrator == "cvode":
+            return f"the model-exchange step (CVODE, tolerance {f.tolerance:g})"
+        return f"the model-exchange step (RK4, {f.substeps} sub-steps)"
 
     def nonfinite(self, t: float) -> None:
         """The plain engine's test of the exchanged outputs after the step at t."""

@@ -41,7 +41,7 @@ from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYP
                        fmi2CallbackLoggerTYPE)
 
 STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending", "Terminated", "EventHandlingNeeded")
-TERMINATED, EVENT_NEEDED = 6, 7
+TERMINATED, EVENT_NEEDED, CVODE_FAILED = 6, 7, 8   # the last two: this project's, not FMI's
 PLATFORM = {2: "linux64", 3: "x86_64-linux"}
 
 # --- process-wide loggers: kept alive for the life of the process -------------
@@ -108,6 +108,8 @@ def status_text(st: int, retries: int = 0) -> str:
         return "terminated the simulation (the FMU asked to end it)"
     if st == EVENT_NEEDED:
         return "asked for event handling (eventHandlingNeeded), which co-simulation here does not do"
+    if st == CVODE_FAILED:
+        return "failed"
     return f"returned {STATUS[st] if 0 <= st < len(STATUS) else st}"
 
 
@@ -223,7 +225,50 @@ class SlaveStruct(ctypes.Structure):
                 ("get_z", c_void_p), ("completed", c_void_p), ("enter_event", c_void_p),
                 ("update", c_void_p), ("enter_cont", c_void_p),
                 ("x", c_void_p), ("k", c_void_p), ("y", c_void_p), ("z", c_void_p), ("zprev", c_void_p),
-                ("next_event", c_double), ("has_next_event", c_int64), ("events", c_int64), ("last_fn", c_int64)]
+                ("next_event", c_double), ("has_next_event", c_int64), ("events", c_int64), ("last_fn", c_int64),
+                ("cv", c_void_p)]
+
+
+class CvStruct(ctypes.Structure):
+    """Mirrors struct Cv in _slaves.c: one instance's CVODE memory and its settings."""
+    _fields_ = [("api", c_void_p), ("mem", c_void_p), ("ctx", c_void_p), ("x", c_void_p), ("tol", c_void_p),
+                ("A", c_void_p), ("LS", c_void_p), ("abstol", c_void_p), ("rtol", c_double), ("max_step", c_double),
+                ("flag", c_int64), ("cb_status", c_int64), ("cb_fn", c_int64), ("steps", c_int64),
+                ("scratch", c_void_p), ("scratch_vr", c_void_p), ("nscratch", c_int64), ("nlast", c_int64),
+                ("restart", c_int64)]
+
+
+# struct CvApi of _slaves.c: SUNDIALS 7 entry points, in its order (library, symbol)
+_CV_API = (("core", "SUNContext_Create"), ("core", "SUNContext_ClearErrHandlers"), ("core", "SUNContext_Free"),
+           ("nvecserial", "N_VMake_Serial"), ("core", "N_VGetArrayPointer"), ("core", "N_VDestroy"),
+           ("cvode", "CVodeCreate"), ("cvode", "CVodeInit"), ("cvode", "CVodeReInit"), ("cvode", "CVodeSVtolerances"),
+           ("cvode", "CVodeRootInit"), ("cvode", "CVodeSetUserData"), ("cvode", "CVodeSetMaxNumSteps"),
+           ("cvode", "CVodeSetNoInactiveRootWarn"), ("cvode", "CVodeSetStopTime"), ("cvode", "CVode"),
+           ("cvode", "CVodeFree"), ("sunmatrixdense", "SUNDenseMatrix"), ("sunlinsoldense", "SUNLinSol_Dense"),
+           ("cvode", "CVodeSetLinearSolver"), ("core", "SUNLinSolFree"), ("core", "SUNMatDestroy"),
+           ("cvode", "CVodeSetMaxStep"))
+CvApiStruct = type("CvApiStruct", (ctypes.Structure,), {"_fields_": [(n, c_void_p) for _, n in _CV_API]})
+_cv_api: list = []
+
+# CVODE's return flags (cvode.h), for messages
+CV_FLAGS = {-1: "CV_TOO_MUCH_WORK: 100000 internal steps did not reach the step's end",
+            -2: "CV_TOO_MUCH_ACC: the tolerance asked for is below what the arithmetic allows",
+            -3: "CV_ERR_FAILURE: the error test failed repeatedly, at a discontinuity or a state that blew up",
+            -4: "CV_CONV_FAILURE: the Newton iteration failed repeatedly, in a model that blew up or a tolerance too tight",
+            -5: "CV_LINIT_FAIL", -6: "CV_LSETUP_FAIL: the Jacobian could not be factored",
+            -7: "CV_LSOLVE_FAIL", -8: "CV_RHSFUNC_FAIL", -9: "CV_FIRST_RHSFUNC_ERR",
+            -10: "CV_REPTD_RHSFUNC_ERR", -11: "CV_UNREC_RHSFUNC_ERR", -12: "CV_RTFUNC_FAIL",
+            -20: "CV_MEM_FAIL: out of memory", -22: "CV_ILL_INPUT", -27: "CV_TOO_CLOSE: the step is too short"}
+
+
+def cvode_api() -> int:
+    """The address of a filled CvApi table: the SUNDIALS libraries fmpy ships (loaded once)."""
+    if not _cv_api:
+        from fmpy.sundials import libraries as L
+        api = CvApiStruct(*(ctypes.cast(getattr(getattr(L, "sundials_" + lib), sym), c_void_p).value
+                            for lib, sym in _CV_API))
+        _cv_api.append(api)
+    return ctypes.addressof(_cv_api[0])
 
 
 ME_FN = {2: ("fmi2SetTime", "fmi2SetContinuousStates", "fmi2GetDerivatives", "fmi2CompletedIntegratorStep",
@@ -233,6 +278,7 @@ ME_FN = {2: ("fmi2SetTime", "fmi2SetContinuousStates", "fmi2GetDerivatives", "fm
              "fmi3CompletedIntegratorStep", "fmi3UpdateDiscreteStates", "fmi3GetEventIndicators",
              "fmi3GetContinuousStates", "fmi3EnterEventMode", "fmi3EnterContinuousTimeMode")}
 FN_SET_TIME, FN_SET_X, FN_GET_DX, FN_COMPLETED, FN_UPDATE, FN_GET_Z, FN_GET_X, FN_ENTER_EVENT, FN_ENTER_CONT = range(9)
+FN_CVODE = 9  # a failure of CVODE itself (its flag in Cv.flag)
 
 
 class Slave:
@@ -461,10 +507,11 @@ class _ModelExchange:
 
     kind = "me"
 
-    def _setup_me(self, substeps: int) -> None:
+    def _setup_me(self, substeps: int, integrator: str = "rk4", tolerance: float = 1e-6) -> None:
         lib, fmi = self.lib, self.lib.fmi
         nx, nz = lib.nx, lib.nz
         self.nsub = substeps
+        self.integrator, self.tolerance, self.cv = integrator, tolerance, None
         self.x = np.zeros(max(1, nx))
         self.k = np.zeros((4, max(1, nx)))
         self.y = np.zeros(max(1, nx))
@@ -496,12 +543,65 @@ class _ModelExchange:
         st.inst, st.fmi, st.nx, st.nz, st.nsub = h, fmi, nx, nz, substeps
         st.x, st.k, st.y = self.x.ctypes.data, self.k.ctypes.data, self.y.ctypes.data
         st.z, st.zprev = self.z.ctypes.data, self.zprev.ctypes.data
+        if integrator == "cvode":
+            self._setup_cvode()
+
+    def _setup_cvode(self) -> None:
+        """CVODE's settings for this instance; its memory is made once initialization has ended.
+        Both engines step it through _slaves.c's me_cvode_step (one code: bit-identical)."""
+        from . import fastpath
+        clib = fastpath.library()
+        if clib is None:
+            raise FMUError(self.name, "CVODE", 0.0, "integrator = \"cvode\" needs the compiled engine, which is "
+                           f"unavailable here ({fastpath.why_not() or 'NESC_COSIM_PLAIN is set'})")
+        lib, st = self.lib, self.st
+        names = ME_FN[lib.fmi]
+        st.set_time, st.set_x, st.get_dx = (lib.address(names[i]) for i in (FN_SET_TIME, FN_SET_X, FN_GET_DX))
+        st.get_x, st.get_z, st.completed = (lib.address(names[i]) for i in (FN_GET_X, FN_GET_Z, FN_COMPLETED))
+        st.enter_event, st.update, st.enter_cont = (lib.address(names[i])
+                                                    for i in (FN_ENTER_EVENT, FN_UPDATE, FN_ENTER_CONT))
+        st.set = lib.address("fmi2SetReal" if lib.fmi == 2 else "fmi3SetFloat64")
+        st.get = lib.address("fmi2GetReal" if lib.fmi == 2 else "fmi3GetFloat64")
+        self.abstol = np.full(max(1, lib.nx), self.tolerance)
+        cv = self.cv = CvStruct()
+        cv.api, cv.abstol, cv.rtol, cv.max_step = cvode_api(), self.abstol.ctypes.data, self.tolerance, 0.0
+        n = max(1, len(lib.md.modelVariables))
+        self.scratch, self.scratch_vr = np.zeros(n), np.zeros(n, np.uint32)
+        cv.scratch, cv.scratch_vr, cv.nscratch, cv.nlast = self.scratch.ctypes.data, self.scratch_vr.ctypes.data, n, 0
+        st.cv = ctypes.addressof(cv)
+        self._clib = clib
+        for fn, args in (("me_cvode_init", [c_void_p, c_double]), ("me_cvode_free", [c_void_p]),
+                         ("me_cvode_step", [c_void_p, c_double, c_double, c_int]),
+                         ("slave_set", [c_void_p, c_void_p, c_size_t, c_void_p]),
+                         ("slave_get", [c_void_p, c_void_p, c_size_t, c_void_p])):
+            getattr(clib, fn).argtypes = args
+        clib.me_cvode_free.restype = None
 
     def _after_init(self, t: float) -> None:
-        """Initialization ends in event mode: event iteration, then continuous time."""
+        """Initialization ends in event mode: event iteration, then continuous time (and, for
+        CVODE, its memory: absolute tolerances = tolerance x each state's nominal, as fmpy sets)."""
         st = self._event_iteration(t, entered=True)
         if st > 1:
             raise FMUError(self.name, self.function_name(1), t, status_text(st))
+        if self.cv is not None:
+            nx = self.lib.nx
+            if nx:
+                f = "fmi2GetNominalsOfContinuousStates" if self.lib.fmi == 2 else "fmi3GetNominalsOfContinuousStates"
+                nom = np.ones(nx)
+                if self.lib.bind(f, [c_void_p, c_void_p, c_size_t])(self.h, nom.ctypes.data, nx) <= 1:
+                    self.abstol[:nx] = self.tolerance * np.where(np.isfinite(nom) & (nom > 0), np.abs(nom), 1.0)
+            r = self._clib.me_cvode_init(ctypes.addressof(self.st), t)
+            if r != 0:
+                raise FMUError(self.name, "CVodeInit", t, CV_FLAGS.get(r, f"flag {r}"))
+
+    def _cvode_plain(self) -> tuple:
+        c, a = self._clib, ctypes.addressof(self.st)
+        return (c.slave_set, c.me_cvode_step, c.slave_get, a, None)
+
+    def free(self) -> None:
+        if self.cv is not None and self.cv.mem:
+            self._clib.me_cvode_free(ctypes.addressof(self.st))
+        super().free()
 
     # ---- the step (plain form); _slaves.c me_step is the same, statement for statement
     def _fail(self, fn: int, st: int) -> int:
@@ -623,10 +723,18 @@ class _ModelExchange:
     def function_name(self, which: int) -> str:
         if which != 1:
             return self.fn_names[which]
-        return ME_FN[self.lib.fmi][int(self.st.last_fn)] + f" (model exchange, {self.nsub} RK4 sub-steps per step)"
+        fn = int(self.st.last_fn)
+        if self.cv is not None:
+            where = f"model exchange, CVODE tolerance {self.tolerance:g}"
+            if fn == FN_CVODE:
+                return f"CVode ({where}; {CV_FLAGS.get(int(self.cv.flag), f'flag {int(self.cv.flag)}')})"
+            return ME_FN[self.lib.fmi][fn] + f" ({where})"
+        return ME_FN[self.lib.fmi][fn] + f" (model exchange, {self.nsub} RK4 sub-steps per step)"
 
     def compiled(self, clib) -> tuple[int, int, int, int, int]:
         lib, st = self.lib, self.st
+        if self.cv is not None:
+            return (ctypes.addressof(st), _addr(clib.slave_set), _addr(clib.me_cvode_step), _addr(clib.slave_get), 0)
         names = ME_FN[lib.fmi]
         st.set_time, st.set_x, st.get_dx = (lib.address(names[i]) for i in (FN_SET_TIME, FN_SET_X, FN_GET_DX))
         st.get_x, st.get_z, st.completed = (lib.address(names[i]) for i in (FN_GET_X, FN_GET_Z, FN_COMPLETED))
@@ -640,15 +748,16 @@ class _ModelExchange:
 class Me2Slave(_ModelExchange, Fmi2Slave):
     fmi_type = 0  # fmi2ModelExchange
 
-    def __init__(self, lib, name, *, logging=False, substeps=1):
+    def __init__(self, lib, name, *, logging=False, substeps=1, integrator="rk4", tolerance=1e-6):
         self.st = SlaveStruct()
         Fmi2Slave.__init__(self, lib, name, logging=logging)
-        self._setup_me(substeps)
+        self._setup_me(substeps, integrator, tolerance)
 
     def plain(self) -> tuple:
         p = getattr(self, "_plain", None)
         if p is None:
-            p = self._plain = (self.set_real, self._me_step, self.get_real, self.c, None)
+            p = self._plain = (self._cvode_plain() if self.cv is not None else
+                               (self.set_real, self._me_step, self.get_real, self.c, None))
         return p
 
 
@@ -656,9 +765,9 @@ class Me2Slave(_ModelExchange, Fmi2Slave):
 class Me3Slave(_ModelExchange, Fmi3Slave):
     _inst_fn = "fmi3InstantiateModelExchange"
 
-    def __init__(self, lib, name, *, logging=False, substeps=1):
+    def __init__(self, lib, name, *, logging=False, substeps=1, integrator="rk4", tolerance=1e-6):
         Fmi3Slave.__init__(self, lib, name, logging=logging)
-        self._setup_me(substeps)
+        self._setup_me(substeps, integrator, tolerance)
 
     def _instantiate3(self):
         lib = self.lib
@@ -670,7 +779,8 @@ class Me3Slave(_ModelExchange, Fmi3Slave):
     def plain(self) -> tuple:
         p = getattr(self, "_plain", None)
         if p is None:
-            p = self._plain = (self._set, self._me_step, self._get, None, None)
+            p = self._plain = (self._cvode_plain() if self.cv is not None else
+                               (self._set, self._me_step, self._get, None, None))
         return p
 
 
@@ -682,11 +792,14 @@ def function_names(fmi: int, kind: str) -> tuple[str, str, str]:
     return Fmi3Slave.fn_names if fmi == 3 else Slave.fn_names
 
 
-def open_slave(path: Path, name: str, *, kind: str = "cs", logging: bool = False, substeps: int = 1) -> Slave:
-    """An instance of the FMU at ``path`` in the master's shape, for its standard and the kind asked."""
+def open_slave(path: Path, name: str, *, kind: str = "cs", logging: bool = False, substeps: int = 1,
+               integrator: str = "rk4", tolerance: float = 1e-6) -> Slave:
+    """An instance of the FMU at ``path`` in the master's shape, for its standard and the kind asked
+    (model exchange: RK4 in ``substeps`` per step, or CVODE to ``tolerance``)."""
     lib = library(path, kind)
     if kind == "me":
-        return (Me3Slave if lib.fmi == 3 else Me2Slave)(lib, name, logging=logging, substeps=substeps)
+        return (Me3Slave if lib.fmi == 3 else Me2Slave)(lib, name, logging=logging, substeps=substeps,
+                                                        integrator=integrator, tolerance=tolerance)
     return (Fmi3Slave if lib.fmi == 3 else Fmi2Slave)(lib, name, logging=logging)
 
 

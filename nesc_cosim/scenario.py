@@ -58,6 +58,8 @@ class FmuInstance:
     fmi: int = 2               # FMI version of the file: 2 or 3
     kind: str = "cs"           # run as co-simulation ("cs") or model exchange ("me", integrated by the master)
     substeps: int = 4          # model exchange: RK4 sub-steps per communication step
+    integrator: str = "rk4"    # model exchange: "rk4" or "cvode"
+    tolerance: float = 1e-6    # model exchange with CVODE: relative tolerance
     logging: bool = False      # print the FMU's log messages as they arrive
     inputs: tuple[tuple[str, int, str, Any], ...] = ()  # inputs held at a constant value (name, vr, type, value)
     table: "InputTable | None" = None   # inputs fed over time (their values at the start are among inputs)
@@ -686,11 +688,20 @@ def _read_fmus(ctx: "_Plants", t: _Table) -> None:
             return ScenarioError(ctx.file, key, msg)
 
         ctx.add(name, path, source, ft.field("fmu"), params, err, kind=f["kind"], kind_field="kind",
-                substeps=f["substeps"], logging=f["logging"], inputs=inputs)
+                substeps=f["substeps"], logging=f["logging"], inputs=inputs, integrator=f["integrator"],
+                tolerance=f["tolerance"])
         if f["table"] is not None:
             _read_input_table(ctx, ft.table("table"), name)
-        if f["substeps"] != 4 and ctx.instances[-1].kind != "me":
-            raise ft.err("substeps", "applies to model exchange only (kind = \"me\")")
+        me = ctx.instances[-1].kind == "me"
+        for key, default in (("substeps", 4), ("integrator", "rk4"), ("tolerance", 1e-6)):
+            if f[key] != default and not me:
+                raise ft.err(key, "applies to model exchange only (kind = \"me\")")
+        if f["integrator"] == "cvode" and f["substeps"] != 4:
+            raise ft.err("substeps", "applies to RK4 only; CVODE chooses its own steps (set tolerance)")
+        if f["integrator"] == "rk4" and f["tolerance"] != 1e-6:
+            raise ft.err("tolerance", "applies to CVODE only (integrator = \"cvode\"); RK4 takes substeps")
+        if f["tolerance"] >= 1.0:
+            raise ft.err("tolerance", f"is {f['tolerance']:g}: a relative tolerance is below 1 (1e-6 is usual)")
         ft.done()
     t.done()
 
@@ -892,7 +903,7 @@ class _Plants:
 
     def add(self, name: str, path: Path, source: str, fmu_field: str, params: list, err, *,
             kind: str | None = None, kind_field: str = "kind", substeps: int = 4, logging: bool = False,
-            inputs: list | None = None) -> None:
+            inputs: list | None = None, integrator: str = "rk4", tolerance: float = 1e-6) -> None:
         """Check an FMU and its parameter values; ``params`` is [(name, value, error field)]."""
         if name in self.variables:
             raise err(fmu_field, f"a second FMU instance named '{name}'")
@@ -922,7 +933,8 @@ class _Plants:
         iface = md.coSimulation if kind == "cs" else md.modelExchange
         self.instances.append(FmuInstance(name, path, source, iface.modelIdentifier, md.guid, tuple(checked),
                                           fmi=3 if md.fmiVersion.startswith("3") else 2, kind=kind,
-                                          substeps=substeps, logging=logging, inputs=tuple(held)))
+                                          substeps=substeps, logging=logging, inputs=tuple(held),
+                                          integrator=integrator, tolerance=tolerance))
         for iname, *_ in held:   # inputs held at a constant value
             self.driven[f"{name}.{iname}"] = f"the constant inputs of [fmus.{name}]"
 

@@ -1,0 +1,46 @@
+"""Build a Modelica Reference-FMU (https://github.com/modelica/Reference-FMUs, BSD-2-Clause,
+vendored here unchanged from commit 1258711a, 2026-08-12) from its source, as its CMake
+build does: the model's ``model.c`` with the shared ``src/fmi{2,3}Functions.c`` and
+``src/cosimulation.c``, ``FMI_VERSION`` and ``DISABLE_PREFIX`` defined. These are plants
+written by other people, in another style than ``fmus/`` (a bouncing ball with state events,
+the stiff Van der Pol oscillator, a stair of time events)."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+import tempfile
+import zipfile
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+MODELS = ("BouncingBall", "VanDerPol", "Stair")
+
+
+def build(model: str, fmi: int, out_dir: Path) -> Path:
+    """``out_dir/<model>-fmi<fmi>.fmu`` built from source (both CS and ME in one FMU)."""
+    out = Path(out_dir) / f"{model}-fmi{fmi}.fmu"
+    if out.is_file():
+        return out
+    platform = "linux64" if fmi == 2 else "x86_64-linux"
+    with tempfile.TemporaryDirectory() as tmp:
+        so = Path(tmp) / f"{model}.so"
+        cmd = [shutil.which("gcc") or "cc", "-shared", "-fPIC", "-O2", f"-DFMI_VERSION={fmi}", "-DDISABLE_PREFIX",
+               f"-I{HERE / 'include'}", f"-I{HERE / model}", str(HERE / model / "model.c"),
+               str(HERE / "src" / f"fmi{fmi}Functions.c"), str(HERE / "src" / "cosimulation.c"), "-o", str(so), "-lm"]
+        subprocess.run(cmd, check=True, capture_output=True, text=True)
+        part = out.with_suffix(".part")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as z:
+            z.write(HERE / model / f"FMI{fmi}.xml", "modelDescription.xml")
+            z.write(so, f"binaries/{platform}/{model}.so")
+        part.replace(out)
+    return out
+
+
+if __name__ == "__main__":
+    dest = Path(sys.argv[1]) if len(sys.argv) > 1 else Path.cwd()
+    for m in MODELS:
+        for v in (2, 3):
+            print(build(m, v, dest))
