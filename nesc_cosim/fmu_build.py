@@ -29,7 +29,7 @@ def quoteattr(text: str) -> str:
     text = text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;").replace('"', "&quot;")
     return '"' + text.replace("\n", "&#10;").replace("\r", "&#13;").replace("\t", "&#9;") + '"'
 
-BUILDER_VERSION = "2"
+BUILDER_VERSION = "3"   # 3: FMU state get/set offered (canGetAndSetFMUstate)
 FMI_VERSIONS = (2, 3)
 PLATFORM = {2: "linux64", 3: "x86_64-linux"}   # the binaries/ folder of each standard
 CFLAGS = ("-std=gnu11", "-O2", "-fPIC", "-shared", "-Wall", "-Wextra", "-Werror=implicit-function-declaration",
@@ -226,14 +226,14 @@ def _interfaces(table: ModelTable, sources: list[str], fmi_version: int) -> list
     mi = table.model_identifier
     files = ["    <SourceFiles>", *(f'      <File name="{s}"/>' for s in sources), "    </SourceFiles>"]
     if fmi_version == 3:  # FMI 3 lists sources in the build description, not here
-        return [f'  <ModelExchange modelIdentifier="{mi}" canGetAndSetFMUState="false"/>',
+        return [f'  <ModelExchange modelIdentifier="{mi}" canGetAndSetFMUState="true"/>',
                 f'  <CoSimulation modelIdentifier="{mi}" canHandleVariableCommunicationStepSize="true"'
-                ' canGetAndSetFMUState="false" hasEventMode="false"/>']
+                ' canGetAndSetFMUState="true" hasEventMode="false"/>']
     return [f'  <ModelExchange modelIdentifier="{mi}" canBeInstantiatedOnlyOncePerProcess="false"'
-            ' canNotUseMemoryManagementFunctions="true">', *files, "  </ModelExchange>",
+            ' canNotUseMemoryManagementFunctions="true" canGetAndSetFMUstate="true">', *files, "  </ModelExchange>",
             f'  <CoSimulation modelIdentifier="{mi}" canHandleVariableCommunicationStepSize="true"'
-            ' canBeInstantiatedOnlyOncePerProcess="false" canNotUseMemoryManagementFunctions="true">',
-            *files, "  </CoSimulation>"]
+            ' canBeInstantiatedOnlyOncePerProcess="false" canNotUseMemoryManagementFunctions="true"'
+            ' canGetAndSetFMUstate="true">', *files, "  </CoSimulation>"]
 
 
 def _model_description2(table: ModelTable, guid: str, sources: list[str]) -> str:

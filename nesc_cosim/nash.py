@@ -89,6 +89,8 @@ class SteadyStateEvaluator:
         except BaseException:
             self.close()
             raise
+        # with FMU state, the difference quotients of a dynamic plant start from one settled base
+        self.can_save = all(inst.can_save() for _, inst in self.instances)
         self.index = {f.name: i for i, f in enumerate(sc.fmus)}
         self.by_name = {f.name: inst for f, inst in self.instances}
         self.steppers = [_stepper(inst) for _, inst in self.instances]
@@ -200,6 +202,21 @@ class SteadyStateEvaluator:
             v[i] += 1e-3 * max(1.0, abs(u[i]))
             self.measure(v)
 
+    def save(self):
+        """Every instance's state and the time, where every FMU offers FMU state (else None)."""
+        if not self.can_save:
+            return None
+        return self.t, [inst.save(self.t) for _, inst in self.instances]
+
+    def restore(self, snap) -> None:
+        self.t = snap[0]
+        for (_, inst), s in zip(self.instances, snap[1]):
+            inst.restore(s, self.t)
+
+    def release(self, snap) -> None:
+        for (_, inst), s in zip(self.instances, snap[1]):
+            inst.release(s)
+
     @property
     def settle_time(self) -> float:
         return self.longest * self.sc.step if self.dynamic else 0.0
@@ -235,21 +252,38 @@ def _stepper(inst):
 
 
 def pseudogradient(ev: SteadyStateEvaluator, u: np.ndarray, rel_step: float = 1e-5) -> np.ndarray:
+    """F(u) by central differences. A dynamic plant whose FMUs offer FMU state is settled at u
+    first and each evaluation starts from that state (F then is a function of u, not of the
+    order of the evaluations); otherwise each goes on from where the last one settled."""
     sc = ev.sc
     F = np.empty(len(u))
     base = None
-    for i, a in enumerate(sc.agents):
-        if a.kind == "gradient":
-            if base is None:
-                base = ev.measure(u)
-            F[i] = base[i]
-            continue
-        d = rel_step * max(1.0, abs(u[i]))
-        up, dn = u.copy(), u.copy()
-        up[i] += d
-        dn[i] -= d
-        g = (ev.measure(up)[i] - ev.measure(dn)[i]) / (2 * d)
-        F[i] = -g if a.kind == "payoff" else g
+    snap = None
+    if ev.dynamic and ev.can_save:
+        base = ev.measure(u)
+        snap = ev.save()
+    try:
+        for i, a in enumerate(sc.agents):
+            if a.kind == "gradient":
+                if base is None:
+                    base = ev.measure(u)
+                F[i] = base[i]
+                continue
+            d = rel_step * max(1.0, abs(u[i]))
+            up, dn = u.copy(), u.copy()
+            up[i] += d
+            dn[i] -= d
+            hi = ev.measure(up)[i]
+            if snap is not None:
+                ev.restore(snap)
+            lo = ev.measure(dn)[i]
+            if snap is not None:
+                ev.restore(snap)
+            g = (hi - lo) / (2 * d)
+            F[i] = -g if a.kind == "payoff" else g
+    finally:
+        if snap is not None:
+            ev.release(snap)
     return F
 
 

@@ -319,6 +319,45 @@ class Slave:
     def _after_init(self, t: float) -> None:
         """What a kind does once initialization has ended (model exchange: event iteration)."""
 
+    # FMU state (fmi2GetFMUstate / fmi3GetFMUState), where the FMU offers it: the NE solver's
+    # evaluations start from one settled base
+    def can_save(self) -> bool:
+        iface = self.lib.md.coSimulation if self.kind == "cs" else self.lib.md.modelExchange
+        return bool(iface is not None and iface.canGetAndSetFMUstate)
+
+    def _state_fns(self):
+        fns = getattr(self, "_sfns", None)
+        if fns is None:
+            names = (("fmi2GetFMUstate", "fmi2SetFMUstate", "fmi2FreeFMUstate") if self.lib.fmi == 2 else
+                     ("fmi3GetFMUState", "fmi3SetFMUState", "fmi3FreeFMUState"))
+            b = self.lib.bind
+            fns = self._sfns = (names, b(names[0], [c_void_p, POINTER(c_void_p)]), b(names[1], [c_void_p, c_void_p]),
+                                b(names[2], [c_void_p, POINTER(c_void_p)]))
+        return fns
+
+    def save(self, t: float) -> list:
+        """The instance's state now: the FMU's (and, for model exchange, the master's copy of it)."""
+        names, get, _, _ = self._state_fns()
+        p = c_void_p()
+        _check(get(self.c, byref(p)), self.name, names[0], t)
+        return [p] + self._save_own()
+
+    def restore(self, snap: list, t: float) -> None:
+        names, _, set_, _ = self._state_fns()
+        _check(set_(self.c, snap[0]), self.name, names[1], t)
+        self._restore_own(snap)
+
+    def release(self, snap: list) -> None:
+        names, _, _, free_ = self._state_fns()
+        if snap[0]:
+            free_(self.c, byref(snap[0]))
+
+    def _save_own(self) -> list:
+        return []
+
+    def _restore_own(self, snap: list) -> None:
+        """What the master keeps of an instance besides the FMU (model exchange: its states)."""
+
     # convenience for the solver and tests (not the hot loop)
     def set(self, vrs: list[int], values: list[float], t: float = 0.0) -> None:
         set_real, _, _, h, _ = self.plain()
@@ -593,6 +632,16 @@ class _ModelExchange:
             r = self._clib.me_cvode_init(ctypes.addressof(self.st), t)
             if r != 0:
                 raise FMUError(self.name, "CVodeInit", t, CV_FLAGS.get(r, f"flag {r}"))
+
+    def _save_own(self) -> list:
+        return [self.x.copy(), self.zprev.copy(), self.has_next_event, self.next_event]
+
+    def _restore_own(self, snap: list) -> None:
+        self.x[:], self.zprev[:] = snap[1], snap[2]
+        self.has_next_event, self.next_event = snap[3], snap[4]
+        self.st.has_next_event, self.st.next_event = int(snap[3]), snap[4]
+        if self.cv is not None:
+            self.cv.restart = 1          # CVODE starts again from the restored states and time
 
     def _cvode_plain(self) -> tuple:
         c, a = self._clib, ctypes.addressof(self.st)

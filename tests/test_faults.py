@@ -51,7 +51,7 @@ def test_fault_is_reported_and_recording_kept(cli, tmp_path, mode, function, det
     assert f"FMU instance 'plant': {function} {detail}" in err[0]
     assert "t = 5 s" in err[0]
     if mode in (3, 6):      # the FMU's own numbers ran away: the remedy for a co-simulation FMU
-        assert 'run it as model exchange (kind = "me") if it offers it, or with a smaller run.step' in err[0]
+        assert 'run it as model exchange (kind = "me", integrator = "cvode") if it offers it, or with a smaller run.step' in err[0]
     assert str(SCN) in err[0]
     assert_recorded_until(out, 4.99)
 
@@ -112,7 +112,7 @@ def test_an_fmu_whose_own_integrator_diverges_is_blamed_not_the_controller(cli, 
     assert ("FMU instance 'plant': fmi2DoStep gave an output that grew without bound: plant.J went from "
             "|plant.J| <= 1 after initialisation to 1e+10 at t = 5.06 s while the agents' actions stayed in their range, "
             "then plant.J = inf") in err[0]
-    assert 'run it as model exchange (kind = "me") if it offers it, or with a smaller run.step' in err[0]
+    assert 'run it as model exchange (kind = "me", integrator = "cvode") if it offers it, or with a smaller run.step' in err[0]
     assert "controller diverged" not in err[0]
     rec = recording.read(out)
     assert "/fault" in rec

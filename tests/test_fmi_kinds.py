@@ -332,3 +332,36 @@ def test_fmus_validate_names_what_keeps_an_fmu_from_running(cli, tmp_path):
     assert r.returncode == 1 and "not a readable FMU" in r.stdout
     r = cli("fmus", "validate", str(tmp_path / "none.fmu"))
     assert r.returncode == 2 and "no such FMU file" in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("fmi,kind,integrator", [(2, "cs", "rk4"), (3, "cs", "rk4"), (2, "me", "rk4"),
+                                                 (3, "me", "rk4"), (2, "me", "cvode"), (3, "me", "cvode")])
+def test_fmu_state_round_trip(fmi, kind, integrator):
+    """FMU state (fmi2GetFMUstate / fmi3GetFMUState, which the library plants offer): an instance
+    restored to a saved state and driven by the same inputs gives the same outputs to the bit,
+    for every standard, kind and integrator (model exchange restores the master's copy of the
+    states too, and restarts CVODE). The NE solver starts its differences from such a state."""
+    from nesc_cosim import fmu_build
+
+    path = fmu_build.build_fmu("MassDamper", fmi_version=fmi)
+    vr = {v.name: v.valueReference for v in read_model_description(str(path)).modelVariables}
+    s = plant.open_slave(path, f"md-state-{fmi}{kind}{integrator}", kind=kind, integrator=integrator)
+    assert s.can_save()
+    s.initialize(0.0, None, [])
+
+    def drive(k0: int, n: int) -> list:
+        out = []
+        for k in range(k0, k0 + n):
+            s.set([vr["u"]], [5.0 + np.sin(0.3 * k)], k * 0.01)
+            s.step(k * 0.01, 0.01)
+            out.append(s.get([vr["x"], vr["v"], vr["J"]]))
+        return out
+
+    drive(0, 50)
+    snap = s.save(0.5)
+    first = drive(50, 80)
+    s.restore(snap, 0.5)
+    again = drive(50, 80)
+    s.release(snap)
+    s.free()
+    assert first == again and abs(first[-1][0]) > 1e-5

@@ -3,7 +3,7 @@
  *
  * Every fmi2* entry point exists (importers such as fmpy bind all of them when
  * they load the library); features a plant has no use for (FMU state,
- * directional derivatives, strings, integers, booleans) answer fmi2Error with a
+ * serialized FMU states, directional derivatives, strings, integers, booleans) answer fmi2Error with a
  * logged reason. Only Real variables exist, addressed by value reference. */
 #include <stdarg.h>
 #include <stdio.h>
@@ -139,9 +139,23 @@ NO_VARIABLES_OF_TYPE(fmi2SetInteger, const fmi2Integer)
 NO_VARIABLES_OF_TYPE(fmi2SetBoolean, const fmi2Boolean)
 NO_VARIABLES_OF_TYPE(fmi2SetString, const fmi2String)
 
-fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s) { (void)s; UNSUPPORTED("fmi2GetFMUstate"); }
-fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate s) { (void)s; UNSUPPORTED("fmi2SetFMUstate"); }
-fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *s) { (void)s; UNSUPPORTED("fmi2FreeFMUstate"); }
+fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s) {
+    if (!c || !s) return fmi2Error;
+    REQUIRE((*s = (fmi2FMUstate)model_snapshot(M, (ModelSnapshot *)*s)) != NULL, "fmi2GetFMUstate: out of memory");
+    return fmi2OK;
+}
+fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate s) {
+    if (!c) return fmi2Error;
+    REQUIRE(s != NULL, "fmi2SetFMUstate: no FMU state given");
+    model_restore(M, (const ModelSnapshot *)s);
+    return fmi2OK;
+}
+fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *s) {
+    if (!c || !s) return fmi2Error;
+    free(*s);
+    *s = NULL;
+    return fmi2OK;
+}
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate s, size_t *n) { (void)s; (void)n; UNSUPPORTED("fmi2SerializedFMUstateSize"); }
 fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t n) { (void)s; (void)b; (void)n; UNSUPPORTED("fmi2SerializeFMUstate"); }
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t n, fmi2FMUstate *s) { (void)s; (void)b; (void)n; UNSUPPORTED("fmi2DeSerializeFMUstate"); }

@@ -183,9 +183,23 @@ fmi3Status fmi3GetVariableDependencies(fmi3Instance instance, fmi3ValueReference
                                        size_t ei[], fmi3DependencyKind kinds[], size_t n) {
     (void)dependent; (void)ed; (void)ind; (void)ei; (void)kinds; (void)n; UNSUPPORTED("fmi3GetVariableDependencies");
 }
-fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState *s) { (void)s; UNSUPPORTED("fmi3GetFMUState"); }
-fmi3Status fmi3SetFMUState(fmi3Instance instance, fmi3FMUState s) { (void)s; UNSUPPORTED("fmi3SetFMUState"); }
-fmi3Status fmi3FreeFMUState(fmi3Instance instance, fmi3FMUState *s) { (void)s; UNSUPPORTED("fmi3FreeFMUState"); }
+fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState *s) {
+    if (!instance || !s) return fmi3Error;
+    REQUIRE((*s = (fmi3FMUState)model_snapshot(M, (ModelSnapshot *)*s)) != NULL, "fmi3GetFMUState: out of memory");
+    return fmi3OK;
+}
+fmi3Status fmi3SetFMUState(fmi3Instance instance, fmi3FMUState s) {
+    if (!instance) return fmi3Error;
+    REQUIRE(s != NULL, "fmi3SetFMUState: no FMU state given");
+    model_restore(M, (const ModelSnapshot *)s);
+    return fmi3OK;
+}
+fmi3Status fmi3FreeFMUState(fmi3Instance instance, fmi3FMUState *s) {
+    if (!instance || !s) return fmi3Error;
+    free(*s);
+    *s = NULL;
+    return fmi3OK;
+}
 fmi3Status fmi3SerializedFMUStateSize(fmi3Instance instance, fmi3FMUState s, size_t *size) { (void)s; (void)size; UNSUPPORTED("fmi3SerializedFMUStateSize"); }
 fmi3Status fmi3SerializeFMUState(fmi3Instance instance, fmi3FMUState s, fmi3Byte b[], size_t size) { (void)s; (void)b; (void)size; UNSUPPORTED("fmi3SerializeFMUState"); }
 fmi3Status fmi3DeserializeFMUState(fmi3Instance instance, const fmi3Byte b[], size_t size, fmi3FMUState *s) { (void)s; (void)b; (void)size; UNSUPPORTED("fmi3DeserializeFMUState"); }

@@ -31,6 +31,27 @@ static void model_free(Model *m) {
     free(m);
 }
 
+/* An FMU state (fmi2GetFMUstate / fmi3GetFMUState): a copy of what the model is, its values,
+ * time and mode; the instance's name and callbacks stay the instance's. */
+typedef struct { double r[NR > 0 ? NR : 1]; double time; int state, terminate; } ModelSnapshot;
+
+static ModelSnapshot *model_snapshot(Model *m, ModelSnapshot *into) {
+    ModelSnapshot *s = into ? into : (ModelSnapshot *)malloc(sizeof(ModelSnapshot));
+    if (!s) return NULL;
+    memcpy(s->r, m->r, sizeof s->r);
+    s->time = m->time;
+    s->state = m->state;
+    s->terminate = m->terminate;
+    return s;
+}
+
+static void model_restore(Model *m, const ModelSnapshot *s) {
+    memcpy(m->r, s->r, sizeof s->r);
+    m->time = s->time;
+    m->state = s->state;
+    m->terminate = s->terminate;
+}
+
 /* Back to the start values (fmi2Reset, fmi3Reset). */
 static void model_reset(Model *m) {
     memcpy(m->r, start_values, sizeof start_values);
