@@ -99,6 +99,25 @@ static int event_iteration(Slave *s) {
     return 0;
 }
 
+/* completedIntegratorStep, either standard: whether the FMU asks for an event (in *event). */
+static int completed_step(Slave *s, int *event) {
+    int st;
+    if (s->fmi == 2) {
+        int enter = 0, term = 0;
+        st = ((completed2_t)s->completed)(s->inst, 1, &enter, &term);
+        if (st > 1) return fail(s, FN_COMPLETED, st);
+        if (term) return fail(s, FN_COMPLETED, TERMINATED);
+        *event = enter != 0;
+    } else {
+        bool enter = false, term = false;
+        st = ((completed3_t)s->completed)(s->inst, true, &enter, &term);
+        if (st > 1) return fail(s, FN_COMPLETED, st);
+        if (term) return fail(s, FN_COMPLETED, TERMINATED);
+        *event = enter;
+    }
+    return st;
+}
+
 /* One communication step [t, t + dt] of a model-exchange FMU, inputs held. */
 int me_step(Slave *s, double t, double dt, int flag) {
     const int64_t nx = s->nx, nz = s->nz, nsub = s->nsub, w = nx > 0 ? nx : 1;
@@ -143,19 +162,7 @@ int me_step(Slave *s, double t, double dt, int flag) {
         } else if ((st = set_time(s->inst, t1)) > 1) {
             return fail(s, FN_SET_TIME, st);
         }
-        if (s->fmi == 2) {
-            int enter = 0, term = 0;
-            st = ((completed2_t)s->completed)(s->inst, 1, &enter, &term);
-            if (st > 1) return fail(s, FN_COMPLETED, st);
-            if (term) return fail(s, FN_COMPLETED, TERMINATED);
-            event = enter != 0;
-        } else {
-            bool enter = false, term = false;
-            st = ((completed3_t)s->completed)(s->inst, true, &enter, &term);
-            if (st > 1) return fail(s, FN_COMPLETED, st);
-            if (term) return fail(s, FN_COMPLETED, TERMINATED);
-            event = enter;
-        }
+        if ((st = completed_step(s, &event)) > 1) return st;
         if (!event && s->has_next_event && s->next_event <= t1) event = 1;
         if (nz) {
             if ((st = ((vec_t)s->get_z)(s->inst, s->z, (size_t)nz)) > 1) return fail(s, FN_GET_Z, st);
@@ -334,19 +341,7 @@ int me_cvode_step(Slave *s, double t, double dt, int flag) {
         c->steps++;
         if ((st = ((time_t_)s->set_time)(s->inst, time)) > 1) return fail(s, FN_SET_TIME, st);
         if (s->nx && (st = ((cvec_t)s->set_x)(s->inst, s->x, (size_t)s->nx)) > 1) return fail(s, FN_SET_X, st);
-        if (s->fmi == 2) {
-            int enter = 0, term = 0;
-            st = ((completed2_t)s->completed)(s->inst, 1, &enter, &term);
-            if (st > 1) return fail(s, FN_COMPLETED, st);
-            if (term) return fail(s, FN_COMPLETED, TERMINATED);
-            event = enter != 0;
-        } else {
-            bool enter = false, term = false;
-            st = ((completed3_t)s->completed)(s->inst, true, &enter, &term);
-            if (st > 1) return fail(s, FN_COMPLETED, st);
-            if (term) return fail(s, FN_COMPLETED, TERMINATED);
-            event = enter;
-        }
+        if ((st = completed_step(s, &event)) > 1) return st;
         if (r == CV_ROOT_RETURN || (s->has_next_event && s->next_event <= time)) event = 1;
         if (event) {
             if ((st = event_iteration(s)) > 1) return st;
@@ -355,4 +350,115 @@ int me_cvode_step(Slave *s, double t, double dt, int flag) {
         }
     }
     return 0;
+}
+
+/* ---- Integer and Boolean variables, for any slave ---------------------------------------
+ * A slave with Integer/Boolean (FMI 3: Int8..UInt64, Boolean) variables in its connections or
+ * recording is wrapped once: the master sees the same three pointers, every value a double,
+ * the typed variables under synthetic references TYPED_BASE + j (FMI 2 numbers references per
+ * type, so a Real and an Integer may share one). Real references pass through to the inner
+ * slave in one call; each typed one is converted to or from its own type. */
+#define TYPED_BASE 0xFFFFFF00u
+enum { TY_I32 = 1, TY_B32, TY_BOOL, TY_I8, TY_U8, TY_I16, TY_U16, TY_U32, TY_I64, TY_U64 };
+
+typedef int (*sset_t)(void *, const unsigned *, size_t, const double *);
+typedef int (*sget_t)(void *, const unsigned *, size_t, double *);
+typedef int (*sstep_t)(void *, double, double, int);
+typedef int (*bstat_t)(void *, int, int *);
+typedef int (*tv2_t)(void *, const unsigned *, size_t, void *);
+typedef int (*tv3_t)(void *, const unsigned *, size_t, void *, size_t);
+
+typedef struct {
+    void *inner, *set, *step, *get, *terminated;   /* the inner slave's compiled shape */
+    void *raw;                                     /* the FMU instance itself */
+    int64_t fmi, ntyped, nbuf;
+    const unsigned *tvr;                           /* per typed variable: its own reference */
+    const int64_t *tkind;                          /* ... its TY_* */
+    void *const *tget, *const *tset;               /* ... its getter and setter */
+    unsigned *vr_buf;                              /* nbuf each: the Real part of a call */
+    double *dbuf;
+} Typed;
+
+typedef union { int8_t i8; uint8_t u8; int16_t i16; uint16_t u16; int32_t i32; uint32_t u32;
+                int64_t i64; uint64_t u64; bool b; } AnyInt;
+
+static int typed_get_one(Typed *T, unsigned j, double *out) {
+    AnyInt a;
+    int st;
+    a.u64 = 0;
+    st = T->fmi == 3 ? ((tv3_t)T->tget[j])(T->raw, &T->tvr[j], 1, &a, 1)
+                     : ((tv2_t)T->tget[j])(T->raw, &T->tvr[j], 1, &a);
+    switch (T->tkind[j]) {
+        case TY_I32: *out = (double)a.i32; break;
+        case TY_B32: *out = a.i32 != 0 ? 1.0 : 0.0; break;
+        case TY_BOOL: *out = a.b ? 1.0 : 0.0; break;
+        case TY_I8: *out = (double)a.i8; break;
+        case TY_U8: *out = (double)a.u8; break;
+        case TY_I16: *out = (double)a.i16; break;
+        case TY_U16: *out = (double)a.u16; break;
+        case TY_U32: *out = (double)a.u32; break;
+        case TY_I64: *out = (double)a.i64; break;
+        default: *out = (double)a.u64; break;
+    }
+    return st;
+}
+
+static int typed_set_one(Typed *T, unsigned j, double v) {
+    AnyInt a;
+    a.u64 = 0;
+    switch (T->tkind[j]) {
+        case TY_I32: a.i32 = (int32_t)v; break;
+        case TY_B32: a.i32 = v != 0.0; break;
+        case TY_BOOL: a.b = v != 0.0; break;
+        case TY_I8: a.i8 = (int8_t)v; break;
+        case TY_U8: a.u8 = (uint8_t)v; break;
+        case TY_I16: a.i16 = (int16_t)v; break;
+        case TY_U16: a.u16 = (uint16_t)v; break;
+        case TY_U32: a.u32 = (uint32_t)v; break;
+        case TY_I64: a.i64 = (int64_t)v; break;
+        default: a.u64 = (uint64_t)v; break;
+    }
+    return T->fmi == 3 ? ((tv3_t)T->tset[j])(T->raw, &T->tvr[j], 1, &a, 1)
+                       : ((tv2_t)T->tset[j])(T->raw, &T->tvr[j], 1, &a);
+}
+
+static int worst(int a, int b) { return a > b ? a : b; }
+
+int typed_get(Typed *T, const unsigned *vr, size_t n, double *v) {
+    size_t i, nr = 0, k = 0;
+    int st = 0;
+    for (i = 0; i < n; i++) if (vr[i] < TYPED_BASE) nr++;
+    if (nr == n) return ((sget_t)T->get)(T->inner, vr, n, v);
+    if ((int64_t)nr > T->nbuf) return 3;
+    for (i = 0, nr = 0; i < n; i++) if (vr[i] < TYPED_BASE) T->vr_buf[nr++] = vr[i];
+    if (nr && (st = ((sget_t)T->get)(T->inner, T->vr_buf, nr, T->dbuf)) > 1) return st;
+    for (i = 0; i < n; i++) {
+        if (vr[i] < TYPED_BASE) { v[i] = T->dbuf[k++]; continue; }
+        if ((int64_t)(vr[i] - TYPED_BASE) >= T->ntyped) return 3;
+        st = worst(st, typed_get_one(T, vr[i] - TYPED_BASE, &v[i]));
+        if (st > 1) return st;
+    }
+    return st;
+}
+
+int typed_set(Typed *T, const unsigned *vr, size_t n, const double *v) {
+    size_t i, nr = 0;
+    int st = 0;
+    for (i = 0; i < n; i++) if (vr[i] < TYPED_BASE) nr++;
+    if (nr == n) return ((sset_t)T->set)(T->inner, vr, n, v);
+    if ((int64_t)nr > T->nbuf) return 3;
+    for (i = 0, nr = 0; i < n; i++) {
+        if (vr[i] < TYPED_BASE) { T->vr_buf[nr] = vr[i]; T->dbuf[nr++] = v[i]; continue; }
+        if ((int64_t)(vr[i] - TYPED_BASE) >= T->ntyped) return 3;
+        st = worst(st, typed_set_one(T, vr[i] - TYPED_BASE, v[i]));
+        if (st > 1) return st;
+    }
+    if (nr) st = worst(st, ((sset_t)T->set)(T->inner, T->vr_buf, nr, T->dbuf));
+    return st;
+}
+
+int typed_step(Typed *T, double t, double h, int flag) { return ((sstep_t)T->step)(T->inner, t, h, flag); }
+
+int typed_terminated(Typed *T, int kind, int *value) {
+    return ((bstat_t)T->terminated)(T->inner, kind, value);
 }

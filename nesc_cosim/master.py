@@ -231,7 +231,7 @@ class Ensemble:
                 for k, m in enumerate(members):
                     name = f.name if K == 1 else f"{f.name}[{k}]"
                     inst = plant.open_slave(f.path, name, kind=f.kind, logging=f.logging, substeps=f.substeps,
-                                            integrator=f.integrator, tolerance=f.tolerance)
+                                            integrator=f.integrator, tolerance=f.tolerance, typed=f.typed)
                     self.instances.append(inst)
                     inst.initialize(m.start_time, m.stop_time, m.fmus[i].parameters, m.fmus[i].inputs)
                     pin = self.IN[i].ctypes.data + k * nin * 8

@@ -83,7 +83,7 @@ class SteadyStateEvaluator:
             for i, f in enumerate(sc.fmus):
                 self._crumb(3 * i)
                 inst = plant.open_slave(f.path, f"{f.name}#nash", kind=f.kind, substeps=f.substeps,
-                                        integrator=f.integrator, tolerance=f.tolerance)
+                                        integrator=f.integrator, tolerance=f.tolerance, typed=f.typed)
                 self.instances.append((f, inst))
                 inst.initialize(sc.start_time, None, f.parameters, f.inputs)
         except BaseException:

@@ -229,6 +229,22 @@ class SlaveStruct(ctypes.Structure):
                 ("cv", c_void_p)]
 
 
+class TypedStruct(ctypes.Structure):
+    """Mirrors struct Typed in _slaves.c: a slave with Integer/Boolean variables, wrapped."""
+    _fields_ = [("inner", c_void_p), ("set", c_void_p), ("step", c_void_p), ("get", c_void_p),
+                ("terminated", c_void_p), ("raw", c_void_p), ("fmi", c_int64), ("ntyped", c_int64),
+                ("nbuf", c_int64), ("tvr", c_void_p), ("tkind", c_void_p), ("tget", c_void_p), ("tset", c_void_p),
+                ("vr_buf", c_void_p), ("dbuf", c_void_p)]
+
+
+TYPED_BASE = 0xFFFFFF00   # synthetic references of Integer/Boolean variables: TYPED_BASE + j
+# the types a connection or the recording may carry besides Real: (TY_* of _slaves.c, FMI function suffix)
+TYPED_KINDS = {2: {"Integer": (1, "Integer"), "Enumeration": (1, "Integer"), "Boolean": (2, "Boolean")},
+               3: {"Int32": (1, "Int32"), "Boolean": (3, "Boolean"), "Int8": (4, "Int8"), "UInt8": (5, "UInt8"),
+                   "Int16": (6, "Int16"), "UInt16": (7, "UInt16"), "UInt32": (8, "UInt32"), "Int64": (9, "Int64"),
+                   "UInt64": (10, "UInt64"), "Enumeration": (9, "Int64")}}
+
+
 class CvStruct(ctypes.Structure):
     """Mirrors struct Cv in _slaves.c: one instance's CVODE memory and its settings."""
     _fields_ = [("api", c_void_p), ("mem", c_void_p), ("ctx", c_void_p), ("x", c_void_p), ("tol", c_void_p),
@@ -299,13 +315,82 @@ class Slave:
         self._instantiate()
         self.alive = True
 
+    typed: tuple = ()      # Integer/Boolean variables under synthetic references (enable_typed)
+
     # the master's shape: set_real, do_step, get_real, handle, terminated (plain engine)
     def plain(self) -> tuple:
-        raise NotImplementedError
+        if self.typed:
+            return self._typed_plain()
+        return self._plain_shape()
 
     def compiled(self, clib) -> tuple[int, int, int, int, int]:
         """(handle, set_real, do_step, get_real, terminated) as addresses, for _stepper.c."""
+        if self.typed:
+            return self._typed_compiled(clib)
+        return self._compiled_shape(clib)
+
+    def _plain_shape(self) -> tuple:
         raise NotImplementedError
+
+    def _compiled_shape(self, clib) -> tuple[int, int, int, int, int]:
+        raise NotImplementedError
+
+    # ---- Integer and Boolean variables: _slaves.c's Typed wraps the slave's compiled shape
+    def enable_typed(self, typed) -> None:
+        """Give the instance's Integer/Boolean variables ``typed`` ((own reference, type) each) the
+        synthetic references TYPED_BASE + j; the master and the solver then see doubles."""
+        from . import fastpath
+
+        if not typed:
+            return
+        clib = fastpath.library()
+        if clib is None:
+            raise FMUError(self.name, "Integer/Boolean connections", 0.0, "need the compiled engine, which is "
+                           f"unavailable here ({fastpath.why_not() or 'NESC_COSIM_PLAIN is set'})")
+        fmi = self.lib.fmi
+        kinds, gets, sets = [], [], []
+        for _, vtype in typed:
+            kind, suffix = TYPED_KINDS[fmi][vtype]
+            kinds.append(kind)
+            gets.append(self.lib.address(f"fmi{fmi}Get{suffix}"))
+            sets.append(self.lib.address(f"fmi{fmi}Set{suffix}"))
+        n = max(1, len(self.lib.md.modelVariables))
+        self._typed_keep = keep = (np.array([vr for vr, _ in typed], np.uint32), np.array(kinds, np.int64),
+                                   (c_void_p * len(typed))(*gets), (c_void_p * len(typed))(*sets),
+                                   np.zeros(n, np.uint32), np.zeros(n))
+        inner = self._compiled_shape(clib)
+        T = self._typed_struct = TypedStruct()
+        T.inner, T.set, T.step, T.get, T.terminated = inner
+        T.raw, T.fmi, T.ntyped, T.nbuf = self.c, fmi, len(typed), n
+        T.tvr, T.tkind = keep[0].ctypes.data, keep[1].ctypes.data
+        T.tget, T.tset = ctypes.addressof(keep[2]), ctypes.addressof(keep[3])
+        T.vr_buf, T.dbuf = keep[4].ctypes.data, keep[5].ctypes.data
+        for fn, args in (("typed_set", [c_void_p, c_void_p, c_size_t, c_void_p]),
+                         ("typed_get", [c_void_p, c_void_p, c_size_t, c_void_p]),
+                         ("typed_step", [c_void_p, c_double, c_double, c_int]),
+                         ("typed_terminated", [c_void_p, c_int, POINTER(c_int)])):
+            getattr(clib, fn).argtypes = args
+        self._tclib = clib
+        self.typed = tuple(typed)
+
+    def _typed_compiled(self, clib) -> tuple[int, int, int, int, int]:
+        T = self._typed_struct
+        return (ctypes.addressof(T), _addr(clib.typed_set), _addr(clib.typed_step), _addr(clib.typed_get),
+                _addr(clib.typed_terminated) if T.terminated else 0)
+
+    def _typed_plain(self) -> tuple:
+        p = getattr(self, "_tplain", None)
+        if p is None:
+            c, h = self._tclib, ctypes.addressof(self._typed_struct)
+            term = None
+            if self._typed_struct.terminated:
+                flag = c_int(0)
+
+                def term(_h) -> bool:   # fmi2Terminated = 3, through the wrapper
+                    flag.value = 0
+                    return c.typed_terminated(h, 3, byref(flag)) == 0 and bool(flag.value)
+            p = self._tplain = (c.typed_set, c.typed_step, c.typed_get, h, term)
+        return p
 
     def function_name(self, which: int) -> str:
         return self.fn_names[which]
@@ -414,7 +499,7 @@ class Fmi2Slave(Slave):
                start_time)
         self._after_init(start_time)
 
-    def plain(self) -> tuple:
+    def _plain_shape(self) -> tuple:
         p = getattr(self, "_plain", None)
         if p is None:
             lib = self.lib
@@ -429,7 +514,7 @@ class Fmi2Slave(Slave):
             p = self._plain = (self.set_real, do_step, self.get_real, self.c, terminated)
         return p
 
-    def compiled(self, clib) -> tuple[int, int, int, int, int]:
+    def _compiled_shape(self, clib) -> tuple[int, int, int, int, int]:
         lib = self.lib
         return (self.c, lib.address("fmi2SetReal"), lib.address("fmi2DoStep"), lib.address("fmi2GetReal"),
                 lib.address("fmi2GetBooleanStatus"))
@@ -495,7 +580,7 @@ class Fmi3Slave(Slave):
     def _get(self, h, vrs, n, values) -> int:
         return self.get_f64(self.inst, vrs, n, values, n)
 
-    def plain(self) -> tuple:
+    def _plain_shape(self) -> tuple:
         p = getattr(self, "_plain", None)
         if p is None:
             do_step = self.lib.bind("fmi3DoStep", [c_void_p, c_double, c_double, c_bool, POINTER(c_bool),
@@ -517,7 +602,7 @@ class Fmi3Slave(Slave):
             p = self._plain = (self._set, step, self._get, None, None)
         return p
 
-    def compiled(self, clib) -> tuple[int, int, int, int, int]:
+    def _compiled_shape(self, clib) -> tuple[int, int, int, int, int]:
         lib, st = self.lib, self.st
         st.set, st.get, st.do_step = lib.address("fmi3SetFloat64"), lib.address("fmi3GetFloat64"), lib.address("fmi3DoStep")
         return (ctypes.addressof(st), _addr(clib.slave_set), _addr(clib.cs3_step), _addr(clib.slave_get), 0)
@@ -593,21 +678,15 @@ class _ModelExchange:
         if clib is None:
             raise FMUError(self.name, "CVODE", 0.0, "integrator = \"cvode\" needs the compiled engine, which is "
                            f"unavailable here ({fastpath.why_not() or 'NESC_COSIM_PLAIN is set'})")
-        lib, st = self.lib, self.st
-        names = ME_FN[lib.fmi]
-        st.set_time, st.set_x, st.get_dx = (lib.address(names[i]) for i in (FN_SET_TIME, FN_SET_X, FN_GET_DX))
-        st.get_x, st.get_z, st.completed = (lib.address(names[i]) for i in (FN_GET_X, FN_GET_Z, FN_COMPLETED))
-        st.enter_event, st.update, st.enter_cont = (lib.address(names[i])
-                                                    for i in (FN_ENTER_EVENT, FN_UPDATE, FN_ENTER_CONT))
-        st.set = lib.address("fmi2SetReal" if lib.fmi == 2 else "fmi3SetFloat64")
-        st.get = lib.address("fmi2GetReal" if lib.fmi == 2 else "fmi3GetFloat64")
+        lib = self.lib
+        self._fill_pointers()
         self.abstol = np.full(max(1, lib.nx), self.tolerance)
         cv = self.cv = CvStruct()
         cv.api, cv.abstol, cv.rtol, cv.max_step = cvode_api(), self.abstol.ctypes.data, self.tolerance, 0.0
         n = max(1, len(lib.md.modelVariables))
         self.scratch, self.scratch_vr = np.zeros(n), np.zeros(n, np.uint32)
         cv.scratch, cv.scratch_vr, cv.nscratch, cv.nlast = self.scratch.ctypes.data, self.scratch_vr.ctypes.data, n, 0
-        st.cv = ctypes.addressof(cv)
+        self.st.cv = ctypes.addressof(cv)
         self._clib = clib
         for fn, args in (("me_cvode_init", [c_void_p, c_double]), ("me_cvode_free", [c_void_p]),
                          ("me_cvode_step", [c_void_p, c_double, c_double, c_int]),
@@ -780,10 +859,9 @@ class _ModelExchange:
             return ME_FN[self.lib.fmi][fn] + f" ({where})"
         return ME_FN[self.lib.fmi][fn] + f" (model exchange, {self.nsub} RK4 sub-steps per step)"
 
-    def compiled(self, clib) -> tuple[int, int, int, int, int]:
+    def _fill_pointers(self) -> None:
+        """The FMU's entry points into the Slave struct, for _slaves.c."""
         lib, st = self.lib, self.st
-        if self.cv is not None:
-            return (ctypes.addressof(st), _addr(clib.slave_set), _addr(clib.me_cvode_step), _addr(clib.slave_get), 0)
         names = ME_FN[lib.fmi]
         st.set_time, st.set_x, st.get_dx = (lib.address(names[i]) for i in (FN_SET_TIME, FN_SET_X, FN_GET_DX))
         st.get_x, st.get_z, st.completed = (lib.address(names[i]) for i in (FN_GET_X, FN_GET_Z, FN_COMPLETED))
@@ -791,7 +869,12 @@ class _ModelExchange:
                                                     for i in (FN_ENTER_EVENT, FN_UPDATE, FN_ENTER_CONT))
         st.set = lib.address("fmi2SetReal" if lib.fmi == 2 else "fmi3SetFloat64")
         st.get = lib.address("fmi2GetReal" if lib.fmi == 2 else "fmi3GetFloat64")
-        return (ctypes.addressof(st), _addr(clib.slave_set), _addr(clib.me_step), _addr(clib.slave_get), 0)
+
+    def _compiled_shape(self, clib) -> tuple[int, int, int, int, int]:
+        st = self.st
+        self._fill_pointers()
+        step = clib.me_cvode_step if self.cv is not None else clib.me_step
+        return (ctypes.addressof(st), _addr(clib.slave_set), _addr(step), _addr(clib.slave_get), 0)
 
 
 class Me2Slave(_ModelExchange, Fmi2Slave):
@@ -802,7 +885,7 @@ class Me2Slave(_ModelExchange, Fmi2Slave):
         Fmi2Slave.__init__(self, lib, name, logging=logging)
         self._setup_me(substeps, integrator, tolerance)
 
-    def plain(self) -> tuple:
+    def _plain_shape(self) -> tuple:
         p = getattr(self, "_plain", None)
         if p is None:
             p = self._plain = (self._cvode_plain() if self.cv is not None else
@@ -825,7 +908,7 @@ class Me3Slave(_ModelExchange, Fmi3Slave):
         return f(self.name.encode(), lib.token, lib.resource, False, self.logging, self.env,
                  ctypes.cast(_LOG3, c_void_p))
 
-    def plain(self) -> tuple:
+    def _plain_shape(self) -> tuple:
         p = getattr(self, "_plain", None)
         if p is None:
             p = self._plain = (self._cvode_plain() if self.cv is not None else
@@ -842,13 +925,21 @@ def function_names(fmi: int, kind: str) -> tuple[str, str, str]:
 
 
 def open_slave(path: Path, name: str, *, kind: str = "cs", logging: bool = False, substeps: int = 1,
-               integrator: str = "rk4", tolerance: float = 1e-6) -> Slave:
+               integrator: str = "rk4", tolerance: float = 1e-6, typed: tuple = ()) -> Slave:
     """An instance of the FMU at ``path`` in the master's shape, for its standard and the kind asked
     (model exchange: RK4 in ``substeps`` per step, or CVODE to ``tolerance``)."""
     lib = library(path, kind)
     if kind == "me":
-        return (Me3Slave if lib.fmi == 3 else Me2Slave)(lib, name, logging=logging, substeps=substeps,
-                                                        integrator=integrator, tolerance=tolerance)
-    return (Fmi3Slave if lib.fmi == 3 else Fmi2Slave)(lib, name, logging=logging)
+        s = (Me3Slave if lib.fmi == 3 else Me2Slave)(lib, name, logging=logging, substeps=substeps,
+                                                     integrator=integrator, tolerance=tolerance)
+    else:
+        s = (Fmi3Slave if lib.fmi == 3 else Fmi2Slave)(lib, name, logging=logging)
+    if typed:
+        try:
+            s.enable_typed(typed)
+        except BaseException:
+            s.free()
+            raise
+    return s
 
 

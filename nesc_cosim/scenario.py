@@ -63,6 +63,8 @@ class FmuInstance:
     logging: bool = False      # print the FMU's log messages as they arrive
     inputs: tuple[tuple[str, int, str, Any], ...] = ()  # inputs held at a constant value (name, vr, type, value)
     table: "InputTable | None" = None   # inputs fed over time (their values at the start are among inputs)
+    typed: tuple[tuple[int, str], ...] = ()   # Integer/Boolean variables exchanged: (own vr, type), j-th at
+                                               # the synthetic vr plant.TYPED_BASE + j
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -611,13 +613,14 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
     nash = _read_nash(_Table(file, "nash", top["nash"]), agents) if top["nash"] is not None else None
     scale, directions = _analysis_agents(file, analysis["scale"], analysis["nash_directions"], agents)
     order, connections = stepping_order(ctx.instances, connections, run["scheme"], ctx.feedthrough, file)
-    recorded = _recorded(_Table(file, "record", {}), rec["variables"], ctx.instances, ctx.variables)
+    recorded = _recorded(_Table(file, "record", {}), rec["variables"], ctx.instances, ctx.variables, ctx)
     return Scenario(file=file, text=text, title=title, start_time=run["start_time"], step=run["step"],
                     stop_time=run["stop_time"], n_steps=run["n_steps"], seed=run["seed"], scheme=run["scheme"],
                     integrator=run["integrator"], max_discard_retries=run["max_discard_retries"],
                     record=Record(Path(rec["path"]) if rec["path"] else None, rec["every"], recorded),
                     analysis_window=analysis["window"], tolerance=analysis["tolerance"], spread=analysis["spread"],
-                    fmus=tuple(ctx.instances), connections=tuple(connections), agents=tuple(agents), nash=nash,
+                    fmus=tuple(dataclasses.replace(f, typed=tuple(ctx.typed.get(f.name, ()))) for f in ctx.instances),
+                    connections=tuple(connections), agents=tuple(agents), nash=nash,
                     order=order, solver_settle_time=settle, scale=scale, nash_directions=directions)
 
 
@@ -785,12 +788,25 @@ def _read_connections(ctx: "_Plants", conn_list: Any) -> list:
             src = VarRef(f"agents.{chan}", sig, -1, "Real", "agent")
             ctx.agent_sources.append((t, src))
         else:
-            src = ctx.ref(t, "from", frm, "output")
-        dst = ctx.ref(t, "to", t.raw("to"), "input")
+            src = ctx.ref(t, "from", frm, "output", typed_ok=True)
+        dst = ctx.ref(t, "to", t.raw("to"), "input", typed_ok=True)
+        _same_kind(t, "to", src, dst)
         ctx.claim(t, "to", dst, f"connections[{i}]")
         t.read(D.CONNECTION)
         out.append(Connection(src, dst))
     return out
+
+
+def _kind_of(vtype: str) -> str:
+    return "Real" if vtype in REAL_TYPES else "Boolean" if vtype == "Boolean" else "Integer"
+
+
+def _same_kind(t: "_Table", key: str, src: VarRef, dst: VarRef) -> None:
+    """A connection joins a Real to a Real, an Integer (FMI 3: any integer type, enumerations) to
+    an Integer, a Boolean to a Boolean: values are not converted between kinds silently."""
+    if _kind_of(src.type) != _kind_of(dst.type):
+        raise t.err(key, f"connects {src} ({src.type}) to {dst} ({dst.type}): a connection joins variables of one "
+                         "kind (Real, Integer or Boolean)")
 
 
 def _read_agents(ctx: "_Plants", agents_raw: Any, noise_raw: Any) -> tuple[list, list]:
@@ -897,6 +913,7 @@ class _Plants:
         self.ssp_links: list[tuple[str, str, str, str]] = []
         self.driven: dict[str, str] = {}
         self.agent_sources: list = []
+        self.typed: dict[str, list[tuple[int, str]]] = {}   # per instance: its exchanged Integer/Boolean variables
 
     def read_system(self, t: _Table) -> None:
         self.system, self.ssp_links = _system(t, self.file, self.add, self.aliases_in, self.aliases_out)
@@ -938,8 +955,27 @@ class _Plants:
         for iname, *_ in held:   # inputs held at a constant value
             self.driven[f"{name}.{iname}"] = f"the constant inputs of [fmus.{name}]"
 
-    def ref(self, t: _Table, key: str, text_ref: Any, want: str) -> VarRef:
-        """'instance.variable' as a scalar Real input or output of an instance."""
+    def typed_ref(self, t: _Table, key: str, inst: str, var: str, v) -> VarRef | None:
+        """An Integer/Boolean variable under its synthetic reference, or None for a type that
+        cannot be exchanged."""
+        from .plant import TYPED_BASE, TYPED_KINDS
+
+        fmi = next(f.fmi for f in self.instances if f.name == inst)
+        if v.type not in TYPED_KINDS[fmi]:
+            return None
+        high = [w.name for w in self.variables[inst].values() if w.type in REAL_TYPES and w.valueReference >= TYPED_BASE]
+        if high:
+            raise t.err(key, f"FMU instance '{inst}' has a Real variable ('{high[0]}') with a value reference at or above "
+                             f"{TYPED_BASE:#x}, where this tool keeps its Integer/Boolean ones: they cannot be exchanged")
+        lst = self.typed.setdefault(inst, [])
+        item = (int(v.valueReference), str(v.type))
+        if item not in lst:
+            lst.append(item)
+        return VarRef(inst, var, TYPED_BASE + lst.index(item), v.type, v.causality, _unit(v))
+
+    def ref(self, t: _Table, key: str, text_ref: Any, want: str, typed_ok: bool = False) -> VarRef:
+        """'instance.variable' as a scalar Real input or output of an instance (with ``typed_ok``,
+        connections: Integer and Boolean too)."""
         if not isinstance(text_ref, str) or "." not in text_ref:
             raise t.err(key, f"must name an FMU variable as 'instance.variable', got {text_ref!r}")
         inst, var = text_ref.split(".", 1)
@@ -953,10 +989,15 @@ class _Plants:
         if v.causality != want:
             raise t.err(key, f"'{text_ref}' is {'an' if v.causality[0] in 'aeiou' else 'a'} {v.causality}; "
                              f"it must be an {want}")
-        if v.type not in REAL_TYPES:
-            raise t.err(key, f"'{text_ref}' is of type {v.type}; only Real (Float64) variables can be {want}s here")
         if getattr(v, "dimensions", None):
             raise t.err(key, f"'{text_ref}' is an array; only scalar variables can be {want}s here")
+        if v.type not in REAL_TYPES:
+            typed = self.typed_ref(t, key, inst, var, v) if typed_ok else None
+            if typed is None:
+                what = ("Real, Integer and Boolean variables (FMI 3: also Int8..UInt64) can be connected" if typed_ok
+                        else f"only Real (Float64) variables can be {want}s here")
+                raise t.err(key, f"'{text_ref}' is of type {v.type}; {what}")
+            return typed
         return VarRef(inst, var, v.valueReference, v.type, v.causality, _unit(v))
 
     def refs(self, t: _Table, key: str, text_ref: Any, want: str) -> list[VarRef]:
@@ -984,8 +1025,9 @@ class _Plants:
         out = []
         for se, sconn, ee, econn in self.ssp_links:
             t_sys = _Table(self.file, "system", {})
-            src = self.ref(t_sys, "ssp", f"{se}.{sconn}", "output")
-            dst = self.ref(t_sys, "ssp", f"{ee}.{econn}", "input")
+            src = self.ref(t_sys, "ssp", f"{se}.{sconn}", "output", typed_ok=True)
+            dst = self.ref(t_sys, "ssp", f"{ee}.{econn}", "input", typed_ok=True)
+            _same_kind(t_sys, "ssp", src, dst)
             self.claim(t_sys, "ssp", dst, f"the SSD connection {se}.{sconn} -> {ee}.{econn}")
             out.append(Connection(src, dst))
         return out
@@ -1085,10 +1127,10 @@ def _analysis_agents(file: Path, scale_raw: Any, directions_raw: Any, agents) ->
     return scale, tuple(dirs)
 
 
-def _recorded(t: "_Table", patterns: list[str], instances, variables: dict) -> tuple:
+def _recorded(t: "_Table", patterns: list[str], instances, variables: dict, ctx: "_Plants | None" = None) -> tuple:
     """``[record] variables``: each pattern 'instance.variable' (fnmatch globs in either part)
-    resolved to the scalar Real (Float64) variables it names: in the patterns' order, each
-    pattern's matches in the FMU's own order, every variable once."""
+    resolved to the scalar Real (Float64), Integer and Boolean variables it names: in the
+    patterns' order, each pattern's matches in the FMU's own order, every variable once."""
     import fnmatch
 
     out, seen = [], set()
@@ -1105,19 +1147,23 @@ def _recorded(t: "_Table", patterns: list[str], instances, variables: dict) -> t
             for name, v in variables[inst].items():
                 if not fnmatch.fnmatchcase(name, vpat):
                     continue
-                if v.type not in REAL_TYPES or getattr(v, "dimensions", None):
+                typed = None
+                if v.type not in REAL_TYPES and not getattr(v, "dimensions", None) and ctx is not None:
+                    typed = ctx.typed_ref(t, "variables", inst, name, v) if (inst, name) not in seen else True
+                if (v.type not in REAL_TYPES and typed is None) or getattr(v, "dimensions", None):
                     if not any(c in vpat for c in "*?["):
                         raise t.err("variables", f"'{inst}.{name}' is {'an array' if getattr(v, 'dimensions', None) else f'of type {v.type}'}; "
-                                                 "only scalar Real (Float64) variables can be recorded")
+                                                 "only scalar Real, Integer and Boolean variables can be recorded")
                     continue
                 hits += 1
                 if (inst, name) not in seen:
                     seen.add((inst, name))
-                    out.append(VarRef(inst, name, v.valueReference, v.type, v.causality, _unit(v)))
+                    out.append(typed if isinstance(typed, VarRef) else
+                               VarRef(inst, name, v.valueReference, v.type, v.causality, _unit(v)))
         if not hits:
             close = difflib.get_close_matches(vpat, [n for i in insts for n in variables[i]], n=3)
             hint = f" (did you mean: {', '.join(close)}?)" if close else ""
-            raise t.err("variables", f"'{pat}' matches no Real variable of {', '.join(insts)}{hint}")
+            raise t.err("variables", f"'{pat}' matches no Real, Integer or Boolean variable of {', '.join(insts)}{hint}")
     return tuple(out)
 
 

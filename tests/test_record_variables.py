@@ -26,7 +26,7 @@ def test_globs_resolve_to_the_fmus_real_variables_in_order():
 
 
 @pytest.mark.parametrize("value,expect", [
-    (["market.nope"], "'market.nope' matches no Real variable of market"),
+    (["market.nope"], "'market.nope' matches no Real, Integer or Boolean variable of market"),
     (["nobody.*"], "no FMU instance matches 'nobody'"),
     (["lambda"], "must name 'instance.variable'"),
     ([3], "must be a list of 'instance.variable' names"),

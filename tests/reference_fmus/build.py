@@ -3,7 +3,7 @@ vendored here unchanged from commit 1258711a, 2026-08-12) from its source, as it
 build does: the model's ``model.c`` with the shared ``src/fmi{2,3}Functions.c`` and
 ``src/cosimulation.c``, ``FMI_VERSION`` and ``DISABLE_PREFIX`` defined. These are plants
 written by other people, in another style than ``fmus/`` (a bouncing ball with state events,
-the stiff Van der Pol oscillator, a stair of time events)."""
+the stiff Van der Pol oscillator, a stair of time events, a feedthrough of every variable type)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ import zipfile
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-MODELS = ("BouncingBall", "VanDerPol", "Stair")
+MODELS = ("BouncingBall", "VanDerPol", "Stair", "Feedthrough")
 
 
 def build(model: str, fmi: int, out_dir: Path) -> Path:
