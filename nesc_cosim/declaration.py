@@ -89,6 +89,10 @@ RUN = Table("run", "time, step and the order in which FMUs are stepped", (
     F("integrator", "string", "exact discretisation of the controllers, or rk4 as a cross-check", "exact",
       choices=INTEGRATORS),
     F("max_discard_retries", "integer", "a discarded step is tried again at most this often", 3, minimum=0),
+    F("call_timeout", "number", "the longest one FMU call may take, s: past it the call counts as hung, the "
+                                "process running it is killed and the run (a sweep's or bench's member) fails "
+                                "naming the instance, the function and the time", COMPUTED, positive=True,
+      default_doc="no limit"),
 ))
 
 RECORD = Table("record", "what the recording keeps (the verdict and figures do not depend on it)", (

@@ -60,8 +60,9 @@ def bounded_applied(U, amp, mc, lo, hi, applied, ratio) -> None:
         np.copyto(ratio, np.where(amp > 0.0, amp / ae, 1.0))
 
 
-HEADER = 8  # int64 words before the trace arrays: rows written, step, crumb, phase, rows drained, capacity
-H_ROWS, H_STEP, H_CRUMB, H_PHASE, H_DRAINED, H_CAP = range(6)
+HEADER = 8  # int64 words before the trace arrays: rows written, step, crumb, phase, rows drained, capacity,
+#            the NE solver's count of FMU calls (the watchdog's sign of progress while it solves)
+H_ROWS, H_STEP, H_CRUMB, H_PHASE, H_DRAINED, H_CAP, H_CALLS = range(7)
 
 
 class Trace:

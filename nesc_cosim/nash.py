@@ -114,6 +114,7 @@ class SteadyStateEvaluator:
         if self.header is not None:
             self.header[3] = SOLVING
             self.header[2] = code
+            self.header[6] += 1    # master.H_CALLS: progress, for the parent's watchdog
 
     def _set(self, ref, value: float) -> None:
         self._crumb(3 * self.index[ref.instance])

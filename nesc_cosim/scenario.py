@@ -163,6 +163,7 @@ class Scenario:
     solver_settle_time: float | None = None   # the NE solver's longest wait for outputs to settle (default: run length)
     scale: tuple[float, ...] | None = None     # per agent: the scale of its distance to the NE (nan: max(|u*|, 1))
     nash_directions: tuple[tuple[float, ...], ...] = ()   # directions of an NE set (u* + span), per agent
+    call_timeout: float | None = None          # s: an FMU call taking longer counts as hung (None: no limit)
 
     @property
     def agent_names(self) -> list[str]:
@@ -621,7 +622,8 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
                     analysis_window=analysis["window"], tolerance=analysis["tolerance"], spread=analysis["spread"],
                     fmus=tuple(dataclasses.replace(f, typed=tuple(ctx.typed.get(f.name, ()))) for f in ctx.instances),
                     connections=tuple(connections), agents=tuple(agents), nash=nash,
-                    order=order, solver_settle_time=settle, scale=scale, nash_directions=directions)
+                    order=order, solver_settle_time=settle, scale=scale, nash_directions=directions,
+                    call_timeout=run["call_timeout"])
 
 
 def _read_run(t: _Table) -> dict:

@@ -2,7 +2,7 @@
 
 An FMU that calls abort() or crashes takes its host process down; so the
 simulation (and the NE solver, and the tuning probes) runs in a forked child,
-and the trace lives in shared memory that the parent owns: a ring of rows that
+and the trace lives in a shared mapping that the parent owns: a ring of rows that
 the parent drains as they come and hands on (to the recording, streamed to
 disk, and to the summary), so that memory does not grow with the run. Whatever
 happens to the child, the parent still holds every row recorded up to that
@@ -10,8 +10,12 @@ moment, plus a breadcrumb (the step and the FMI call in progress) that names
 the instance, the function and the time of a crash.
 
 The child dies with its parent (PR_SET_PDEATHSIG): a killed CLI never leaves a
-simulation running. SIGTERM and SIGHUP on the parent are passed on to the child
-as an interruption; the parent then keeps the rows and ends with exit 143.
+simulation running. SIGTERM and SIGHUP on the parent are passed on to the child,
+which sets its own handlers for SIGINT, SIGTERM and SIGHUP whatever it inherited
+(a run started from a script in the background inherits SIGINT ignored): the
+first one interrupts it, cleanly, at its true time, and the message names it. A
+child that has not stopped GRACE seconds after the signal (a hung FMU call) is
+killed; the parent keeps the rows, reaps the child and ends with 128 + signal.
 """
 
 from __future__ import annotations
@@ -21,13 +25,27 @@ import multiprocessing as mp
 import os
 import signal
 import time as _time
-from multiprocessing import shared_memory
 
 from .master import Ensemble, Result, Trace, n_rows
 from .plant import function_names
 from .scenario import Scenario
 
 PHASE_INIT = -2  # breadcrumb while the FMUs are instantiated and initialised
+GRACE = float(os.environ.get("NESC_COSIM_GRACE", "10"))   # s from a stopping signal to SIGKILL of a child
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+_got = [0]       # the child: the first stopping signal it received
+
+
+def _child_signal(signum, frame):  # noqa: ANN001 - a signal handler
+    """The child's handler of SIGINT, SIGTERM and SIGHUP: the first interrupts (as Ctrl-C does);
+    those after it (a group's SIGTERM and the parent's forwarded one) change nothing."""
+    if not _got[0]:
+        _got[0] = signum
+        raise KeyboardInterrupt
+
+
+def _by(signum: int) -> str:
+    return "the user" if signum in (0, signal.SIGINT) else signal.Signals(signum).name
 RING_BYTES = 2 << 20   # the shared ring of trace rows: about this size, whatever the run's length
 
 
@@ -60,11 +78,14 @@ def _child(sc: Scenario, trace: Trace, conn, engine: str, mode: str, parent: int
     import faulthandler
 
     faulthandler.disable()  # a crashing FMU is reported by the parent, not dumped here
+    _got[0] = 0
+    for sig in STOP_SIGNALS:    # set here, whatever the dispositions inherited (SIG_IGN from a script)
+        signal.signal(sig, _child_signal)
     _die_with_parent(parent)
-    signal.signal(signal.SIGTERM, signal.default_int_handler)   # the parent's SIGTERM: a clean interruption
     ens = None
     try:
         ne, note, sol = sc.nash, "", None
+        result = None
         try:
             if mode == "nash" or sc.nash is None:
                 ne, note, sol = _solve(sc, trace)
@@ -82,11 +103,18 @@ def _child(sc: Scenario, trace: Trace, conn, engine: str, mode: str, parent: int
             ens = Ensemble([dataclasses.replace(sc, nash=ne)], engine=engine)
             result = ens.run(trace)
         except KeyboardInterrupt:
-            result = Result("interrupted", "interrupted by the user while loading the FMUs")
+            if result is None:
+                where = ("while the NE solver evaluated the plants" if int(trace.header[3]) == 1 else
+                         "while loading the FMUs" if int(trace.header[2]) == PHASE_INIT else "before the run started")
+                result = Result("interrupted", f"interrupted by the user {where}", time=sc.start_time)
         except Exception as exc:  # noqa: BLE001 - report every failure to the parent as a message
             result = Result("failed", str(exc) if str(exc) else repr(exc))
+        signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)   # no interruption of the report itself
+        if result.status == "interrupted" and _got[0] not in (0, signal.SIGINT):
+            result.message = result.message.replace("by the user", f"by {_by(_got[0])}", 1)
         conn.send((result, ne, note, None))
     finally:
+        signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
         if ens is not None:
             ens.close()
         from . import plant
@@ -94,23 +122,39 @@ def _child(sc: Scenario, trace: Trace, conn, engine: str, mode: str, parent: int
         plant.release_own()   # the FMUs this child extracted (it ends without atexit)
 
 
-def crash_message(sc: Scenario, trace: Trace, exitcode: int | None) -> str:
-    how = (f"was killed by signal {signal.Signals(-exitcode).name}" if exitcode is not None and exitcode < 0
-           else f"exited with code {exitcode}")
+def _place(sc: Scenario, trace: Trace) -> tuple[str | None, str, str]:
+    """Where the child is, from its breadcrumb: (instance or None, FMI function, "at t = ..." or
+    the phase)."""
     step, crumb = int(trace.header[1]), int(trace.header[2])
     t = sc.start_time + step * sc.step
     if int(trace.header[3]) == 1 and crumb >= 0:     # nash.SOLVING: the solver's own instances, scenario order
         f = sc.fmus[crumb // 3]
-        fn = function_names(f.fmi, f.kind)[crumb % 3]
-        return (f"FMU instance '{f.name}': the process {how} in {fn} while the NE solver evaluated the plants "
-                "(before the run started)")
+        return f.name, function_names(f.fmi, f.kind)[crumb % 3], "while the NE solver evaluated the plants " \
+                                                                   "(before the run started)"
     if crumb == PHASE_INIT:
-        return f"the simulation process {how} while instantiating and initialising the FMUs"
+        return None, "", "while instantiating and initialising the FMUs"
     if crumb < 0:
-        return f"the simulation process {how} at t = {t:g} s, outside any FMI call"
+        return None, "", f"at t = {t:g} s, outside any FMI call"
     f = sc.fmus[sc.order[crumb // 3]] if sc.order else sc.fmus[crumb // 3]
-    fn = function_names(f.fmi, f.kind)[crumb % 3]
-    return f"FMU instance '{f.name}': the simulation process {how} in {fn} at t = {t:g} s"
+    return f.name, function_names(f.fmi, f.kind)[crumb % 3], f"at t = {t:g} s"
+
+
+def crash_message(sc: Scenario, trace: Trace, exitcode: int | None) -> str:
+    how = (f"was killed by signal {signal.Signals(-exitcode).name}" if exitcode is not None and exitcode < 0
+           else f"exited with code {exitcode}")
+    inst, fn, where = _place(sc, trace)
+    if inst is None:
+        return f"the simulation process {how} {where}"
+    if int(trace.header[3]) == 1:
+        return f"FMU instance '{inst}': the process {how} in {fn} {where}"
+    return f"FMU instance '{inst}': the simulation process {how} in {fn} {where}"
+
+
+def hung_message(sc: Scenario, trace: Trace) -> str:
+    inst, fn, where = _place(sc, trace)
+    what = f"FMU instance '{inst}' hung in {fn}" if inst is not None else "the FMUs hung"
+    return (f"{what} {where}: no return within run.call_timeout = {sc.call_timeout:g} s, so its process was "
+            "killed")
 
 
 def run(sc: Scenario, *, progress: bool = True, engine: str = "auto", on_start=None, on_rows=None,
@@ -162,21 +206,21 @@ def tune(sc: Scenario):
 
 def _supervised(sc: Scenario, progress: bool, engine: str, mode: str, on_start=None, on_rows=None,
                 capacity: int | None = None, on_spawn=None):
-    import resource
+    import mmap
 
     rows, n, R = n_rows(sc), len(sc.agents), len(sc.record.variables)
-    ring = RING_BYTES
-    soft, _ = resource.getrlimit(resource.RLIMIT_FSIZE)   # a shared block counts against the file-size limit
-    if soft != resource.RLIM_INFINITY:
-        ring = min(ring, soft // 8)
-    cap = min(rows, capacity or max(64, ring // (8 * (1 + n * 5 + R))))
+    cap = min(rows, capacity or max(64, RING_BYTES // (8 * (1 + n * 5 + R))))
+    # an anonymous shared mapping, inherited by the forked child: no name in /dev/shm (nothing left
+    # there by a killed run, no SIGBUS from a small or full /dev/shm, no resource tracker process
+    # left a zombie), its pages touched here, so that a shortage shows now and not mid-run
     try:
-        shm = shared_memory.SharedMemory(create=True, size=Trace.nbytes(cap, 1, n, R))
-    except OSError as exc:
-        return Result("failed", f"cannot create the shared trace of the run ({exc.strerror}; /dev/shm full?)"), \
-            sc.nash, ""
+        shm = mmap.mmap(-1, Trace.nbytes(cap, 1, n, R))
+        shm.write(bytes(len(shm)))
+        shm.seek(0)
+    except (OSError, ValueError) as exc:
+        return Result("failed", f"cannot create the shared trace of the run ({exc}; out of memory?)"), sc.nash, ""
     try:
-        shared = Trace(rows, 1, n, shm.buf, capacity=cap, R=R)
+        shared = Trace(rows, 1, n, shm, capacity=cap, R=R)
         ctx = mp.get_context("fork")
         recv, send = ctx.Pipe(duplex=False)
         proc = ctx.Process(target=_child, args=(sc, shared, send, engine, mode, os.getpid()), daemon=True)
@@ -202,23 +246,27 @@ def _supervised(sc: Scenario, progress: bool, engine: str, mode: str, on_start=N
             shm.close()
         except BufferError:   # views still held by a propagating exception's frames: freed at exit
             pass
-        shm.unlink()
 
 
 class _forwarding:
-    """SIGTERM and SIGHUP on the parent: the child is interrupted (as by Ctrl-C) and the
-    parent finishes what it holds; ``signalled`` tells which signal came."""
+    """SIGTERM and SIGHUP on the parent: the same signal goes to the child, which stops as by
+    Ctrl-C, and the parent finishes what it holds; ``signalled`` tells which signal came and
+    ``when`` when (the grace before SIGKILL runs from there); a second signal kills at once."""
 
     signalled = 0
+    when = 0.0
 
     def __init__(self, proc):
         self.proc, self.old = proc, {}
+        _forwarding.signalled, _forwarding.when = 0, 0.0
 
     def _handler(self, signum, frame):  # noqa: ANN001 - a signal handler
+        again = _forwarding.signalled != 0
         _forwarding.signalled = signum
+        _forwarding.when = _forwarding.when or _time.monotonic()
         if self.proc.pid:
             try:
-                os.kill(self.proc.pid, signal.SIGINT)
+                os.kill(self.proc.pid, signal.SIGKILL if again else signum)
             except ProcessLookupError:
                 pass
 
@@ -267,6 +315,9 @@ def _wait(sc: Scenario, proc, recv, trace: Trace, progress: bool, on_start=None,
                    bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} sim s [{elapsed}<{remaining}]")
     result = None
     interrupted_at = None
+    killed = False
+    hung = None
+    watch = [None, 0.0]        # the watchdog: the last (step, crumb, solver calls) seen, and since when
 
     def take(msg):
         """The child's NE message opens the parent's outputs; anything else is the result."""
@@ -295,21 +346,45 @@ def _wait(sc: Scenario, proc, recv, trace: Trace, progress: bool, on_start=None,
                     bar.n = round(int(trace.header[1]) * sc.step, 9)
                     bar.refresh()
             except KeyboardInterrupt:
-                # the child got the same SIGINT and stops cleanly; give it time, then force it
+                # the child got the same SIGINT (or is sent one: it may be in another process group)
+                if interrupted_at is None and proc.pid:
+                    try:
+                        os.kill(proc.pid, signal.SIGINT)
+                    except ProcessLookupError:
+                        pass
                 interrupted_at = interrupted_at or _time.monotonic()
-                if _time.monotonic() - interrupted_at > 10:
-                    proc.kill()
             except EOFError:
                 break
-            if interrupted_at and _time.monotonic() - interrupted_at > 10 and proc.is_alive():
+            now = _time.monotonic()
+            since = interrupted_at or _forwarding.when
+            if since and now - since > GRACE and proc.is_alive():
+                killed = True                # it did not stop in time (a hung FMU call): force it
                 proc.kill()
-        proc.join(timeout=10)
+            if sc.call_timeout and hung is None:
+                h = trace.header
+                key = (int(h[1]), int(h[2]), int(h[6]))
+                if key != watch[0]:
+                    watch[:] = [key, now]
+                elif (key[1] >= 0 or key[1] == PHASE_INIT) and now - watch[1] > sc.call_timeout and proc.is_alive():
+                    hung = hung_message(sc, trace)   # one FMU call (or the loading) made no progress
+                    proc.kill()
+        proc.join(timeout=GRACE)
+        if proc.is_alive():
+            proc.kill()
+            killed = True
+        proc.join()                          # reaped: no zombie left behind
         if started:
             _drain(trace, on_rows)
     finally:
         if bar is not None:
             bar.close()
     if result is None:
-        result = Result("failed", crash_message(sc, trace, proc.exitcode), steps=int(trace.header[1]),
-                        time=sc.start_time + int(trace.header[1]) * sc.step)
+        t = sc.start_time + int(trace.header[1]) * sc.step
+        if hung is not None:
+            return Result("failed", hung, steps=int(trace.header[1]), time=t)
+        if killed:
+            by = _by(_forwarding.signalled if _forwarding.when else signal.SIGINT)
+            return Result("interrupted", f"interrupted by {by}: the simulation did not stop within {GRACE:g} s "
+                                         f"and was killed at t = {t:g} s", steps=int(trace.header[1]), time=t)
+        result = Result("failed", crash_message(sc, trace, proc.exitcode), steps=int(trace.header[1]), time=t)
     return result

@@ -205,6 +205,7 @@ def run_task(spec: SweepSpec, cid: int, indices: tuple[int, ...]) -> dict[str, A
     else:
         try:
             trace = Trace.of(members[0], K)
+            _PROGRESS[:] = [trace, members, indices]   # what a local worker's watchdog watches
             res = ens.run(trace, samples)
         finally:
             ens.close()
@@ -252,6 +253,10 @@ def _record_members(spec, members, indices, trace, res) -> None:
 
 class WorkerDied(Exception):
     """The process running a task ended without a result."""
+
+
+class MemberHung(Exception):
+    """An FMU call of a chunk made no progress for run.call_timeout: its process was ended."""
 
 
 class InfrastructureError(Exception):
@@ -317,16 +322,70 @@ def _infrastructure(exc: BaseException) -> bool:
 
 # ------------------------------------------------------------ executors --
 
+_PROGRESS: list = []   # in a worker process: [trace, members, indices] of the chunk running
+
+
+def _hung_message(trace, members, indices) -> str:
+    """Which member's FMU call hung, from the chunk's breadcrumb (comps: per FMU, per member)."""
+    sc, K = members[0], len(members)
+    crumb, t = int(trace.header[2]), sc.start_time + int(trace.header[1]) * sc.step
+    if crumb < 0:
+        return f"the chunk's FMUs hung while loading (no progress within run.call_timeout = {sc.call_timeout:g} s)"
+    c = crumb // 3
+    f = sc.fmus[sc.order[c // K]] if sc.order else sc.fmus[c // K]
+    from .plant import function_names
+
+    fn = function_names(f.fmi, f.kind)[crumb % 3]
+    name = f.name if K == 1 else f"{f.name}[{c % K}]"
+    return (f"FMU instance '{name}' (member {indices[c % K]}) hung in {fn} at t = {t:g} s: no return within "
+            f"run.call_timeout = {sc.call_timeout:g} s, so its process was ended")
+
+
+def _watchdog(conn, done) -> None:
+    """A local worker's thread: once the chunk runs, its breadcrumb must move within
+    run.call_timeout; where one FMU call holds it still, the reason goes to the parent and the
+    process ends (a call in C cannot be interrupted from here)."""
+    import threading
+
+    def watch() -> None:
+        while not _PROGRESS and not done.is_set():
+            _time.sleep(0.05)
+        if done.is_set() or not _PROGRESS:
+            return
+        trace, members, indices = _PROGRESS
+        limit = members[0].call_timeout
+        if not limit:
+            return
+        key, since = None, _time.monotonic()
+        while not done.wait(min(0.1, limit / 4)):
+            now = _time.monotonic()
+            k = (int(trace.header[1]), int(trace.header[2]))
+            if k != key:
+                key, since = k, now
+            elif k[1] != -1 and now - since > limit:
+                conn.send(("hung", _hung_message(trace, members, indices)))
+                os._exit(3)
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
 def _entry(conn, fn, args, parent: int) -> None:
     import faulthandler
+    import threading
 
     from .supervise import _die_with_parent
 
     faulthandler.disable()  # a crashing FMU is reported by the parent, not dumped here
     _die_with_parent(parent)  # a killed sweep leaves no chunk running
+    done = threading.Event()
+    _PROGRESS.clear()
+    _watchdog(conn, done)
     try:
-        conn.send(("ok", fn(*args)))
+        value = fn(*args)
+        done.set()
+        conn.send(("ok", value))
     except BaseException as exc:  # noqa: BLE001 - the parent reports it
+        done.set()
         conn.send(("error", f"{type(exc).__name__}: {exc}"))
     finally:
         from . import plant
@@ -378,7 +437,7 @@ class LocalExecutor:
                     finally:
                         conn.close()
                     p.join()
-                    yield task, (value if kind == "ok" else RuntimeError(value))
+                    yield task, (value if kind == "ok" else MemberHung(value) if kind == "hung" else RuntimeError(value))
         finally:
             for p, _ in running.values():
                 p.kill()
@@ -569,7 +628,7 @@ def run_many(jobs: list[tuple[SweepSpec, Path]], executor, *, progress: bool = T
                     attempts[akey] = n
                     if isinstance(value, WorkerDied) and n == 1:
                         retry.append(task)                       # run the chunk again, once
-                    elif isinstance(value, WorkerDied) and len(idx) > 1:
+                    elif isinstance(value, (WorkerDied, MemberHung)) and len(idx) > 1:
                         retry.extend((spec, cid, (i,)) for i in idx)   # then member by member
                     else:
                         value = _failed_result(spec, cid, idx, str(value))

@@ -1,5 +1,6 @@
 #include <math.h>
 #include <stdlib.h>
+#include <unistd.h>
 #include "model.h"
 
 void model_outputs(Model *m) {
@@ -38,6 +39,8 @@ ModelStatus model_step(Model *m, double t, double h) {
         V(blowup) = V(blowup) == 0.0 ? 1.0 : 100.0 * V(blowup);
         model_outputs(m);
         return MODEL_OK;
+    case 9:   /* the call never returns (a solver of its own stuck): for watchdogs */
+        for (;;) sleep(1);
     case 7:
         m->terminate = 1;
         model_log(m, MODEL_DISCARD, "logStatusDiscard", "injected request to terminate at t = %g", t);
