@@ -570,6 +570,9 @@ def main(argv: list[str] | None = None) -> int:
     # past a file-size limit a write fails (EFBIG) instead of killing the process: the recording
     # is then closed cleanly and the run reported
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    # a failed write of the recording is reported here in one line (and the file cut back to its
+    # last whole message): rerun's own log lines about it would only repeat it, three times
+    os.environ.setdefault("RUST_LOG", "warn,re_log_encoding=off,re_sdk::recording_stream=off")
     args = parser().parse_args(argv)
     try:
         return args.func(args)

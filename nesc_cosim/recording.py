@@ -12,6 +12,7 @@ fresh recording id (the viewer merges files that share one).
 from __future__ import annotations
 
 import json
+import re
 import uuid
 from pathlib import Path
 
@@ -144,9 +145,54 @@ def _room(path: Path) -> float:
     return free
 
 
+def cut_to_whole_messages(path: Path) -> bool:
+    """Cut a recording whose last message was cut (a write that failed: a full disk, a file-size
+    limit) back to its last whole message, so that rerun's reader reads every message before it
+    (without a footer, as after kill -9). RRD framing: a 12-byte file header, then messages of
+    a 16-byte header (kind, length: little-endian u64) and their payload; the End message (kind 0)
+    carries the footer, and 32 bytes of trailer follow it. Returns whether it cut."""
+    import struct
+
+    size = path.stat().st_size
+    with open(path, "r+b") as f:
+        if size < 12 or f.read(4) != b"RRF2":
+            return False
+        off = 12
+        while off + 16 <= size:
+            f.seek(off)
+            kind, length = struct.unpack("<QQ", f.read(16))
+            end = off + 16 + length
+            if end > size:
+                break                       # this message was cut
+            if kind == 0:                   # End: the footer, then its trailer
+                if end + 32 <= size:
+                    return False
+                break
+            off = end
+        else:
+            if off == size:
+                return False
+        f.truncate(off)
+    return True
+
+
+def rows_readable(path: Path, entity: str) -> int:
+    """How many rows of ``entity`` rerun's reader yields from the file."""
+    import warnings
+
+    from rerun.chunk import RrdReader
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")     # "no footer": expected after a cut
+        try:
+            return sum(c.num_rows for c in RrdReader(str(path)).stream() if c.entity_path == entity)
+        except Exception:  # noqa: BLE001 - unreadable: nothing can be read back
+            return 0
+
+
 class Writer:
     """A recording written as the run goes: rows are sent as they come and flushed to
-    ``<path>.<pid>.partial`` at least every ``flush_every`` seconds of wall time; ``finish``
+    ``<path>.<random>.partial`` at least every ``flush_every`` seconds of wall time; ``finish``
     adds the summary and renames the file into place (a reader never sees half a file,
     concurrent writers never interleave). Before each flush it checks the room left on the
     disk (and under the process's file-size limit): when the next rows would not fit it
@@ -164,7 +210,19 @@ class Writer:
 
         self.rr, self.sc, self.member = rr, sc, member
         self.path = Path(path)
-        self.partial = self.path.with_name(f"{self.path.name}.{os.getpid()}.partial")
+        # an unpredictable name, created here exclusively and not through a symlink (a name known in
+        # advance could be planted as a symlink to another file, which the run would overwrite)
+        import secrets
+
+        for _ in range(8):
+            self.partial = self.path.with_name(f"{self.path.name}.{secrets.token_hex(8)}.partial")
+            try:
+                os.close(os.open(self.partial, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o644))
+                break
+            except FileExistsError:
+                continue
+            except OSError as exc:
+                raise RecordingError(f"cannot write the recording {self.path}: {exc.strerror}") from None
         self.flush_every, self.last_flush = flush_every, time.monotonic()
         self.layout = _views.Layout(sc)
         self.rows = 0
@@ -335,6 +393,14 @@ class Writer:
                 self.rec.disconnect()
             except Exception:  # noqa: BLE001
                 pass
+        try:
+            if cut_to_whole_messages(self.partial) or self.stopped:
+                # what the message says is what can be read back
+                n = rows_readable(self.partial, f"/u/{self.sc.agents[0].name}")
+                self.stopped = re.sub(r"stopped after \d+ rows", f"stopped after {n} rows", self.stopped or
+                                      f"writing the recording failed: {n} rows can be read back")
+        except OSError as exc:
+            self.stopped = self.stopped or f"writing the recording failed: {exc}"
         try:
             os.replace(self.partial, self.path)
         except OSError as exc:

@@ -122,6 +122,41 @@ def test_a_full_disk_gives_one_message_a_summary_and_a_valid_file(tmp_path):
     assert 100 < n < 30_000
 
 
+def test_a_disk_filled_by_another_process_leaves_a_readable_file(tmp_path):
+    """A small tmpfs (in a private mount namespace) that another process fills while the run
+    writes: rerun's file sink fails mid-message, and the file at --out used to yield no rows at
+    all. It is cut back to its last whole message now: readable, and the row count the message
+    gives is the one read back. One line on stderr (not rerun's own three)."""
+    script = tmp_path / "fill.sh"
+    small = tmp_path / "small"
+    small.mkdir()
+    out = f"{small}/run.rrd"
+    script.write_text(f"""
+set -e
+mount -t tmpfs -o size=80m tmpfs {small}
+cd {ROOT}
+{sys.executable} -m nesc_cosim run {SCENARIOS / 'bilinear_nesc.toml'} --no-progress --out {out} --set record.every=1 \
+    --stop-time 3000 --engine plain > {tmp_path}/stdout 2> {tmp_path}/stderr &
+pid=$!
+for i in $(seq 300); do ls {small}/run.rrd.*.partial >/dev/null 2>&1 && break; sleep 0.05; done
+sleep 1.5
+dd if=/dev/zero of={small}/filler bs=64k 2>/dev/null || true
+wait $pid || echo "exit $?" > {tmp_path}/rc
+{sys.executable} -W ignore -c "from pathlib import Path; from nesc_cosim import recording; \
+print(recording.rows_readable(Path('{out}'), '/u/player1'))" > {tmp_path}/readable
+""")
+    r = subprocess.run(["unshare", "--mount", "--propagation", "private", "bash", str(script)], capture_output=True,
+                       text=True, timeout=300)
+    if r.returncode != 0 and ("Operation not permitted" in r.stderr or "mount" in r.stderr):
+        pytest.skip(f"no private tmpfs here ({r.stderr.strip()[:80]})")
+    assert (tmp_path / "rc").read_text().strip() == "exit 1"
+    err = [x for x in (tmp_path / "stderr").read_text().splitlines() if x.strip()]
+    assert len(err) == 1 and "is incomplete: the disk is full" in err[0], err
+    said = int(err[0].split("stopped after ")[1].split()[0])
+    readable = int((tmp_path / "readable").read_text())
+    assert said == readable > 1000
+
+
 def test_concurrent_writers_give_complete_files(tmp_path):
     out = tmp_path / "same.rrd"
     procs = [start(["run", str(SCENARIOS / "quadratic_nesc.toml"), "--out", str(out), "--no-progress",
@@ -256,3 +291,19 @@ def test_runs_and_sweeps_leave_no_extracted_fmus_behind(tmp_path):
                 "10", "--chunk", "1", "--out", str(tmp_path / "sw"), "--no-progress", env=env)
     assert r.returncode == 0, r.stderr
     assert sorted(p.name for p in tmp.iterdir() if p.name.startswith("nesc-fmu-")) == []
+
+
+def test_a_planted_symlink_is_not_written_through(tmp_path):
+    """The partial file's name was <out>.<pid>.partial, known in advance: a symlink planted at it
+    (for every pid) made the run overwrite the file it points to. The name is random now, made
+    with O_EXCL | O_NOFOLLOW: the victim is untouched, the run writes its own file."""
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious")
+    out = tmp_path / "run.rrd"
+    pid_next = int(open("/proc/sys/kernel/ns_last_pid").read()) if os.path.exists("/proc/sys/kernel/ns_last_pid") else 0
+    for pid in range(pid_next, pid_next + 200):          # the pids the run could get
+        os.symlink(victim, tmp_path / f"run.rrd.{pid}.partial")
+    r = run_cli("run", str(SCENARIOS / "quadratic_nesc.toml"), "--no-progress", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    assert victim.read_text() == "precious"
+    assert recording.read(out)["/u/player1"][0].max() > 900
