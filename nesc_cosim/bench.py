@@ -28,7 +28,6 @@ import csv
 import dataclasses
 import io
 import math
-import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -67,20 +66,22 @@ class BenchSpec:
     gains: tuple
 
 
+MAX_SEEDS = 10_000   # members per cell
+
+
 def load(path: str | Path, out: str | Path | None = None, seeds: int | None = None) -> BenchSpec:
     """Read and check a bench spec (errors name the file and the field)."""
     path = Path(path)
     if not path.is_file():
         raise scn.ScenarioError(path, None, "no such bench spec")
-    try:
-        raw = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise scn.ScenarioError(path, None, f"not valid TOML: {exc}") from None
+    raw = scn.parse_toml(path)
     top = scn._Table(path, "", raw)
     b = top.table("bench", {})
     n_seeds = b.integer("seeds", 3, minimum=1)
     if seeds is not None:                # the command line's --seeds
         n_seeds = seeds
+    if not 1 <= n_seeds <= MAX_SEEDS:
+        raise b.err("seeds", f"is {n_seeds}; a cell runs 1 to {MAX_SEEDS} seeds")
     seed = b.integer("seed", 0, minimum=0)
     chunk = b.integer("chunk", 10, minimum=1)
     tol = b.number("tolerance", 0.01, positive=True)
@@ -109,6 +110,9 @@ def load(path: str | Path, out: str | Path | None = None, seeds: int | None = No
                 raise t.err(k, f"not a parameter of '{kind}' (it has: {', '.join(known)})")
             if not isinstance(v, (int, float)) or isinstance(v, bool):
                 raise t.err(k, f"must be a number, got {v!r}")
+            if k == "N" and not (isinstance(v, int) and 1 <= v <= scn.MAX_BUILD_PARAMETER):
+                raise t.err(k, f"is {v!r}: the number of agents is a whole number from 1 to "
+                               f"{scn.MAX_BUILD_PARAMETER} (it is checked before any scenario is written)")
             params[k] = v
         probs.append((name, kind, tuple(sorted(params.items()))))
     top.done()

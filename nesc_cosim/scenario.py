@@ -21,6 +21,7 @@ from typing import Any
 from . import declaration as D
 from .declaration import ALGORITHMS, FMU_KINDS, INTEGRATORS, KINDS, SCHEMES  # noqa: F401 - part of the API
 REAL_TYPES = ("Real", "Float64")   # FMI 2.0 and FMI 3.0 names of a double
+MAX_VALUE = 1e15                   # the largest |action| (u0, bounds, dither amplitude) a scenario may give
 
 
 class ScenarioError(Exception):
@@ -289,7 +290,7 @@ def parse_set(item: str) -> tuple[str, Any]:
     key = key.strip()
     try:
         value = tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
+    except (tomllib.TOMLDecodeError, RecursionError):
         value = text
     return key, value
 
@@ -361,16 +362,35 @@ def _dump_toml(data: dict) -> str:
 
 # ---------------------------------------------------------------- loading --
 
-def read_raw(file: str | Path) -> tuple[Path, dict]:
-    path = Path(file)
-    if not path.is_file():
-        raise ScenarioError(path, None, "no such scenario file")
+MAX_DEPTH = 32   # tables and arrays within each other: far above any scenario's, far below Python's stack
+
+
+def parse_toml(path: Path) -> dict:
+    """A TOML file as plain data, every failure one ScenarioError naming the file (a deeply nested
+    file made tomllib recurse until a RecursionError of 3000 lines)."""
     try:
-        return path, tomllib.loads(path.read_text())
+        raw = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(path, None, f"not valid TOML: {exc}") from None
     except UnicodeDecodeError:
         raise ScenarioError(path, None, "not a text file") from None
+    except RecursionError:
+        raise ScenarioError(path, None, f"nested too deeply to read (at most {MAX_DEPTH} levels)") from None
+    stack = [(raw, 1)]
+    while stack:
+        v, d = stack.pop()
+        if d > MAX_DEPTH:
+            raise ScenarioError(path, None, f"nested too deeply (at most {MAX_DEPTH} levels of tables and arrays)")
+        items = v.values() if isinstance(v, dict) else v if isinstance(v, list) else ()
+        stack.extend((w, d + 1) for w in items if isinstance(w, (dict, list)))
+    return raw
+
+
+def read_raw(file: str | Path) -> tuple[Path, dict]:
+    path = Path(file)
+    if not path.is_file():
+        raise ScenarioError(path, None, "no such scenario file")
+    return path, parse_toml(path)
 
 
 def load(file: str | Path, sets: list[tuple[str, Any]] | None = None) -> Scenario:
@@ -611,6 +631,11 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
         chan = src.instance[len("agents."):]
         if chan not in names:
             raise t.err("from", f"no agent (or agent action) '{chan}' (agents: {', '.join(a.name for a in agents)})")
+    for a in agents:            # a dither the step cannot represent aliases to another frequency
+        if a.kappa >= 0.5 / run["step"]:
+            key = f"agents.{a.group}.actions[{a.component}].kappa" if a.group else f"agents.{a.name}.kappa"
+            raise ScenarioError(file, key, f"is {a.kappa:g} Hz, at or above the Nyquist rate 1 / (2 h) = "
+                                           f"{0.5 / run['step']:g} Hz of the step h = {run['step']:g} s")
     nash = _read_nash(_Table(file, "nash", top["nash"]), agents) if top["nash"] is not None else None
     scale, directions = _analysis_agents(file, analysis["scale"], analysis["nash_directions"], agents)
     order, connections = stepping_order(ctx.instances, connections, run["scheme"], ctx.feedthrough, file)
@@ -1201,6 +1226,10 @@ def _action(t: "_Table", name: str, group: str, component: int, common: dict, a_
         raise t.err("u0", f"must lie within [u_min, u_max] = [{u_min:g}, {u_max:g}], got {u0:g}")
     z0 = t.number("z0", u0)
     xi0 = t.number("xi0", 0.0)
+    for key, v in (("a", a), ("u0", u0), ("z0", z0), ("xi0", xi0), ("u_min", u_min), ("u_max", u_max)):
+        if math.isfinite(v) and abs(v) > MAX_VALUE:
+            raise t.err(key, f"is {v:g}, beyond {MAX_VALUE:g}: the products the run forms from it (a cost, the "
+                             "demodulation) overflow; rescale the plant's units")
     if group:
         t.done()
     return Agent(name=name, drives=tuple(drives), a=a, kappa=kappa, u0=u0, z0=z0, xi0=xi0, u_min=u_min, u_max=u_max,

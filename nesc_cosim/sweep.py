@@ -91,6 +91,10 @@ def chunks(spec: SweepSpec) -> list[tuple[int, tuple[int, ...]]]:
 
 # ------------------------------------------------------------------ spec --
 
+MAX_MEMBERS = 1_000_000   # members of one sweep
+MAX_BINS = 10_000         # bins of one histogram: a narrower bin_width is widened to this, and said
+
+
 def spec_from(file: str | Path, *, sets: list | None = None, runs: int | None = None, seed: int | None = None,
               grid: list | None = None, chunk: int | None = None, quantity: str | None = None,
               window: float | None = None, record_members: bool = False, out: str = "") -> SweepSpec:
@@ -127,6 +131,10 @@ def spec_from(file: str | Path, *, sets: list | None = None, runs: int | None = 
     t.done()
     if grid is not None:
         grid_items = list(grid)
+    points = math.prod(len(v) for _, v in grid_items)
+    if runs > MAX_MEMBERS or points * runs > MAX_MEMBERS:   # before anything is allocated for them
+        raise scn.ScenarioError(path, "sweep.runs", f"{runs} runs x {points} grid point(s) is more than a sweep may "
+                                                    f"take ({MAX_MEMBERS:,} members)")
     if quantity not in base.agent_names:
         raise scn.ScenarioError(path, "sweep.quantity", f"no agent '{quantity}' (agents: {', '.join(base.agent_names)})")
     raw_no_sweep = {k: v for k, v in raw.items() if k != "sweep"}
@@ -726,10 +734,14 @@ class SweepResult:
 
 
 def histogram(x: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray]:
-    """Counts in bins of ``width`` aligned on multiples of it."""
+    """Counts in bins of ``width`` aligned on multiples of it (a whole multiple of it where the
+    samples' range would take more than MAX_BINS bins)."""
     x = x[np.isfinite(x)]
     if not x.size:
         return np.zeros(0, np.int64), np.zeros(1)
+    span = (float(x.max()) - float(x.min())) / width
+    if span >= MAX_BINS:
+        width = width * math.ceil((span + 1) / (MAX_BINS - 1))
     lo, hi = math.floor(x.min() / width), math.floor(x.max() / width) + 1
     edges = np.arange(lo, hi + 1) * width
     counts, edges = np.histogram(x, edges)
@@ -784,6 +796,11 @@ def aggregate(spec: SweepSpec, out: Path, renderer=None) -> SweepResult:
                 qs.append(s[:, qj])
         q = np.array(qs) if qs else np.zeros((0, 0))
         counts, edges = histogram(q.ravel(), spec.bin_width)
+        if len(edges) > 1 and edges[1] - edges[0] > spec.bin_width * (1 + 1e-9):
+            import sys
+
+            print(f"nesc-cosim: note: [sweep] bin_width = {spec.bin_width:g} would make more than {MAX_BINS} bins of "
+                  f"{point_label(point)}; its histogram has bins {edges[1] - edges[0]:.3g} wide", file=sys.stderr)
         summaries.append(PointSummary(point_label(point), point, spec.runs, failed, verdicts,
                                       float(q.mean()) if q.size else math.nan,
                                       float(q.std()) if q.size else math.nan, counts, edges, q))

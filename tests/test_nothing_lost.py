@@ -196,6 +196,8 @@ def test_a_bad_out_is_refused_before_the_run(cli, tmp_path, what):
     (["--set", "record.every=1", "--stop-time", "3e7"], "record", "set record.every or record.max_rows"),
     (["--set", "fmus.market.build.N=1000000"], "fmus.market.build.N", "must be at most 10000"),
     (["--set", "analysis.window=0.001"], "analysis.window", "must cover at least two steps"),
+    (["--set", "agents.producer1.u0=1e300"], "agents.producer1.u0", "beyond 1e+15"),
+    (["--set", "agents.producer1.kappa=60"], "agents.producer1.kappa", "at or above the Nyquist rate"),
 ])
 def test_bad_numbers_are_one_line_and_exit_2(cli, sets, field, words):
     for extra in ([], ["--no-progress", "--out", "/tmp/never.rrd"]):
@@ -307,3 +309,35 @@ def test_a_planted_symlink_is_not_written_through(tmp_path):
     assert r.returncode == 0, r.stderr
     assert victim.read_text() == "precious"
     assert recording.read(out)["/u/player1"][0].max() > 900
+
+
+def test_sizes_are_bounded_before_anything_is_allocated(cli, tmp_path):
+    """Sizes a spec or the command line sets are refused in one line, exit 2, before any member,
+    scenario or bin is made (a sweep of 1e9 runs was killed by the kernel for its memory, a bench
+    problem of N = 1e6 wrote a 371 MB scenario, a deep TOML file gave a RecursionError); a bin
+    width too fine for the samples is widened, and said, after the sweep."""
+    cases = [
+        (["sweep", str(SCENARIOS / "fixed_demand_noise.toml"), "--runs", "1000000000"], "sweep.runs",
+         "is more than a sweep may take (1,000,000 members)"),
+        (["bench", str(SCENARIOS / "bench" / "matrix.toml"), "--seeds", "1000000000"], "bench.seeds",
+         "a cell runs 1 to 10000 seeds"),
+    ]
+    big = tmp_path / "bigN.toml"
+    big.write_text('[bench]\nseeds = 1\nalgorithms = ["nesc"]\n[problems.market]\nN = 1000000\n')
+    cases.append((["bench", str(big)], "problems.market.N", "a whole number from 1 to 10000"))
+    deep = tmp_path / "deep.toml"
+    deep.write_text("a = " + "[" * 5000 + "]" * 5000 + "\n")
+    cases.append((["check", str(deep)], "", "nested too deeply"))
+    for args, field, words in cases:
+        t0 = time.monotonic()
+        r = cli(*args, "--no-progress", "--out", str(tmp_path / "out")) if args[0] != "check" else cli(*args)
+        assert r.returncode == 2, (args, r.stderr)
+        assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, r.stderr
+        assert field in r.stderr and words in r.stderr, r.stderr
+        assert time.monotonic() - t0 < 20
+    text = (SCENARIOS / "fixed_demand_noise.toml").read_text().replace("bin_width = 0.05", "bin_width = 1e-9")
+    fine = tmp_path / "fine.toml"
+    fine.write_text(text)
+    r = cli("sweep", str(fine), "--runs", "2", "--stop-time", "300", "--no-progress", "--out", str(tmp_path / "bw"))
+    assert r.returncode == 0, r.stderr
+    assert "bin_width = 1e-09 would make more than 10000 bins" in r.stderr
