@@ -131,7 +131,15 @@ class FmuLibrary:
         self.fmi = 3 if self.md.fmiVersion.startswith("3") else 2
         iface = self.md.coSimulation if kind == "cs" else self.md.modelExchange
         self.model_identifier = iface.modelIdentifier
-        self.unzip_dir = extract(str(self.path), unzipdir=tempfile.mkdtemp(prefix="nesc-fmu-"))
+        unzip = tempfile.mkdtemp(prefix="nesc-fmu-")
+        try:
+            self.unzip_dir = extract(str(self.path), unzipdir=unzip)
+        except BaseException as exc:      # a full TMPDIR, say: no half-extracted folder is left
+            shutil.rmtree(unzip, ignore_errors=True)
+            if isinstance(exc, OSError):
+                raise FMUError(self.path.name, "extraction", 0.0, f"failed: the FMU could not be extracted into "
+                               f"{tempfile.gettempdir()} ({exc.strerror})") from None
+            raise
         so = Path(self.unzip_dir, "binaries", PLATFORM[self.fmi], self.model_identifier + ".so")
         self.dll = ctypes.CDLL(str(so))
         self.token = (self.md.guid or "").encode()

@@ -586,11 +586,16 @@ def _binary_check(md, path: Path, kind: str) -> str | None:
     iface = md.coSimulation if kind == "cs" else md.modelExchange
     folder = "x86_64-linux" if md.fmiVersion.startswith("3") else "linux64"
     member = f"binaries/{folder}/{iface.modelIdentifier}.so"
+    from .archives import too_big
+
     try:
         with zipfile.ZipFile(path) as zf:
             names = zf.namelist()
+            why = too_big(zf, path)
     except (zipfile.BadZipFile, OSError) as exc:
         return f"{path} is not a readable FMU archive ({exc})"
+    if why:
+        return why
     bad = [n for n in names if n.startswith("/") or ".." in Path(n).parts]
     if bad:
         return f"{path} holds a file outside the FMU ({bad[0]}); refusing to extract it"

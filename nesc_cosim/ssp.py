@@ -85,10 +85,19 @@ def _extract(ssp: Path) -> Path:
     if target.is_dir():
         return target
     target.parent.mkdir(parents=True, exist_ok=True)
+    from . import archives
+
     try:
         with zipfile.ZipFile(ssp) as zf:
+            why = archives.too_big(zf, ssp)
+            if why:
+                raise SspError(why)
             tmp = Path(tempfile.mkdtemp(dir=target.parent, prefix=".ssp-"))
-            zf.extractall(tmp)
+            try:
+                archives.extract(zf, ssp, tmp)
+            except OSError as exc:
+                raise SspError(f"cannot extract it into {target.parent} ({exc.strerror}); nothing was left there") \
+                    from None
     except zipfile.BadZipFile:
         raise SspError("not an SSP archive (not a zip file)") from None
     try:

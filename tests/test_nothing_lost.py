@@ -341,3 +341,42 @@ def test_sizes_are_bounded_before_anything_is_allocated(cli, tmp_path):
     r = cli("sweep", str(fine), "--runs", "2", "--stop-time", "300", "--no-progress", "--out", str(tmp_path / "bw"))
     assert r.returncode == 0, r.stderr
     assert "bin_width = 1e-09 would make more than 10000 bins" in r.stderr
+
+
+def test_a_zip_bomb_is_refused_before_extraction(cli, tmp_path):
+    """An FMU with a member that inflates a thousandfold (20 MB of zeros in 20 kB) is refused by
+    check and run in one line naming the member and the limit, nothing extracted; the total
+    limit is configurable (NESC_COSIM_MAX_UNPACKED); an SSP alike."""
+    import zipfile
+
+    from nesc_cosim import fmu_build
+
+    good = fmu_build.build_fmu("QuadraticGame")
+    bomb = tmp_path / "bomb.fmu"
+    with zipfile.ZipFile(good) as src, zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED) as dst:
+        for item in src.infolist():
+            dst.writestr(item, src.read(item.filename))
+        dst.writestr("resources/zeros.bin", bytes(20 << 20))
+    text = (SCENARIOS / "quadratic_nesc.toml").read_text()
+    scn = tmp_path / "bomb.toml"
+    scn.write_text(text.replace('fmu = "QuadraticGame"', f'fmu = "{bomb}"'))
+    before = set(Path(os.environ.get("TMPDIR", "/tmp")).glob("nesc-fmu-*"))
+    for cmd in (["check", str(scn)], ["run", str(scn), "--no-progress", "--out", str(tmp_path / "b.rrd")]):
+        r = cli(*cmd)
+        assert r.returncode == 2, r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+        assert "member resources/zeros.bin unpacks to 20.97 MB" in r.stderr and "NESC_COSIM_MAX_RATIO" in r.stderr
+    assert set(Path(os.environ.get("TMPDIR", "/tmp")).glob("nesc-fmu-*")) <= before
+    r = cli("check", str(SCENARIOS / "quadratic_nesc.toml"), env={"NESC_COSIM_MAX_UNPACKED": "1000"})
+    assert r.returncode == 2 and "more than 1e-06 GB (NESC_COSIM_MAX_UNPACKED, bytes)" in r.stderr, r.stderr
+    from nesc_cosim import ssp
+
+    zeros = tmp_path / "zeros.bin"
+    zeros.write_bytes(bytes(20 << 20))
+    ssp.pack(SCENARIOS / "ssp" / "fixed_demand", tmp_path / "bomb.ssp", {"resources/zeros.bin": zeros})
+    s2 = tmp_path / "bomb_ssp.toml"
+    s2.write_text((SCENARIOS / "fixed_demand_ssp.toml").read_text().replace('ssp = "ssp/fixed_demand"',
+                                                                            f'ssp = "{tmp_path / "bomb.ssp"}"'))
+    r = cli("check", str(s2))
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "member resources/zeros.bin unpacks to 20.97 MB" in r.stderr
