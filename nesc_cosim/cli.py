@@ -9,6 +9,7 @@ never a traceback.
 from __future__ import annotations
 
 import argparse
+import errno
 import os
 import sys
 from pathlib import Path
@@ -379,6 +380,16 @@ def _close(executor) -> None:
             pass
 
 
+def _write_failed(exc: OSError, out: Path) -> str:
+    """A sweep's or bench's output that could not be written (a full disk, a read-only folder):
+    what was computed is in its chunks, and the same command resumes from them."""
+    if exc.errno not in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EIO, errno.EROFS, errno.EACCES, errno.EPERM):
+        raise exc
+    where = exc.filename or out
+    return (f"cannot write {where} ({exc.strerror}); the members stored before it are kept in {out}/: "
+            "make room and run the same command again to resume")
+
+
 def cmd_sweep(args) -> int:
     from . import sweep
 
@@ -403,6 +414,8 @@ def cmd_sweep(args) -> int:
                            retry_failed=args.retry_failed)
     except sweep.SweepIncomplete as exc:
         return _fail(f"{args.scenario}: {exc}", EXIT_FAILED)
+    except OSError as exc:
+        return _fail(f"{args.scenario}: {_write_failed(exc, out)}", EXIT_FAILED)
     finally:
         _close(executor)
     print(result.table())
@@ -425,6 +438,8 @@ def cmd_bench(args) -> int:
         result = bench.run(spec, executor, progress=not args.no_progress, fresh=args.fresh)
     except sweep.SweepIncomplete as exc:
         return _fail(f"{args.spec}: {exc}", EXIT_FAILED)
+    except OSError as exc:
+        return _fail(f"{args.spec}: {_write_failed(exc, Path(spec.out))}", EXIT_FAILED)
     finally:
         _close(executor)
     print(result.table())

@@ -63,6 +63,7 @@ def bounded_applied(U, amp, mc, lo, hi, applied, ratio) -> None:
 HEADER = 8  # int64 words before the trace arrays: rows written, step, crumb, phase, rows drained, capacity,
 #            the NE solver's count of FMU calls (the watchdog's sign of progress while it solves)
 H_ROWS, H_STEP, H_CRUMB, H_PHASE, H_DRAINED, H_CAP, H_CALLS = range(7)
+PHASE_INIT = -2  # breadcrumb while the FMUs are instantiated and initialised (-1: between FMI calls)
 
 
 class Trace:

@@ -29,6 +29,7 @@ import atexit
 import os
 import collections
 import ctypes
+import fcntl
 import shutil
 import sys
 import tempfile
@@ -131,11 +132,21 @@ class FmuLibrary:
         self.fmi = 3 if self.md.fmiVersion.startswith("3") else 2
         iface = self.md.coSimulation if kind == "cs" else self.md.modelExchange
         self.model_identifier = iface.modelIdentifier
-        unzip = tempfile.mkdtemp(prefix="nesc-fmu-")
+        reclaim_orphans()
+        unzip = tempfile.mkdtemp(prefix=EXTRACT_PREFIX)
+        # a lock held for this process's life (and its forks'): a folder whose lock is free was left by
+        # a process that died without cleaning up (SIGKILL), and the next start removes it; the lock
+        # file gets its name only once locked, so that no one finds it free in between
+        self.lock = -1
         try:
+            self.lock = os.open(os.path.join(unzip, ".lock"), os.O_CREAT | os.O_EXCL | os.O_WRONLY | os.O_CLOEXEC, 0o600)
+            fcntl.flock(self.lock, fcntl.LOCK_EX)
+            os.rename(os.path.join(unzip, ".lock"), os.path.join(unzip, LOCK_NAME))
             self.unzip_dir = extract(str(self.path), unzipdir=unzip)
         except BaseException as exc:      # a full TMPDIR, say: no half-extracted folder is left
             shutil.rmtree(unzip, ignore_errors=True)
+            if self.lock >= 0:
+                os.close(self.lock)
             if isinstance(exc, OSError):
                 raise FMUError(self.path.name, "extraction", 0.0, f"failed: the FMU could not be extracted into "
                                f"{tempfile.gettempdir()} ({exc.strerror})") from None
@@ -163,9 +174,38 @@ class FmuLibrary:
 
     def close(self) -> None:
         shutil.rmtree(self.unzip_dir, ignore_errors=True)
+        if self.lock >= 0:
+            os.close(self.lock)
+            self.lock = -1
 
 
 _LIBS: dict[tuple, FmuLibrary] = {}
+EXTRACT_PREFIX, LOCK_NAME = "nesc-fmu-", ".nesc-cosim.lock"
+
+
+def reclaim_orphans(folder: str | None = None) -> int:
+    """Remove extraction folders whose owner died without removing them (a killed run or child):
+    their lock is free. A folder without a lock (being created, or not ours) is left alone."""
+    folder = folder or tempfile.gettempdir()
+    removed = 0
+    try:
+        entries = [e for e in os.scandir(folder) if e.name.startswith(EXTRACT_PREFIX) and e.is_dir()]
+    except OSError:
+        return 0
+    for entry in entries:
+        try:
+            fd = os.open(os.path.join(entry.path, LOCK_NAME), os.O_RDONLY | os.O_CLOEXEC | os.O_NOFOLLOW)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            continue                      # its owner is alive
+        finally:
+            os.close(fd)                  # (closing drops the lock we may have taken)
+        shutil.rmtree(entry.path, ignore_errors=True)
+        removed += 1
+    return removed
 
 
 def library(path: Path, kind: str = "cs") -> FmuLibrary:

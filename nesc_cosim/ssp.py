@@ -129,7 +129,7 @@ def read_ssv(path: Path) -> dict[str, object]:
     return {p.get("name"): _value(p) for p in root.findall("ssv:Parameters/ssv:Parameter", NS)}
 
 
-def _bindings(element, root: Path) -> dict[str, object]:
+def _bindings(element, root: Path, allow_outside: bool = False) -> dict[str, object]:
     values: dict[str, object] = {}
     for b in element.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS):
         prefix = b.get("prefix", "")
@@ -137,7 +137,7 @@ def _bindings(element, root: Path) -> dict[str, object]:
             raise SspError("parameter mappings (.ssm) are not supported")
         if b.get("source"):
             src = b.get("source")
-            for k, v in read_ssv(root / src).items():
+            for k, v in read_ssv(_inside(root, src, "the parameter set", allow_outside)).items():
                 values[prefix + k] = v
         for ps in b.findall("ssd:ParameterValues/ssv:ParameterSet", NS):
             for p in ps.findall("ssv:Parameters/ssv:Parameter", NS):
@@ -182,9 +182,9 @@ def load(source: Path, allow_outside: bool = False) -> System:
         comp = Component(name, src, path if path.is_file() else None,
                          {k.get("name"): k.get("kind") for k in c.findall("ssd:Connectors/ssd:Connector", NS)})
         components[name] = comp
-        for k, v in _bindings(c, root).items():
+        for k, v in _bindings(c, root, allow_outside).items():
             params[(name, k)] = v
-    for k, v in _bindings(system, root).items():
+    for k, v in _bindings(system, root, allow_outside).items():
         if "." not in k:
             raise SspError(f"system parameter '{k}' names no component (expected component.variable)")
         comp, var = k.split(".", 1)

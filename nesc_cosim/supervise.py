@@ -26,11 +26,11 @@ import os
 import signal
 import time as _time
 
-from .master import Ensemble, Result, Trace, n_rows
+from .master import PHASE_INIT, Ensemble, Result, Trace, n_rows
+from . import plant
 from .plant import function_names
 from .scenario import Scenario
 
-PHASE_INIT = -2  # breadcrumb while the FMUs are instantiated and initialised
 GRACE = float(os.environ.get("NESC_COSIM_GRACE", "10"))   # s from a stopping signal to SIGKILL of a child
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 _got = [0]       # the child: the first stopping signal it received
@@ -373,6 +373,7 @@ def _wait(sc: Scenario, proc, recv, trace: Trace, progress: bool, on_start=None,
             proc.kill()
             killed = True
         proc.join()                          # reaped: no zombie left behind
+        plant.reclaim_orphans()              # the FMU folders of a child that was killed
         if started:
             _drain(trace, on_rows)
     finally:

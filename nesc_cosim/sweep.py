@@ -21,6 +21,7 @@ import io
 import itertools
 import json
 import math
+import mmap
 import os
 import time as _time
 import tomllib
@@ -30,6 +31,7 @@ from typing import Any, Iterator
 import numpy as np
 
 from . import scenario as scn
+from .master import HEADER, PHASE_INIT
 
 FORMAT = 1
 
@@ -101,7 +103,14 @@ def spec_from(file: str | Path, *, sets: list | None = None, runs: int | None = 
     """The sweep of a scenario: its ``[sweep]`` table, overridden by the arguments."""
     path, raw = scn.read_raw(file)
     sets = list(sets or [])
+    # --set sweep.FIELD=... overrides the [sweep] table as --set does the rest (sweep.grid.PATH=[...]:
+    # one grid axis, its field path kept whole)
+    mine = [(k, v) for k, v in sets if k.startswith("sweep.")]
+    axes = [(k, v) for k, v in mine if k.startswith("sweep.grid.")]
+    raw = scn.apply_sets(raw, [kv for kv in mine if kv not in axes], path)
     table = dict(raw.get("sweep", {}))
+    if axes:
+        table["grid"] = {**table.get("grid", {}), **{k[len("sweep.grid."):]: v for k, v in axes}}
     base = scn.load(path, sets)        # checks the scenario as every member will see it
     t = scn._Table(path, "sweep", table)
     d = t.read(scn.D.SWEEP, finish=False)      # the declared fields (nesc_cosim/declaration.py)
@@ -205,6 +214,10 @@ def run_task(spec: SweepSpec, cid: int, indices: tuple[int, ...]) -> dict[str, A
     message = [""] * K
     final = np.full((K, n), np.nan)
     metrics: dict = {}
+    shared = _HEADER[0] if _HEADER else None   # a local worker's breadcrumb, seen by its parent
+    if shared is not None:
+        shared[:] = 0
+        shared[2] = PHASE_INIT
     try:
         ens = Ensemble(members, strict=False)
     except Exception as exc:  # noqa: BLE001 - the whole chunk fails with the reason
@@ -213,6 +226,10 @@ def run_task(spec: SweepSpec, cid: int, indices: tuple[int, ...]) -> dict[str, A
     else:
         try:
             trace = Trace.of(members[0], K)
+            if shared is not None:
+                trace.header = shared
+                trace.reset()
+                shared[2] = -1
             _PROGRESS[:] = [trace, members, indices]   # what a local worker's watchdog watches
             res = ens.run(trace, samples)
         finally:
@@ -260,7 +277,12 @@ def _record_members(spec, members, indices, trace, res) -> None:
 
 
 class WorkerDied(Exception):
-    """The process running a task ended without a result."""
+    """The process running a task ended without a result; ``header`` is its last breadcrumb
+    (step, FMU call) where the executor could keep one (local processes)."""
+
+    def __init__(self, message: str, header=None):
+        super().__init__(message)
+        self.header = header
 
 
 class MemberHung(Exception):
@@ -331,22 +353,43 @@ def _infrastructure(exc: BaseException) -> bool:
 # ------------------------------------------------------------ executors --
 
 _PROGRESS: list = []   # in a worker process: [trace, members, indices] of the chunk running
+_HEADER: list = []     # in a local worker: the trace header its parent can read after a crash
 
 
-def _hung_message(trace, members, indices) -> str:
-    """Which member's FMU call hung, from the chunk's breadcrumb (comps: per FMU, per member)."""
-    sc, K = members[0], len(members)
-    crumb, t = int(trace.header[2]), sc.start_time + int(trace.header[1]) * sc.step
+def _place(header, sc, indices) -> tuple[str, str]:
+    """Where a chunk is, from its breadcrumb (comps: per FMU, per member): ("FMU instance 'x'
+    (member i) ... in fn", "t = ...") or, outside any call, ("", the phase)."""
+    K = len(indices)
+    crumb, t = int(header[2]), sc.start_time + int(header[1]) * sc.step
+    if crumb == PHASE_INIT:
+        return "", "while loading the FMUs"
     if crumb < 0:
-        return f"the chunk's FMUs hung while loading (no progress within run.call_timeout = {sc.call_timeout:g} s)"
+        return "", f"at t = {t:g} s, outside any FMI call"
     c = crumb // 3
     f = sc.fmus[sc.order[c // K]] if sc.order else sc.fmus[c // K]
     from .plant import function_names
 
-    fn = function_names(f.fmi, f.kind)[crumb % 3]
     name = f.name if K == 1 else f"{f.name}[{c % K}]"
-    return (f"FMU instance '{name}' (member {indices[c % K]}) hung in {fn} at t = {t:g} s: no return within "
-            f"run.call_timeout = {sc.call_timeout:g} s, so its process was ended")
+    return f"FMU instance '{name}' (member {indices[c % K]})", f"{function_names(f.fmi, f.kind)[crumb % 3]} at t = {t:g} s"
+
+
+def _hung_message(trace, members, indices) -> str:
+    """Which member's FMU call hung, from the chunk's breadcrumb."""
+    sc = members[0]
+    who, where = _place(trace.header, sc, indices)
+    if not who:
+        return f"the chunk's FMUs hung {where} (no progress within run.call_timeout = {sc.call_timeout:g} s)"
+    return (f"{who} hung in {where}: no return within run.call_timeout = {sc.call_timeout:g} s, so its "
+            "process was ended")
+
+
+def died_message(spec: "SweepSpec", idx: tuple[int, ...], exc: WorkerDied) -> str:
+    """A member's failure when its process died: the instance, the FMI function and the time, as
+    ``run`` reports them, where the breadcrumb survived."""
+    if exc.header is None:
+        return str(exc)
+    who, where = _place(exc.header, member_scenarios(spec, idx[:1])[0], idx)
+    return f"{who}: {exc} in {where}" if who else f"{exc} {where}"
 
 
 def _watchdog(conn, done) -> None:
@@ -377,7 +420,7 @@ def _watchdog(conn, done) -> None:
     threading.Thread(target=watch, daemon=True).start()
 
 
-def _entry(conn, fn, args, parent: int) -> None:
+def _entry(conn, fn, args, parent: int, header) -> None:
     import faulthandler
     import threading
 
@@ -387,6 +430,7 @@ def _entry(conn, fn, args, parent: int) -> None:
     _die_with_parent(parent)  # a killed sweep leaves no chunk running
     done = threading.Event()
     _PROGRESS.clear()
+    _HEADER[:] = [np.frombuffer(header, np.int64, HEADER)]
     _watchdog(conn, done)
     try:
         value = fn(*args)
@@ -422,12 +466,13 @@ class LocalExecutor:
                 while todo and len(running) < self.workers:
                     task = todo.pop(0)
                     recv, send = ctx.Pipe(duplex=False)
-                    p = ctx.Process(target=_entry, args=(send, fn, task, os.getpid()), daemon=True)
+                    header = mmap.mmap(-1, HEADER * 8)   # shared with the fork: its breadcrumb outlives it
+                    p = ctx.Process(target=_entry, args=(send, fn, task, os.getpid(), header), daemon=True)
                     p.start()
                     send.close()
-                    running[recv] = (p, task)
+                    running[recv] = (p, task, header)
                 for conn in wait(list(running)):
-                    p, task = running.pop(conn)
+                    p, task, header = running.pop(conn)
                     try:
                         kind, value = conn.recv()
                     except EOFError:
@@ -440,14 +485,18 @@ class LocalExecutor:
                             how = f"signal {signal.Signals(-code).name}" if code < 0 else how
                         except (ValueError, TypeError):
                             pass
-                        yield task, WorkerDied(f"the worker process died ({how})")
+                        from . import plant
+
+                        plant.reclaim_orphans()    # the FMU folders it could not remove
+                        yield task, WorkerDied(f"the worker process died ({how})",
+                                               np.frombuffer(header, np.int64, HEADER).copy())
                         continue
                     finally:
                         conn.close()
                     p.join()
                     yield task, (value if kind == "ok" else MemberHung(value) if kind == "hung" else RuntimeError(value))
         finally:
-            for p, _ in running.values():
+            for p, _, _ in running.values():
                 p.kill()
 
 
@@ -500,9 +549,15 @@ class DaskExecutor:
 
 def _save(path: Path, data: dict) -> None:
     tmp = path.with_suffix(".part")
-    with open(tmp, "wb") as fh:
-        np.savez(fh, **data)
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **data)
+        os.replace(tmp, path)
+    except OSError as exc:                # (a full disk: no half chunk is left to be read as one)
+        tmp.unlink(missing_ok=True)
+        if exc.filename is None:
+            exc.filename = str(path)
+        raise
 
 
 def _load_done(folder: Path, valid=None) -> dict[int, dict]:
@@ -530,8 +585,18 @@ def _load_done(folder: Path, valid=None) -> dict[int, dict]:
 
 def matches(spec: SweepSpec, out: Path) -> bool:
     """Whether ``out`` holds (some of) this very sweep's results."""
-    meta = Path(out) / "sweep.json"
-    return meta.is_file() and json.loads(meta.read_text()).get("key") == spec.key()
+    old = _read_meta(Path(out) / "sweep.json")
+    return old is not None and old.get("key") == spec.key()
+
+
+def _read_meta(meta: Path) -> dict | None:
+    """A folder's sweep.json, or None where there is none (or only a damaged one: its chunks still
+    say by their content keys what they hold)."""
+    try:
+        old = json.loads(meta.read_text())
+    except (OSError, ValueError):
+        return None
+    return old if isinstance(old, dict) else None
 
 
 def _prepare(spec: SweepSpec, out: Path, fresh: bool, retry_failed: bool):
@@ -539,8 +604,8 @@ def _prepare(spec: SweepSpec, out: Path, fresh: bool, retry_failed: bool):
     members already done, content keys, chunk lengths)."""
     chunk_dir = out / "chunks"
     meta = out / "sweep.json"
-    if meta.is_file() and not fresh:
-        old = json.loads(meta.read_text())
+    old = None if fresh else _read_meta(meta)
+    if old is not None:
         if old.get("key") != spec.key():
             raise scn.ScenarioError(spec.scenario, None, f"{out} holds a different sweep (another scenario, grid, "
                                                          "runs or seed); use another --out or --fresh")
@@ -548,9 +613,14 @@ def _prepare(spec: SweepSpec, out: Path, fresh: bool, retry_failed: bool):
         for f in chunk_dir.glob("*.npz"):
             f.unlink()
     chunk_dir.mkdir(parents=True, exist_ok=True)
-    meta.write_text(json.dumps({"key": spec.key(), "format": FORMAT, "scenario": spec.scenario,
-                                "grid": [[k, list(v)] for k, v in spec.grid], "runs": spec.runs, "seed": spec.seed,
-                                "chunk": spec.chunk}, indent=1))
+    tmp = meta.with_name(f".sweep.json.{os.getpid()}.part")
+    try:
+        tmp.write_text(json.dumps({"key": spec.key(), "format": FORMAT, "scenario": spec.scenario,
+                                   "grid": [[k, list(v)] for k, v in spec.grid], "runs": spec.runs,
+                                   "seed": spec.seed, "chunk": spec.chunk}, indent=1))
+        os.replace(tmp, meta)             # a full disk leaves the old marker or none, never half of one
+    finally:
+        tmp.unlink(missing_ok=True)
     all_chunks = chunks(spec)
     chunk_len = {cid: len(idx) for cid, idx in all_chunks}
     keys = {cid: content_key(spec, idx) for cid, idx in all_chunks}
@@ -639,7 +709,8 @@ def run_many(jobs: list[tuple[SweepSpec, Path]], executor, *, progress: bool = T
                     elif isinstance(value, (WorkerDied, MemberHung)) and len(idx) > 1:
                         retry.extend((spec, cid, (i,)) for i in idx)   # then member by member
                     else:
-                        value = _failed_result(spec, cid, idx, str(value))
+                        why = died_message(spec, idx, value) if isinstance(value, WorkerDied) else str(value)
+                        value = _failed_result(spec, cid, idx, why)
                 if not isinstance(value, Exception):
                     whole = len(idx) == chunk_len[cid]
                     name = f"c{cid:05d}" + ("" if whole else f"_m{idx[0]:05d}")

@@ -20,6 +20,9 @@ from pathlib import Path
 import numpy as np
 
 
+WRITE_FAILED = "nesc-cosim-write-failed"   # a helper's last line when it could not write its output
+
+
 def _atomic(path: Path, write) -> None:
     """``write(tmp)`` then rename: a reader sees the old file or the whole new one."""
     path = Path(path)
@@ -153,6 +156,9 @@ class Renderer:
                 if proc.wait() == 0:
                     continue
                 last = err.splitlines()[-1] if err else f"exit code {proc.returncode}"
+                if last.startswith(WRITE_FAILED):
+                    _, errno, strerror, filename = last.split("\t", 3)
+                    raise OSError(int(errno), strerror, filename)
                 print(f"nesc-cosim: note: the {what} helper failed ({last}); drawing it here", file=sys.stderr)
             _resolve(what)(result, Path(targets[what]))
 
@@ -205,7 +211,11 @@ def main(argv: list[str]) -> int:
         result, path = pickle.load(sys.stdin.buffer)
     except EOFError:
         return 0
-    _resolve(what)(result, Path(path))
+    try:
+        _resolve(what)(result, Path(path))
+    except OSError as exc:   # a full disk, say: the parent reports it, drawing it again would fail alike
+        print(f"{WRITE_FAILED}\t{exc.errno}\t{exc.strerror}\t{exc.filename or path}", file=sys.stderr)
+        return 3
     return 0
 
 

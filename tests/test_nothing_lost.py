@@ -157,6 +157,37 @@ print(recording.rows_readable(Path('{out}'), '/u/player1'))" > {tmp_path}/readab
     assert said == readable > 1000
 
 
+def test_a_sweep_on_a_full_disk_is_one_line_and_resumes(tmp_path):
+    """A sweep whose chunks or outputs no longer fit (a 3 MB tmpfs, nearly full): one line naming
+    the file that could not be written and where the results are kept, exit 1, no traceback;
+    no half-written chunk or marker; with room again, the same command resumes."""
+    small = tmp_path / "small"
+    small.mkdir()
+    sweep_cmd = (f"{sys.executable} -m nesc_cosim sweep {SCENARIOS / 'fixed_demand_noise.toml'} --runs 4 "
+                 f"--stop-time 300 --window 100 --chunk 1 --out {small}/sw --no-progress")
+    script = tmp_path / "full.sh"
+    script.write_text(f"""
+mount -t tmpfs -o size=3m tmpfs {small} || exit 97
+cd {ROOT}
+dd if=/dev/zero of={small}/filler bs=64k count=46 2>/dev/null
+{sweep_cmd} > {tmp_path}/out1 2> {tmp_path}/err1; echo $? > {tmp_path}/rc1
+ls {small}/sw/chunks > {tmp_path}/chunks1
+rm {small}/filler
+{sweep_cmd} > {tmp_path}/out2 2> {tmp_path}/err2; echo $? > {tmp_path}/rc2
+""")
+    r = subprocess.run(["unshare", "--mount", "--propagation", "private", "bash", str(script)], capture_output=True,
+                       text=True, timeout=300)
+    if r.returncode == 97 or "Operation not permitted" in r.stderr:
+        pytest.skip(f"no private tmpfs here ({r.stderr.strip()[:80]})")
+    err = [x for x in (tmp_path / "err1").read_text().splitlines() if x.strip()]
+    assert (tmp_path / "rc1").read_text().strip() == "1"
+    assert len(err) == 1 and "(No space left on device)" in err[0] and "run the same command again" in err[0], err
+    kept = (tmp_path / "chunks1").read_text().split()
+    assert all(name.endswith(".npz") for name in kept) and 0 < len(kept) < 12, kept
+    assert (tmp_path / "rc2").read_text().strip() == "0", (tmp_path / "err2").read_text()
+    assert f"({len(kept)} resumed)" in (tmp_path / "out2").read_text()
+
+
 def test_concurrent_writers_give_complete_files(tmp_path):
     out = tmp_path / "same.rrd"
     procs = [start(["run", str(SCENARIOS / "quadratic_nesc.toml"), "--out", str(out), "--no-progress",
@@ -242,6 +273,16 @@ def test_an_ssp_cannot_point_at_fmus_outside_it(tmp_path, cli):
     assert r.returncode == 2 and "lies outside the system" in r.stderr and "system.allow_outside" in r.stderr
     r = cli("check", str(scen), "--set", "system.allow_outside=true")
     assert r.returncode == 0, r.stderr
+    # nor at parameter sets outside it (they were read from anywhere)
+    ssv = tmp_path / "elsewhere.ssv"
+    shutil.copy(folder / "paper.ssv", ssv)
+    (folder / "resources").mkdir(exist_ok=True)
+    shutil.copy(outside, folder / "resources" / "Producer.fmu")
+    (folder / "SystemStructure.ssd").write_text(ssd.replace('source="paper.ssv"', f'source="{ssv}"'))
+    r = cli("check", str(scen), "--set", "system.allow_outside=false")
+    assert r.returncode == 2 and "the parameter set" in r.stderr and "lies outside the system" in r.stderr, r.stderr
+    r = cli("check", str(scen), "--set", "system.allow_outside=true")
+    assert r.returncode == 0, r.stderr
 
 
 @pytest.mark.parametrize("how", ["no binary for this platform", "a member outside the FMU"])
@@ -293,6 +334,39 @@ def test_runs_and_sweeps_leave_no_extracted_fmus_behind(tmp_path):
                 "10", "--chunk", "1", "--out", str(tmp_path / "sw"), "--no-progress", env=env)
     assert r.returncode == 0, r.stderr
     assert sorted(p.name for p in tmp.iterdir() if p.name.startswith("nesc-fmu-")) == []
+
+
+def test_fmu_folders_of_killed_processes_are_reclaimed(tmp_path):
+    """A process killed with SIGKILL cannot remove what it extracted: the FMU folder's lock is free
+    then, and the next start (or the supervising parent, once it reaped the child) removes it; a
+    live process's folder is kept. Real processes, real kills."""
+    import os
+
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = {**os.environ, "TMPDIR": str(tmp)}
+    hold = ("import os, sys, time; from nesc_cosim import plant, fmu_build; "
+            f"plant.library(fmu_build.build_fmu('QuadraticGame')); print('ready', flush=True); "
+            "sys.stdin.readline(); os.kill(os.getpid(), 9)")
+    live = subprocess.Popen([sys.executable, "-c", hold], env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                            text=True, cwd=ROOT)
+    doomed = subprocess.Popen([sys.executable, "-c", hold], env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                              text=True, cwd=ROOT)
+    assert live.stdout.readline() == "ready\n" and doomed.stdout.readline() == "ready\n"
+    folders = lambda: sorted(p.name for p in tmp.iterdir() if p.name.startswith("nesc-fmu-"))  # noqa: E731
+    assert len(folders()) == 2
+    doomed.communicate("go\n")
+    assert doomed.returncode == -signal.SIGKILL and len(folders()) == 2     # left behind by the kill
+    # a run whose supervised child aborts in its FMU (FaultInjector mode 4): the parent reaps it and
+    # removes the child's folder and the one of the process killed above, not the live one's
+    r = run_cli("run", str(ROOT / "tests" / "data" / "fault_injector.toml"), "--set",
+                "fmus.plant.parameters.mode=4", "--no-progress", "--out", str(tmp_path / "f.rrd"), env=env)
+    assert r.returncode == 1 and "SIGABRT" in r.stderr, r.stderr
+    assert len(folders()) == 1
+    live.communicate("go\n")
+    from nesc_cosim import plant
+
+    assert plant.reclaim_orphans(str(tmp)) == 1 and folders() == []
 
 
 def test_a_planted_symlink_is_not_written_through(tmp_path):

@@ -146,7 +146,10 @@ def test_failing_members_are_recorded_while_others_go_on(tmp_path):
     status = [r.split(",")[3] for r in rows]
     assert status == ["ok"] * 3 + ["failed"] * 6
     assert all("fmi2DoStep returned Error at t = 5 s" in r for r in rows[3:6])
-    assert all("worker process died (signal SIGABRT)" in r for r in rows[6:9])
+    # the breadcrumb outlives the worker: instance, member, function and time, as run reports them
+    assert [r.split(",", 12)[12] for r in rows[6:9]] == [
+        f"FMU instance 'plant' (member {i}): the worker process died (signal SIGABRT) in fmi2DoStep at t = 5 s"
+        for i in (6, 7, 8)]
 
 
 def test_killed_dask_worker_still_gives_a_complete_summary(dask_cluster, tmp_path):
@@ -340,3 +343,15 @@ def recording_escape(label: str) -> str:
     import rerun as rr
 
     return rr.escape_entity_path_part(label)
+
+
+def test_set_overrides_the_sweep_table(tmp_path):
+    """--set sweep.FIELD and sweep.grid.PATH override [sweep] as --set does the scenario (they
+    were silently ignored); a misspelt field is refused with the nearest name."""
+    noise = SCENARIOS / "fixed_demand_noise.toml"
+    spec = sweep.spec_from(noise, sets=[("sweep.runs", 2), ("sweep.grid.noise.sigma", [100.0, 200.0]),
+                                        ("sweep.seed", 7)], out=str(tmp_path))
+    assert (spec.runs, spec.seed, tuple(spec.grid)) == (2, 7, (("noise.sigma", (100.0, 200.0)),))
+    assert spec.n_members == 4
+    with pytest.raises(sweep.scn.ScenarioError, match="sweep.rnus: unknown field .did you mean 'runs'"):
+        sweep.spec_from(noise, sets=[("sweep.rnus", 2)], out=str(tmp_path))
