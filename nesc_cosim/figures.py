@@ -1,12 +1,17 @@
 """The paper's Figures 1-4 from the shipped scenarios (``nesc-cosim figures``).
 
-Runs are read back from their recordings when a recording of exactly that
-scenario text is already there, and the noise study resumes from its sweep
-folder, so a second call redraws without simulating.
+Everything is written under ``--out``. Runs are read back from their recordings when a
+recording of exactly that scenario is already there (or copied from the user's own
+``runs/``), and the noise study resumes from its sweep folder (or from a copy of the
+user's ``sweeps/fixed_demand_noise`` when that is the same sweep), so a second call
+redraws without simulating and the user's own results are never replaced.
 """
 
 from __future__ import annotations
 
+import os
+import shutil
+import sys
 from pathlib import Path
 
 
@@ -29,17 +34,29 @@ def _plt():
     return plt
 
 
+USER_RUNS, USER_SWEEPS = Path("runs"), Path("sweeps")   # where the CLI puts them: read, never written
+
+
 def run_or_reuse(name: str, sets: list, runs_dir: Path) -> tuple[scenario.Scenario, dict]:
-    """The recording of scenario ``name`` (with ``sets``): reused if it matches, else run and written."""
+    """The recording of scenario ``name`` (with ``sets``) in ``runs_dir``: reused if it matches,
+    else copied from the user's own ``runs/`` where a recording there matches (the same scenario
+    document), else run and written."""
     sc = scenario.load(SCENARIOS / name, sets)
     path = runs_dir / f"{Path(name).stem}.rrd"
-    if path.is_file():
+    theirs = USER_RUNS / path.name
+    for cand in [path] + ([theirs] if theirs.resolve() != path.resolve() else []):
+        if not cand.is_file():
+            continue
         try:
-            rec = recording.read(path)
-            if rec.get("/scenario", "") == recording.scenario_document(sc):
-                return sc, rec
+            rec = recording.read(cand)
         except Exception:  # noqa: BLE001 - an unreadable old recording is simply made again
-            pass
+            continue
+        if rec.get("/scenario", "") == recording.scenario_document(sc):
+            if cand is not path:
+                tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
+                shutil.copyfile(cand, tmp)
+                os.replace(tmp, path)
+            return sc, rec
     result, trace = simulate(sc)
     recording.write(path, sc, trace, summarize(sc, trace, result))
     return sc, recording.read(path)
@@ -187,6 +204,16 @@ def figure4(out: Path, quick: bool, sweeps_dir: Path, progress: bool) -> Path:
     kw = dict(runs=10, sets=[("run.stop_time", 600.0)]) if quick else {}
     spec = sweep.spec_from(SCENARIOS / "fixed_demand_noise.toml", **kw)
     folder = sweeps_dir / ("fixed_demand_noise_quick" if quick else "fixed_demand_noise")
+    mine = USER_SWEEPS / "fixed_demand_noise"
+    if not sweep.matches(spec, folder) and sweep.matches(spec, mine) and mine.resolve() != folder.resolve():
+        # the user ran this very sweep: its chunks are copied (each still checked by its content key)
+        (folder / "chunks").mkdir(parents=True, exist_ok=True)
+        for f in (folder / "chunks").glob("*.npz"):
+            f.unlink()
+        for f in (mine / "chunks").glob("*.npz"):
+            shutil.copyfile(f, folder / "chunks" / f.name)
+        shutil.copyfile(mine / "sweep.json", folder / "sweep.json")
+        print(f"nesc-cosim: note: figure 4 reuses the sweep in {mine} (copied into {folder})", file=sys.stderr)
     # the same sweep resumes (no work when complete); results of another sweep there are replaced
     result = sweep.run(spec, folder, sweep.LocalExecutor(), progress=progress,
                        fresh=not sweep.matches(spec, folder))
@@ -226,8 +253,7 @@ def figure4(out: Path, quick: bool, sweeps_dir: Path, progress: bool) -> Path:
 
 def make_all(out: Path, *, quick: bool = False, progress: bool = True) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
-    runs_dir = out / "runs" if quick else Path("runs")
-    sweeps_dir = out / "sweeps" if quick else Path("sweeps")
+    runs_dir, sweeps_dir = out / "runs", out / "sweeps"   # everything written stays under --out
     runs_dir.mkdir(parents=True, exist_ok=True)
     short = [("run.stop_time", 300.0)] if quick else []
     steps = ["bilinear runs", "figures 1 and 2", "fixed-demand run", "figure 3", "noise study and figure 4"]

@@ -59,6 +59,7 @@ class SweepSpec:
         d.pop("out")
         d.pop("record_members")
         d.pop("nash")             # derived from the scenario and its FMUs; part of each chunk's content key
+        d["scenario"] = str(Path(self.scenario).resolve())   # the file, however the command named it
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
     @property

@@ -1,20 +1,34 @@
 """`nesc-cosim figures --quick`: the paper's four figures as non-empty PNGs with
-their captions, and a second call that reuses what the first one made."""
+their captions, a second call that reuses what the first one made, and the user's own
+`runs/` and `sweeps/` read but never written."""
 
 from __future__ import annotations
 
 
 from PIL import Image
 
-from conftest import run_cli
+from conftest import SCENARIOS, run_cli
 
 NAMES = ["fig1_trajectories", "fig2_inputs", "fig3_fixed_demand", "fig4_price_distribution"]
 
 
 def test_figures_quick(tmp_path):
     out = tmp_path / "figs"
+    # the user's own results where the CLI puts them: a recording of another run under a name
+    # figures uses, and the quick noise study run by hand (the same sweep figure 4 needs)
+    (tmp_path / "runs").mkdir()
+    theirs = tmp_path / "runs" / "bilinear_nesc.rrd"
+    theirs.write_bytes(b"the user's own recording")
+    r = run_cli("sweep", str(SCENARIOS / "fixed_demand_noise.toml"), "--runs", "10", "--stop-time", "600",
+                "--no-progress", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    users = {p: p.read_bytes() for p in (tmp_path / "sweeps").rglob("*") if p.is_file()}
     r = run_cli("figures", "--out", str(out), "--quick", "--no-progress", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
+    assert "figure 4 reuses the sweep in sweeps/fixed_demand_noise" in r.stderr
+    assert theirs.read_bytes() == b"the user's own recording"
+    assert {p: p.read_bytes() for p in (tmp_path / "sweeps").rglob("*") if p.is_file()} == users
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["figs", "runs", "sweeps"]
     for name in NAMES:
         png = out / f"{name}.png"
         assert png.stat().st_size > 20_000
