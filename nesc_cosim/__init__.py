@@ -5,12 +5,15 @@ loaded with fmpy); a fixed-step master steps them with one extremum-seeking
 controller per agent; scenarios (TOML) wire it all; runs write rerun recordings.
 
 From Python: ``nesc_cosim.load``, ``nesc_cosim.run``, ``nesc_cosim.read`` and
-``nesc_cosim.export`` (see nesc_cosim/api.py); imported when first used, so that
-the command line stays quick.
+``nesc_cosim.export`` (see nesc_cosim/api.py), ``nesc_cosim.Simulation`` to step a
+co-simulation (nesc_cosim/stepping.py), and the modules (``nesc_cosim.sweep``,
+``nesc_cosim.bench``, ...); imported when first used, so that the command line stays quick.
 """
 
 __version__ = "0.1.0"
-__all__ = ["load", "run", "read", "export", "RunResult", "__version__"]
+__all__ = ["load", "run", "read", "export", "RunResult", "Simulation", "__version__"]
+MODULES = ("api", "advice", "bench", "figures", "master", "metrics", "nash", "plant", "problems", "recording",
+           "scenario", "ssp", "stepping", "summary", "sweep")
 
 
 def __getattr__(name: str):
@@ -18,4 +21,12 @@ def __getattr__(name: str):
         from . import api
 
         return getattr(api, name)
+    if name in ("Simulation", "SimulationError"):
+        from . import stepping
+
+        return getattr(stepping, name)
+    if name in MODULES:     # nesc_cosim.sweep without an import of its own
+        import importlib
+
+        return importlib.import_module(f"{__name__}.{name}")
     raise AttributeError(f"module 'nesc_cosim' has no attribute {name!r}")

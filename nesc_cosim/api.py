@@ -13,6 +13,7 @@ the same result type.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -73,14 +74,21 @@ class RunResult:
         return pa.table(self.columns())
 
     def to_pandas(self):
-        import pandas as pd   # optional: pip install pandas
-
-        return pd.DataFrame(self.columns())
+        return _optional("pandas", "to_pandas").DataFrame(self.columns())
 
     def to_polars(self):
-        import polars as pl   # optional: pip install polars
+        return _optional("polars", "to_polars").DataFrame(self.columns())
 
-        return pl.DataFrame(self.columns())
+
+def _optional(module: str, method: str):
+    """A library the core does not depend on, or one line on how to get it."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise ImportError(f"RunResult.{method}() needs {module}, which is not installed here: pip install {module} "
+                          "(columns() and to_arrow() need nothing more)") from None
 
 
 def _from_trace(sc: Scenario, trace, summ) -> RunResult:
@@ -168,6 +176,75 @@ def read(path: str | Path) -> RunResult:
     return res
 
 
+_DESCRIBE = {"u": "action", "z": "NESC's extra state z", "xi": "filtered pseudogradient estimate xi",
+             "applied": "applied action (with the dither)", "measured": "measured cost or payoff"}
+
+
+def matlab_names(names: list[str]) -> list[str]:
+    """Each name as a MATLAB identifier: letters, digits and _, a letter first, at most 63
+    characters, unique (u.firm-a -> u_firm_a)."""
+    import re
+
+    out: list[str] = []
+    seen: set[str] = set()
+    for name in names:
+        ident = re.sub(r"\W", "_", name, flags=re.ASCII)
+        if not ident or not ident[0].isalpha():
+            ident = "x" + ident
+        ident = base = ident[:63]
+        i = 2
+        while ident in seen:
+            ident = f"{base[:63 - len(str(i)) - 1]}_{i}"
+            i += 1
+        seen.add(ident)
+        out.append(ident)
+    return out
+
+
+def write_dsres(to: Path, cols: dict[str, np.ndarray], units: dict[str, str]) -> None:
+    """The columns in the Modelica result layout that Dymola and OpenModelica write (MAT v4,
+    'binTrans': Aclass, name, description, dataInfo, data_1, data_2 with time first), which
+    OMEdit, OMPlot and DyMat read, plus each column as a MATLAB variable of its own under a
+    valid identifier (time, u_producer1, ...) for load() in MATLAB."""
+    from scipy.io import savemat
+
+    names = list(cols)
+    if not names or names[0] != "time":
+        raise ValueError("the columns must start with time")
+
+    def chars(strings: list[str], per_column: bool = True) -> np.ndarray:   # binTrans: a string per column
+        width = max(1, max(len(x) for x in strings))
+        rows = np.array([list(x.ljust(width)) for x in strings], dtype="U1")
+        # contiguous: scipy's MAT v4 writer scrambles the characters of a transposed view
+        return np.ascontiguousarray(rows.T) if per_column else rows
+
+    def describe(name: str) -> str:
+        field, _, agent = name.partition(".")
+        text = f"{_DESCRIBE[field]} of agent {agent}" if field in _DESCRIBE and name != "time" else \
+            ("simulation time" if name == "time" else f"FMU variable {name}")
+        unit = "s" if name == "time" else units.get(name, "")
+        return f"{text} [{unit}]" if unit else text
+
+    n = len(names)
+    info = np.zeros((4, n), dtype=np.int32)
+    info[0, :], info[1, :], info[3, :] = 2, np.arange(1, n + 1), -1
+    info[0, 0] = 0                                       # time: the abscissa
+    t = np.asarray(cols["time"], dtype=float)
+    data_2 = np.vstack([np.asarray(cols[k], dtype=float) for k in names])   # (variables, times)
+    data_1 = np.array([[t[0] if t.size else 0.0, t[-1] if t.size else 0.0]])  # no parameters: time only
+    mat = {"Aclass": chars(["Atrajectory", "1.1", "", "binTrans"], per_column=False),
+           "name": chars(names), "description": chars([describe(k) for k in names]),
+           "dataInfo": info, "data_1": data_1, "data_2": data_2}
+    plain = dict(zip(matlab_names(names), (np.asarray(cols[k], dtype=float).reshape(-1, 1) for k in names)))
+    mat.update({k: v for k, v in plain.items() if k not in mat})
+    tmp = to.with_name(f".{to.name}.part")
+    try:
+        savemat(tmp, mat, format="4")
+        os.replace(tmp, to)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
 def export(recording_path: str | Path, to: str | Path) -> Path:
     """A recording's trajectories as Parquet, CSV or MATLAB .mat (by the file's ending), and the
     summary as JSON beside it."""
@@ -192,9 +269,7 @@ def export(recording_path: str | Path, to: str | Path) -> Path:
             w.writerow(names)
             w.writerows([["" if x != x else repr(x) for x in row] for row in data.tolist()])
     elif suffix == ".mat":
-        from scipy.io import savemat
-
-        savemat(to, {k.replace(".", "_"): v for k, v in cols.items()}, do_compression=True)
+        write_dsres(to, cols, res.units)
     else:
         raise ValueError(f"{to}: export writes .parquet, .csv or .mat files")
     meta = {"recording": str(recording_path), "agents": res.agents, "status": res.status, "verdict": res.verdict,

@@ -310,6 +310,11 @@ class Ensemble:
             k, t, status, message = fastpath.run_compiled(self.plan, self, trace, samples)
         else:
             k, t, status, message = run_plain(self.plan, self, trace, samples)
+        return self.finish(trace, samples, k, t, status, message)
+
+    def finish(self, trace: Trace, samples: Samples, k: int, t: float, status: str, message: str) -> Result:
+        """The end of a run: the final row (at the stop time) and the metrics."""
+        sc = self.sc
         cur = self.X[0]
         Za, Ua, XIa = cur[0], cur[1], cur[2]
         if status == "ok":     # the final row: the state at the stop time, and what it would apply there
@@ -485,6 +490,18 @@ def run_plain(plan: Plan, st: Ensemble, trace: Trace, samples: Samples):
     """The plain engine, the reference: numpy over (member, agent), one ctypes call per FMI call.
     Advances the state ``st`` (an Ensemble's) by the plan over every step; returns (steps done,
     the time reached, status, message)."""
+    steps = plain_steps(plan, st, trace, samples)
+    try:
+        while True:
+            next(steps)          # (never pauses: pause = -1)
+    except StopIteration as end:
+        return end.value
+
+
+def plain_steps(plan: Plan, st: Ensemble, trace: Trace, samples: Samples, pause: int = -1):
+    """The plain engine as a generator: before step ``pause`` it yields (step, which state buffer
+    is current) and takes the next step to pause before (stepping.Simulation; the numbers are
+    those of an unbroken run); returns what run_plain returns."""
     sc, K, n = plan.sc, plan.K, plan.n
     faults = st.faults
     t0, h, N = sc.start_time, sc.step, sc.n_steps
@@ -530,6 +547,13 @@ def run_plain(plan: Plan, st: Ensemble, trace: Trace, samples: Samples):
     errstate.__enter__()
     try:
         for k in range(N):
+            if k == pause:
+                errstate.__exit__(None, None, None)      # the caller's numpy settings while paused
+                try:
+                    pause = yield k, cur
+                finally:                                  # (also when closed while paused)
+                    errstate = np.errstate(all="ignore")
+                    errstate.__enter__()
             t = t0 + k * h
             hdr[1] = k
             Za, Ua, XIa, Fa, _ = V[cur]

@@ -51,10 +51,19 @@ def test_exports_read_back_equal(api_run, tmp_path, cli, suffix):
         header = to.read_text().splitlines()[0].split(",")
         got = {h: raw[:, i] for i, h in enumerate(header)}
     else:
+        # the Modelica result layout, read by DyMat (the reader Dymola and OpenModelica users have),
+        # and each column as a MATLAB variable of its own under an identifier
+        import DyMat
         from scipy.io import loadmat
 
+        d = DyMat.DyMatFile(str(to))
+        assert sorted(d.names()) == sorted(k for k in cols if k != "time")
+        got = {k: d.data(k) for k in cols if k != "time"}
+        got["time"] = d.abscissa("u." + res.agents[0], True)
+        assert d.description("u.player1").startswith("action of agent player1")
         m = loadmat(to)
-        got = {k: m[k.replace(".", "_")].ravel() for k in cols}
+        for k, ident in zip(cols, nesc_cosim.api.matlab_names(list(cols))):
+            np.testing.assert_array_equal(m[ident].ravel(), cols[k], err_msg=ident)
     for k, v in cols.items():
         np.testing.assert_array_equal(got[k], v, err_msg=k)
     assert '"verdict": "not converged"' in to.with_suffix(suffix + ".json").read_text()
@@ -73,3 +82,8 @@ def test_the_worked_example_runs(tmp_path):
     assert r.returncode == 0, r.stderr
     assert "noise-free: verdict converged" in r.stdout and "sigma = 500: verdict" in r.stdout
     assert png.stat().st_size > 10_000
+
+
+def test_matlab_names_are_identifiers():
+    assert nesc_cosim.api.matlab_names(["time", "u.firm-a", "1x", "u.firm_a", "a" * 70, "a" * 70]) == [
+        "time", "u_firm_a", "x1x", "u_firm_a_2", "a" * 63, "a" * 61 + "_2"]

@@ -1,0 +1,176 @@
+"""A co-simulation stepped from Python, as OMSimulator's ``stepUntil`` or fmpy's FMU classes
+allow: advance to a time, read and set FMU variables, read the controllers, go on.
+
+    sim = nesc_cosim.Simulation("scenarios/fixed_demand.toml")
+    sim.step_until(500.0)
+    sim.get("market.price"), sim.agent("producer1")["u"]
+    sim.set("market.d", 900.0)          # an input nothing in the scenario drives, or a tunable parameter
+    res = sim.finish()                  # to the stop time: the same RunResult as nesc_cosim.run
+
+The FMUs run in this process (as with fmpy: an FMU that crashes takes the interpreter with
+it; ``nesc_cosim.run`` supervises). Steps are whole communication steps of the plain engine,
+so a run stepped in pieces, with nothing set, gives the numbers of an unbroken run to the bit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Any
+
+from .scenario import FIELDS, Scenario
+
+
+class SimulationError(Exception):
+    """A variable that cannot be read or set, or a step asked of a run that has ended."""
+
+
+class Simulation:
+    """One scenario's FMUs and controllers, paused between communication steps."""
+
+    def __init__(self, scenario: str | Path | Scenario, **overrides: Any):
+        from . import api, nash
+        from .master import Ensemble, Samples, Trace
+
+        sc = api.load(scenario, **overrides) if not isinstance(scenario, Scenario) else scenario
+        if sc.nash is None:     # as a run does: the members measure their distance to it
+            try:
+                sc = dataclasses.replace(sc, nash=tuple(float(v) for v in nash.solve(sc).u))
+            except nash.NashError:
+                pass
+        self.scenario = sc
+        self._ens = Ensemble([sc], engine="plain")
+        try:
+            self._trace, self._samples = Trace.of(sc), Samples.none(1, len(sc.agents))
+            from .master import plain_steps
+
+            self._steps = plain_steps(self._ens.plan, self._ens, self._trace, self._samples, pause=0)
+            self._k, self._cur = next(self._steps)
+        except BaseException:
+            self._ens.close()
+            raise
+        self._end = None            # (k, t, status, message) once the run has ended
+        self._result = None
+        self._index = {f.name: pos for pos, f in enumerate(sc.fmus[i] for i in sc.order)}
+
+    # ------------------------------------------------------------- time --
+    @property
+    def time(self) -> float:
+        """The time the simulation is paused at (the start of the next communication step)."""
+        if self._end is not None:
+            return self._end[1]
+        return self.scenario.start_time + self._k * self.scenario.step
+
+    @property
+    def done(self) -> bool:
+        return self._end is not None
+
+    def step(self, steps: int = 1) -> float:
+        """Advance by ``steps`` communication steps (or to the stop time); returns the time."""
+        if self._end is not None:
+            raise SimulationError(f"the run has ended at t = {self.time:g} s")
+        target = self._k + max(0, int(steps))
+        if target == self._k:
+            return self.time
+        try:
+            self._k, self._cur = self._steps.send(target)
+        except StopIteration as end:
+            self._end = end.value
+            if self._end[2] == "failed":   # finish() still gives the result up to the failure
+                raise SimulationError(self._end[3]) from None
+        return self.time
+
+    def step_until(self, t: float) -> float:
+        """Advance to the first communication point at or after ``t`` (at most the stop time)."""
+        sc = self.scenario
+        target = min(sc.n_steps, math.ceil((t - sc.start_time) / sc.step - 1e-9))
+        return self.step(target - self._k) if target > self._k else self.time
+
+    # -------------------------------------------------------- variables --
+    def _variable(self, name: str):
+        sc = self.scenario
+        inst, _, var = name.partition(".")
+        if inst not in self._index or not var:
+            raise SimulationError(f"'{name}': expected instance.variable (instances: {', '.join(self._index)})")
+        f = next(f for f in sc.fmus if f.name == inst)
+        slave = self._ens.instances[self._index[inst]]
+        v = next((v for v in slave.lib.md.modelVariables if v.name == var), None)
+        if v is None:
+            import difflib
+
+            names = [v.name for v in slave.lib.md.modelVariables]
+            close = difflib.get_close_matches(var, names, n=1)
+            raise SimulationError(f"FMU instance '{inst}' has no variable '{var}'"
+                                  + (f" (did you mean '{close[0]}'?)" if close else ""))
+        if v.type not in ("Real", "Float64"):
+            raise SimulationError(f"'{name}' is of type {v.type}: get and set take Real variables")
+        return f, slave, v
+
+    def get(self, name: str) -> float:
+        """An FMU variable's value now ('instance.variable')."""
+        _, slave, v = self._variable(name)
+        return slave.get([v.valueReference], self.time)[0]
+
+    def set(self, name: str, value: float) -> None:
+        """Set an FMU variable before the next step: an input nothing in the scenario drives, or a
+        parameter the FMU lets be tuned (the FMU decides; a refusal is its error message)."""
+        f, slave, v = self._variable(name)
+        if self._end is not None:
+            raise SimulationError(f"the run has ended at t = {self.time:g} s")
+        i = self.scenario.fmus.index(f)
+        if any(r.vr == v.valueReference for r, _ in self._ens.plan.in_vars[i]):
+            raise SimulationError(f"'{name}' is driven by the scenario (an agent's action or a connection) at "
+                                  "every step: change the scenario instead")
+        if v.causality not in ("input", "parameter") or (v.causality == "parameter" and v.variability != "tunable"):
+            raise SimulationError(f"'{name}' is {'a' if v.causality[0] not in 'aeiou' else 'an'} {v.causality}"
+                                  f"{' (' + v.variability + ')' if v.causality == 'parameter' else ''}; only "
+                                  "inputs and tunable parameters can be set while it runs")
+        slave.set([v.valueReference], [float(value)], self.time)
+
+    def agent(self, name: str) -> dict[str, float]:
+        """An agent's controller state now: z, u, xi and the F it last computed."""
+        names = self.scenario.agent_names
+        if name not in names:
+            raise SimulationError(f"no agent '{name}' (agents: {', '.join(names)})")
+        j = names.index(name)
+        X = self._ens.X[0 if self._end is not None else self._cur]
+        return {"z": float(X[0, 0, j]), "u": float(X[1, 0, j]), "xi": float(X[2, 0, j]), "F": float(X[3, 0, j])}
+
+    # ----------------------------------------------------------- results --
+    def finish(self):
+        """Run to the stop time and return the run's RunResult (as nesc_cosim.run returns it)."""
+        if self._end is None:
+            self.step(self.scenario.n_steps)
+        if self._result is None:
+            from . import api, summary
+
+            try:
+                result = self._ens.finish(self._trace, self._samples, *self._end)
+            finally:
+                self.close()
+            self._result = api._from_trace(self.scenario, self._trace,
+                                           summary.summarize(self.scenario, self._trace, result))
+        return self._result
+
+    def rows(self) -> dict[str, Any]:
+        """The rows recorded so far: {"time": ..., "<field>.<agent>": ...} (the RunResult's columns)."""
+        tr, n = self._trace, self._trace.rows
+        out = {"time": tr.t[:n].copy()}
+        for fi, f in enumerate(FIELDS):
+            for j, a in enumerate(self.scenario.agent_names):
+                out[f"{f}.{a}"] = tr.data[:n, 0, j, fi].copy()
+        return out
+
+    def close(self) -> None:
+        """Free the FMU instances (finish does; a simulation left paused is closed here)."""
+        if self._steps is not None:
+            self._steps.close()
+            self._steps = None
+        self._ens.close()
+
+    def __enter__(self) -> "Simulation":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
