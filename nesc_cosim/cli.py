@@ -67,6 +67,12 @@ def cmd_run(args) -> int:
             return _fail("--spawn, --connect and --serve exclude each other: choose one", EXIT_BAD_INPUT)
         live = (recording.Live("spawn") if args.spawn else recording.Live("connect", args.connect) if args.connect
                 else recording.Live("serve", args.serve or None))
+        why = live.probe()
+        if why:
+            return _fail(why, EXIT_BAD_INPUT)
+        if live.failed:      # no viewer there: one warning, and the run goes to its file alone
+            print(f"nesc-cosim: warning: no live stream ({live.failed}); the recording file goes on", file=sys.stderr)
+            live = None
     if args.in_process:
         from .master import Ensemble, Trace
 
@@ -508,7 +514,7 @@ def parser() -> argparse.ArgumentParser:
                    help="also stream the run live to a running viewer or rerun gRPC server (HOST:PORT or a "
                         "rerun+http:// URL)")
     r.add_argument("--serve", nargs="?", const=0, type=int, metavar="PORT",
-                   help="also serve the run live over gRPC on 127.0.0.1 while it runs (default port 9876); "
+                   help="also serve the run live over gRPC on 127.0.0.1 while it runs (default: a free port, printed); "
                         "open it with: rerun rerun+http://127.0.0.1:PORT/proxy")
     r.set_defaults(func=cmd_run)
     bn = sub.add_parser("bench", help="a benchmark matrix: problems x algorithms x gains x seeds, with verdicts")
@@ -585,9 +591,9 @@ def main(argv: list[str] | None = None) -> int:
     # past a file-size limit a write fails (EFBIG) instead of killing the process: the recording
     # is then closed cleanly and the run reported
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
-    # a failed write of the recording is reported here in one line (and the file cut back to its
-    # last whole message): rerun's own log lines about it would only repeat it, three times
-    os.environ.setdefault("RUST_LOG", "warn,re_log_encoding=off,re_sdk::recording_stream=off")
+    # a failed write of the recording, or a live viewer that went away, is reported here in one
+    # line: rerun's own log lines about it would only repeat it, three or four times
+    os.environ.setdefault("RUST_LOG", "warn,re_log_encoding=off,re_sdk::recording_stream=off,re_grpc_client=off")
     args = parser().parse_args(argv)
     try:
         return args.func(args)

@@ -83,10 +83,43 @@ class Live:
             rr.spawn(port=port, connect=False, hide_welcome_screen=True, executable_path=viewer, recording=rec)
             rec.connect_grpc(self.url, default_blueprint=blueprint)
         else:
-            port = int(self.where or 9876)
+            port = int(self.where or free_port())
             self.url = f"rerun+http://127.0.0.1:{port}/proxy"
             # this machine only (tunnel it to share)
             rec.set_sinks(rr.GrpcServerSink(bind_ip="127.0.0.1", port=port), default_blueprint=blueprint)
+
+    def probe(self) -> str:
+        """Before the run: why this cannot work ('' when it can). --connect: the viewer must be
+        listening now (a gRPC client to nowhere retries for ~6 s and waits 5 s more at the end);
+        --serve: the port must be free (rerun would report serving after failing to bind)."""
+        import socket
+        from urllib.parse import urlsplit
+
+        if self.how == "serve":
+            if self.where is None:
+                self.where = free_port()       # not rerun's own 9876: a viewer there would take it
+            port = int(self.where)
+            self.url = f"rerun+http://127.0.0.1:{port}/proxy"
+            with socket.socket() as s:
+                try:
+                    s.bind(("127.0.0.1", port))
+                except OSError as exc:
+                    return f"--serve {port}: cannot listen on 127.0.0.1:{port} ({exc.strerror}); choose another " \
+                           "port, or give none for a free one"
+            return ""
+        if self.how == "connect":
+            url = str(self.where)
+            self.url = url if "://" in url else f"rerun+http://{url}/proxy"
+            parts = urlsplit(self.url)
+            try:
+                host, port = parts.hostname or "127.0.0.1", parts.port or 9876
+            except ValueError:
+                return f"--connect {self.where}: not HOST:PORT or a rerun+http:// URL"
+            try:
+                socket.create_connection((host, port), timeout=1.0).close()
+            except OSError as exc:
+                self.failed = f"nothing listens at {host}:{port}: {exc.strerror or exc}"
+        return ""
 
     def describe(self) -> str:
         if self.failed:

@@ -115,3 +115,34 @@ def test_spawn_starts_a_viewer_that_takes_the_stream(tmp_path):
         if port is not None:   # the viewer detaches: end it by its port
             subprocess.run(["pkill", "-f", f"rerun.*--port {port.group(1)}"], check=False)
     assert recording.read(tmp_path / "own.rrd")["/u/producer1"][1].size > 100
+
+
+def test_an_absent_viewer_is_one_warning_and_no_wait(tmp_path):
+    """--connect where nothing listens: one warning before the run (the gRPC client used to retry
+    for 6 s and wait 5 s more, with four lines), and the file is whole."""
+    port = free_port()
+    t0 = time.monotonic()
+    r = run_cli("run", str(SCENARIOS / "quadratic_nesc.toml"), "--no-progress", "--out", str(tmp_path / "a.rrd"),
+                "--connect", f"127.0.0.1:{port}")
+    took = time.monotonic() - t0
+    assert r.returncode == 0, r.stderr
+    lines = [x for x in r.stderr.splitlines() if x.strip()]
+    assert len(lines) == 1 and f"no live stream (nothing listens at 127.0.0.1:{port}" in lines[0], lines
+    assert took < 6.0, took          # (about 1 s here; the retrying client alone took 11 s)
+    assert recording.rows_readable(tmp_path / "a.rrd", "/u/player1") > 100
+
+
+def test_serve_on_a_taken_port_is_refused_and_serve_alone_picks_a_free_one(tmp_path):
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        r = run_cli("run", str(SCENARIOS / "quadratic_nesc.toml"), "--no-progress", "--out", str(tmp_path / "s.rrd"),
+                    "--serve", str(port))
+    assert r.returncode == 2 and f"--serve {port}: cannot listen on 127.0.0.1:{port}" in r.stderr, r.stderr
+    assert "serving the run" not in r.stderr and not (tmp_path / "s.rrd").exists()
+    r = run_cli("run", str(SCENARIOS / "quadratic_nesc.toml"), "--no-progress", "--out", str(tmp_path / "s.rrd"),
+                "--serve")
+    assert r.returncode == 0, r.stderr
+    served = int(r.stderr.split("serving the run at rerun+http://127.0.0.1:")[1].split("/")[0])
+    assert served != 9876
