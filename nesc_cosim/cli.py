@@ -609,11 +609,27 @@ def main(argv: list[str] | None = None) -> int:
         return _fail("interrupted", EXIT_INTERRUPTED)
 
 
+class _NoPandas:
+    """pyarrow imports pandas, where it is installed, at its first conversion of a numpy array
+    (rerun's) to check for categoricals: 0.24 s of a 0.7 s run (0.69 s against 0.45 s, measured),
+    for nothing the command line uses (to_pandas() belongs to the Python API, in the user's own
+    process). In the console script pandas is therefore absent, as pyarrow and dask allow;
+    NESC_COSIM_PANDAS=1 lets it be imported."""
+
+    def find_spec(self, name, path=None, target=None):  # noqa: ANN001 - importlib's protocol
+        if name == "pandas" or name.startswith("pandas."):
+            raise ModuleNotFoundError("pandas is not imported by the nesc-cosim command (NESC_COSIM_PANDAS=1 "
+                                      "allows it)", name=name)
+        return None
+
+
 def entry() -> None:
     """The console script: ``main``, then an exit that skips the interpreter's teardown (about
     0.1 s with rerun loaded). Everything is already flushed and closed by then: the recording
     finished and renamed, helpers and children waited for, shared memory unlinked; what is left
     is done here (the streams flushed, FMUs this process extracted removed)."""
+    if "pandas" not in sys.modules and not os.environ.get("NESC_COSIM_PANDAS"):
+        sys.meta_path.insert(0, _NoPandas())
     try:
         rc = main()
     except BrokenPipeError:       # the reader went away (| head): what it read is all it wanted

@@ -190,6 +190,10 @@ def main(argv: list[str]) -> int:
         return 2
     what, prepare = argv
     _die_with_parent()
+    if "pandas" not in sys.modules and not os.environ.get("NESC_COSIM_PANDAS"):
+        from .cli import _NoPandas
+
+        sys.meta_path.insert(0, _NoPandas())   # (rerun's arrays would import it: see cli._NoPandas)
     try:   # the chunks come first: the helper's imports take the CPU they leave idle
         os.nice(10)
     except OSError:

@@ -87,3 +87,21 @@ def test_the_worked_example_runs(tmp_path):
 def test_matlab_names_are_identifiers():
     assert nesc_cosim.api.matlab_names(["time", "u.firm-a", "1x", "u.firm_a", "a" * 70, "a" * 70]) == [
         "time", "u_firm_a", "x1x", "u_firm_a_2", "a" * 63, "a" * 61 + "_2"]
+
+
+def test_the_command_line_does_not_import_pandas(tmp_path):
+    """pyarrow imports pandas where it is installed at its first numpy conversion (rerun's):
+    0.24 s of a 0.7 s run. A stand-in pandas that leaves a mark when imported shows that the
+    console script keeps it out, and that it would be imported otherwise."""
+    fake = tmp_path / "site" / "pandas"
+    fake.mkdir(parents=True)
+    mark = tmp_path / "imported"
+    fake.joinpath("__init__.py").write_text(f"open({str(mark)!r}, 'w').close()\n__version__ = '0.1'\n")
+    env = {**__import__("os").environ, "PYTHONPATH": str(tmp_path / "site")}
+    cmd = [sys.executable, "-m", "nesc_cosim", "run", str(SCENARIOS / "quadratic_nesc.toml"), "--no-progress",
+           "--out", str(tmp_path / "q.rrd")]
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    assert not mark.exists()
+    subprocess.run(cmd, capture_output=True, text=True, env={**env, "NESC_COSIM_PANDAS": "1"}, cwd=ROOT)
+    assert mark.exists()
