@@ -84,7 +84,7 @@ class Advice:
 
 
 def _esc(sc: Scenario) -> list[Agent]:
-    return [a for a in sc.agents if a.algorithm != "gradient"]
+    return [a for a in sc.agents if a.kind != "gradient"]
 
 
 def _field(a: Agent, key: str) -> str | None:
@@ -204,7 +204,7 @@ def probe(sc: Scenario, header=None) -> list[Probe]:
         yne = ev.measure(np.array(sc.nash)) if sc.nash is not None and not any(np.isnan(sc.nash)) else y0
         out = []
         for j, a in enumerate(sc.agents):
-            if a.algorithm == "gradient":
+            if a.kind == "gradient":
                 continue
             settle, tau = _step_response(ev, u0, j, max(a.a, 1e-3))
             d = 1e-3 * max(1.0, abs(u0[j]))

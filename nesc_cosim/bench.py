@@ -86,6 +86,9 @@ def load(path: str | Path, out: str | Path | None = None, seeds: int | None = No
     chunk = b.integer("chunk", 10, minimum=1)
     tol = b.number("tolerance", 0.01, positive=True)
     algos = b.raw("algorithms", list(pb.ALGORITHMS))
+    old = next((a for a in algos if a in pb.RENAMED), None) if isinstance(algos, list) else None
+    if old is not None:
+        raise b.err("algorithms", f"'{old}' is now {pb.RENAMED[old]}")
     if not isinstance(algos, list) or not algos or not all(a in pb.ALGORITHMS for a in algos):
         raise b.err("algorithms", f"must be a list of: {', '.join(pb.ALGORITHMS)}")
     gains = b.raw("gains", [1.0])

@@ -13,10 +13,18 @@ constant over a communication step (zero-order hold on the measurement):
   a phase shift of the dither).
 - ``frihauf-filtered`` (the paper's modified version): u' = -g e xi, xi' = g (-xi + F)
 - ``gradient``: the nesc dynamics driven by a measured gradient (the market regulator).
+- ``pseudogradient``: plain pseudogradient play u' = -g F on a measured gradient, the
+  full-information scheme the paper's introduction argues against (on a merely monotone game,
+  e.g. its bilinear example, its orbit keeps its radius about the NE; with F held over each
+  step it spirals slowly outwards): the benchmark's negative control.
+
+Every ESC algorithm has its full-information counterpart: the same dynamics with
+kind = "gradient", F = gain y on a measured gradient y = dJ_i/du_i, no dither (``gradient``
+is nesc's).
 
 For the ESC algorithms F = gain (2/a) s y cos(2 pi kappa t_k), where y is the
 measurement produced by the applied action u + a cos(2 pi kappa t_k) and s = +1
-for a cost, -1 for a payoff; for ``gradient``, F = gain y. Because F is held over
+for a cost, -1 for a payoff; where a gradient is measured (kind = "gradient"), F = gain y. Because F is held over
 the step, the exact discretisation is x_{k+1} = Phi x_k + Gamma F_k with
 [Phi Gamma] the top rows of expm([[A, b], [0, 0]] h), computed once per agent
 (Van Loan). ``rk4`` uses the RK4 step of the same linear system instead, as a
@@ -48,6 +56,8 @@ def continuous(agent: Agent) -> tuple[np.ndarray, np.ndarray]:
     elif agent.algorithm == "frihauf-filtered":
         A[1, 2] = -g * e
         A[2, 2], b[2] = -g, g
+    elif agent.algorithm == "pseudogradient":
+        b[1] = -g
     else:  # pragma: no cover - the scenario loader admits only the names above
         raise ValueError(agent.algorithm)
     return A, b
@@ -112,13 +122,13 @@ def transitions(members, h: float, integrator: str = "exact") -> np.ndarray:
 
 
 def demodulation_gain(agent: Agent) -> float:
-    """The factor c in F = c y mu_1 (mu_1 = 1 for the gradient algorithm)."""
-    if agent.algorithm == "gradient":
+    """The factor c in F = c y mu_1 (mu_1 = 1 where a gradient is measured)."""
+    if agent.kind == "gradient":
         return agent.gain
     sign = -1.0 if agent.kind == "payoff" else 1.0
     return agent.gain * sign * 2.0 / agent.a
 
 
 def omega(agent: Agent) -> float:
-    """Angular dither frequency, rad/s (0 for the gradient algorithm: mu_1 = 1)."""
+    """Angular dither frequency, rad/s (0 where a gradient is measured: mu_1 = 1)."""
     return 2.0 * math.pi * agent.kappa

@@ -21,7 +21,7 @@ from typing import Any
 REQUIRED = object()        # a field without a default
 COMPUTED = object()        # a default computed from other fields (``default_doc`` says how)
 
-ALGORITHMS = ("nesc", "frihauf", "frihauf-filtered", "gradient")
+ALGORITHMS = ("nesc", "frihauf", "frihauf-filtered", "gradient", "pseudogradient")
 KINDS = ("cost", "payoff", "gradient")
 SCHEMES = ("ordered", "jacobi", "gauss-seidel")
 FMU_KINDS = ("cs", "me")
@@ -186,8 +186,9 @@ _ACTION = (
 AGENT = Table("agents.NAME", "one extremum-seeking controller", (
     F("algorithm", "string", "the update law (nesc_cosim/controllers.py)", choices=ALGORITHMS),
     F("measures", "ref", "the FMU output it measures, 'instance.variable'", example="game.J1"),
-    F("kind", "string", "cost (minimised), payoff (maximised) or gradient", COMPUTED, choices=KINDS,
-      default_doc="gradient for the gradient algorithm, else cost"),
+    F("kind", "string", "cost (minimised), payoff (maximised) or gradient (dJ_i/du_i measured, no dither: "
+                        "the algorithm's full-information counterpart)", COMPUTED, choices=KINDS,
+      default_doc="gradient for gradient and pseudogradient, else cost"),
     A_FIELD,
     F("gamma", "number", "the controller's gain", positive=True, example=0.1),
     F("epsilon", "number", "the time-scale ratio of u and z to xi", 1.0, positive=True),

@@ -143,8 +143,8 @@ def figure3(out: Path, sc: scenario.Scenario, rec: dict) -> Path:
     import numpy as np
 
     plt = _plt()
-    producers = [a for a in sc.agents if a.algorithm != "gradient"]
-    regulator = [a for a in sc.agents if a.algorithm == "gradient"]
+    producers = [a for a in sc.agents if a.kind != "gradient"]
+    regulator = [a for a in sc.agents if a.kind == "gradient"]
     fig, axes = plt.subplots(4, 1, figsize=(7, 9), sharex=True)
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     ne = dict(zip(sc.agent_names, sc.nash)) if sc.nash is not None else {}
@@ -168,7 +168,7 @@ def figure3(out: Path, sc: scenario.Scenario, rec: dict) -> Path:
     lo, hi = np.inf, -np.inf
     for j, a in enumerate(sc.agents):
         t, xi = rec[f"/xi/{a.name}"]
-        c = "black" if a.algorithm == "gradient" else colours[j % len(colours)]
+        c = "black" if a.kind == "gradient" else colours[j % len(colours)]
         axes[3].plot(t, xi, lw=0.4, color=c, alpha=0.2)
         m = _running_mean(t, xi, width)
         axes[3].plot(t, m, lw=1.0, color=c)

@@ -38,7 +38,7 @@ def period_steps(sc: Scenario, h: float | None = None) -> list[float]:
     market's regulator) is averaged over the slowest dither of the others, whose ripple is what
     its action carries (1 step where nobody dithers)."""
     h = sc.step if h is None else h
-    own = [1.0 / (a.kappa * h) if a.algorithm != "gradient" and a.kappa > 0 else 0.0 for a in sc.agents]
+    own = [1.0 / (a.kappa * h) if a.kind != "gradient" and a.kappa > 0 else 0.0 for a in sc.agents]
     slowest = max(own, default=0.0) or 1.0
     return [p or slowest for p in own]
 

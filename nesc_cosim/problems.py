@@ -9,15 +9,20 @@ Algorithms (the equations are in nesc_cosim/controllers.py; interpretations here
 - ``nesc``: Krilasevic & Grammatico, the paper's NESC (oscillator, filter xi, extra state z).
 - ``frihauf``: Frihauf, Krstic & Basar (2012) as the paper uses it: u' = -gamma eps F.
 - ``frihauf-filtered``: the paper's filtered variant: u' = -gamma eps xi, xi' = gamma (F - xi).
-- ``stankovic``: Stankovic, Johansson & Stipanovic (2012), distributed NE seeking with a
-  high-pass filter on the measured cost: Frihauf's update on the washed-out measurement
-  (washout at a fifth of the agent's dither frequency). Their vehicles' kinematics are left
-  out: the action is the position.
-- ``krstic-wang``: the classic extremum-seeking loop of Krstic & Wang (2000) run by each
-  agent: high-pass filter on the cost, demodulation, low-pass filter (xi), integrator.
-- ``gradient``: the full-information baseline: each agent measures its own partial gradient
-  dJ_i/du_i (an output of every problem's FMU) and follows it with the NESC dynamics (the
-  best a payoff-based scheme could do: no dither, no estimation).
+- ``frihauf-washout``: Frihauf's update on the cost through a high-pass (washout) filter at a
+  fifth of the agent's dither frequency. (Named ``stankovic`` before: Stankovic, Johansson &
+  Stipanovic (IEEE TAC 2012) use such a filter, but their scheme is a discrete-time stochastic
+  ES with decreasing step sizes, which this is not; the name said more than the code did.)
+- ``krstic-wang``: the classic extremum-seeking loop of Krstic & Wang (Automatica 2000) run by
+  each agent: high-pass filter on the cost, demodulation, low-pass filter (xi), integrator.
+  Deviation: no demodulation phase (the plant's phase lag at the dither frequency is not
+  compensated), which matters on dynamic plants.
+- ``pseudogradient``: plain pseudogradient play u' = -gamma eps F(u) on the exact gradient (each
+  agent measures its own dJ_i/du_i, an output of every problem's FMU): the negative control.
+  On a merely monotone game (the bilinear one) it does not converge: its orbit keeps its
+  radius (the paper's argument for NESC), and with F held over each step it grows slowly.
+- ``nesc-full``: NESC's dynamics on the exact gradient, no dither (named ``gradient`` before):
+  NESC's full-information counterpart, the best its payoff-based version could do.
 """
 
 from __future__ import annotations
@@ -26,17 +31,22 @@ import math
 from dataclasses import dataclass
 from typing import Callable
 
-ESC = ("nesc", "frihauf", "frihauf-filtered", "stankovic", "krstic-wang")
-ALGORITHMS = ESC + ("gradient",)
+ESC = ("nesc", "frihauf", "frihauf-filtered", "frihauf-washout", "krstic-wang")
+FULL = ("pseudogradient", "nesc-full")          # full information: the exact gradient, no dither
+ALGORITHMS = ESC + FULL
+RENAMED = {"stankovic": "frihauf-washout (Frihauf's update on a washed-out cost; Stankovic et al.'s scheme is a "
+                        "discrete-time stochastic one with decreasing steps, not implemented)",
+           "gradient": "nesc-full (NESC on the exact gradient); pseudogradient is plain pseudogradient play"}
 SOURCES = {
     "nesc": "Krilasevic & Grammatico, An extremum seeking algorithm for monotone Nash equilibrium problems",
     "frihauf": "Frihauf, Krstic & Basar, Nash equilibrium seeking in noncooperative games, IEEE TAC 2012",
     "frihauf-filtered": "the paper's filtered variant of Frihauf et al.",
-    "stankovic": "Stankovic, Johansson & Stipanovic, Distributed seeking of Nash equilibria with applications "
-                 "to mobile sensor networks, IEEE TAC 2012 (high-pass filtered cost)",
+    "frihauf-washout": "Frihauf, Krstic & Basar (IEEE TAC 2012) on a high-pass filtered cost",
     "krstic-wang": "Krstic & Wang, Stability of extremum seeking feedback for general nonlinear dynamic "
-                   "systems, Automatica 2000 (per agent: high-pass, demodulation, low-pass, integrator)",
-    "gradient": "full-information pseudogradient play (measures dJ_i/du_i)",
+                   "systems, Automatica 2000 (per agent: high-pass, demodulation, low-pass, integrator; no "
+                   "demodulation phase)",
+    "pseudogradient": "full-information pseudogradient play u' = -gamma eps dJ_i/du_i (the negative control)",
+    "nesc-full": "NESC's dynamics on the measured dJ_i/du_i (its full-information counterpart)",
 }
 
 
@@ -49,14 +59,17 @@ def kappas(n: int, base: float) -> list[float]:
 def apply_algorithm(agent: dict, algorithm: str, gradient_var: str) -> dict:
     """An ESC agent of a template turned into ``algorithm``."""
     a = dict(agent)
-    if algorithm == "gradient":
+    if algorithm in FULL:
         for k in ("a", "kappa", "kind", "washout"):
             a.pop(k, None)
-        a.update(algorithm="gradient", kind="gradient", measures=gradient_var)
+        a.update(algorithm="gradient" if algorithm == "nesc-full" else "pseudogradient", kind="gradient",
+                 measures=gradient_var)
+        if algorithm == "pseudogradient":       # u' = -gamma eps F, the rate of Frihauf's u' = -gamma eps F
+            a["gamma"] = a["gamma"] * a.get("epsilon", 1.0)
         return a
-    base = {"stankovic": "frihauf", "krstic-wang": "frihauf-filtered"}.get(algorithm, algorithm)
+    base = {"frihauf-washout": "frihauf", "krstic-wang": "frihauf-filtered"}.get(algorithm, algorithm)
     a["algorithm"] = base
-    if algorithm in ("stankovic", "krstic-wang"):
+    if algorithm in ("frihauf-washout", "krstic-wang"):
         a["washout"] = round(a["kappa"] / 5.0, 6)
     return a
 
@@ -291,8 +304,8 @@ def scenario_dict(problem: str, algorithm: str, params: dict, gain: float = 1.0,
             a["gamma"] = round(a["gamma"] * gain, 12)
         agents[name] = a
     raw["agents"] = agents
-    if algorithm == "gradient":
-        raw.pop("noise", None)         # the full-information baseline measures its gradient exactly
+    if algorithm in FULL:
+        raw.pop("noise", None)         # the full-information baselines measure their gradient exactly
     raw["nash"] = dict(zip(agents, ne))
     if dirs:
         raw["analysis"]["nash_directions"] = [{a: v for a, v in zip(agents, d) if v} for d in dirs]

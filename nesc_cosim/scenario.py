@@ -859,26 +859,30 @@ def _read_agents(ctx: "_Plants", agents_raw: Any, noise_raw: Any) -> tuple[list,
         t = agents_t.table(name)
         agents += _agent(ctx, t, name, noise["sigma"], noise_agents)
     agents_t.done()
-    kappas = [a.kappa for a in agents if a.algorithm != "gradient"]
+    kappas = [a.kappa for a in agents if a.kind != "gradient"]
     if len(set(kappas)) != len(kappas):
         raise agents_t.err(None, "the ESC agents need distinct kappa (dither frequencies)")
     return agents, ctx.agent_sources
+
+
+GRADIENT_ONLY = ("gradient", "pseudogradient")   # algorithms that only take a measured gradient
 
 
 def _agent(ctx: "_Plants", t: _Table, name: str, noise_sigma: float, noise_agents) -> list:
     """One [agents.NAME] table: its controller, and its action (or actions)."""
     g = t.read(D.AGENT, finish=False)
     algorithm = g["algorithm"]
-    kind = g["kind"] or ("gradient" if algorithm == "gradient" else "cost")
-    if (algorithm == "gradient") != (kind == "gradient"):
-        raise t.err("kind", f"algorithm '{algorithm}' cannot use a measurement of kind '{kind}' "
-                            "(the gradient algorithm takes a gradient; the ESC algorithms a cost or a payoff)")
+    kind = g["kind"] or ("gradient" if algorithm in GRADIENT_ONLY else "cost")
+    if algorithm in GRADIENT_ONLY and kind != "gradient":
+        raise t.err("kind", f"algorithm '{algorithm}' cannot use a measurement of kind '{kind}' (it takes a "
+                            "gradient; nesc, frihauf and frihauf-filtered take a cost, a payoff, or with "
+                            "kind = \"gradient\" a gradient: their full-information counterparts)")
     (measures,) = ctx.refs(t, "measures", g["measures"], "output")
-    esc = algorithm != "gradient"
+    esc = kind != "gradient"      # a cost or payoff, demodulated against a dither
     in_noise = (noise_agents is None and esc) or (noise_agents and name in noise_agents)
     sigma = g["noise_sigma"] if g["noise_sigma"] is not None else (noise_sigma if in_noise else 0.0)
     if g["washout"] and not esc:
-        raise t.err("washout", "the gradient algorithm measures a gradient; a washout filter is for costs")
+        raise t.err("washout", "a gradient is measured here (kind = \"gradient\"); a washout filter is for costs")
     common = dict(algorithm=algorithm, kind=kind, measures=measures, gamma=g["gamma"], epsilon=g["epsilon"],
                   gain=g["gain"], noise_sigma=sigma, washout=g["washout"])
     out = []

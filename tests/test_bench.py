@@ -66,7 +66,11 @@ def test_every_algorithm_reaches_the_ne_of_the_strongly_monotone_game(tmp_path):
 
 
 def test_the_papers_claim_as_one_row_nesc_converges_on_the_bilinear_game_frihauf_does_not(tmp_path):
-    f = small_spec(tmp_path, "[problems.bilinear]\nN = 2\n", ["nesc", "frihauf", "frihauf-filtered"], seeds=2)
+    """... and plain pseudogradient play, with the exact gradient, does not either: the paper's
+    argument (a merely monotone game's pseudogradient is a rotation about the NE; following it
+    keeps the orbit's radius, and with F held over each step the radius grows)."""
+    f = small_spec(tmp_path, "[problems.bilinear]\nN = 2\n", ["nesc", "frihauf", "frihauf-filtered",
+                                                             "pseudogradient"], seeds=2)
     res = bench.run(bench.load(f, out=tmp_path / "out"), sweep.LocalExecutor(2), progress=False)
     by = {r.cell.algorithm: r for r in res.cells}
     assert by["nesc"].verdicts == {"converged": 2}
@@ -74,11 +78,15 @@ def test_the_papers_claim_as_one_row_nesc_converges_on_the_bilinear_game_frihauf
     assert by["frihauf-filtered"].verdicts == {"not converged": 2}
     assert all(t == float("inf") for t in by["frihauf"].t_ne + by["frihauf-filtered"].t_ne)
     assert max(by["nesc"].final_error) < 0.02 < min(by["frihauf"].final_error)
+    pg = by["pseudogradient"]
+    sc = scenario.load(next((tmp_path / "out" / "scenarios").glob("bilinear*pseudogradient*.toml")))
+    start = np.linalg.norm((np.array([a.u0 for a in sc.agents]) - sc.nash) / np.maximum(1.0, np.abs(sc.nash)))
+    assert pg.verdicts == {"not converged": 2} and min(pg.final_error) >= 0.99 * start, (pg.final_error, start)
 
 
 def test_a_killed_bench_resumes_to_the_same_table_byte_for_byte(tmp_path):
     text = ("[problems.market]\nN = 3\nstop_time = 600.0\n\n[problems.source-seeking]\nN = 3\nstop_time = 600.0\n")
-    f = small_spec(tmp_path, text, ["nesc", "frihauf", "stankovic", "gradient"], seeds=3)
+    f = small_spec(tmp_path, text, ["nesc", "frihauf", "frihauf-washout", "nesc-full"], seeds=3)
     whole = tmp_path / "whole"
     r = run_cli("bench", str(f), "--out", str(whole), "--no-progress")
     assert r.returncode == 0, r.stderr
@@ -102,6 +110,7 @@ def test_a_killed_bench_resumes_to_the_same_table_byte_for_byte(tmp_path):
 def test_bad_bench_specs_are_one_line_naming_the_field(tmp_path):
     f = tmp_path / "bad.toml"
     for body, expect in (("[bench]\nalgorithms = [\"nope\"]\n[problems.market]\n", "bench.algorithms"),
+                         ("[bench]\nalgorithms = [\"stankovic\"]\n[problems.market]\n", "is now frihauf-washout"),
                          ("[problems.market]\nwhat = 1\n", "problems.market.what"),
                          ("[problems.x]\nproblem = \"nope\"\n", "problems.x.problem"),
                          ("[bench]\nseeds = 2\n", "problems")):
@@ -113,7 +122,7 @@ def test_bad_bench_specs_are_one_line_naming_the_field(tmp_path):
 def test_a_bench_on_a_real_dask_cluster_gives_the_local_table(tmp_path):
     distributed = pytest.importorskip("distributed")
     f = small_spec(tmp_path, "[problems.quadratic]\nq = 1.0\nstop_time = 300.0\n\n[problems.source-seeking]\n"
-                             "N = 3\nstop_time = 300.0\n", ["nesc", "frihauf", "gradient"], seeds=2)
+                             "N = 3\nstop_time = 300.0\n", ["nesc", "frihauf", "nesc-full"], seeds=2)
     local = bench.run(bench.load(f, out=tmp_path / "local"), sweep.LocalExecutor(2), progress=False)
     cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                                        dashboard_address="127.0.0.1:0")

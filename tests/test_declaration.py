@@ -42,7 +42,7 @@ def test_shipped_scenarios_validate_against_the_schema(path):
 
 def test_bench_cells_validate_and_broken_scenarios_do_not(tmp_path):
     f = tmp_path / "spec.toml"
-    f.write_text('[bench]\nseeds = 1\nalgorithms = ["nesc", "gradient"]\n[problems.bilinear]\nN = 3\n'
+    f.write_text('[bench]\nseeds = 1\nalgorithms = ["nesc", "nesc-full"]\n[problems.bilinear]\nN = 3\n'
                  "[problems.market]\nN = 3\n")
     validator = jsonschema.Draft202012Validator(D.json_schema())
     for cell in bench.cells(bench.load(f, out=tmp_path / "out")):

@@ -1,0 +1,103 @@
+"""One controller update per algorithm against its paper's equation, solved by hand: each law
+is linear with F held over the step (zero-order hold), so one step has a closed form that does
+not go through our matrices A, b or their exponential. Equations:
+
+- nesc, Krilasevic & Grammatico, eq. "single agent dynamics":
+  z' = g e (-z + u), u' = g e (-u + z - xi), xi' = g (-xi + F)
+- frihauf, Frihauf, Krstic & Basar (2012), as the paper writes it: u' = -g e F
+- frihauf-filtered, the paper's filtered variant: u' = -g e xi, xi' = g (-xi + F)
+- pseudogradient (plain pseudogradient play, full information): u' = -g F
+- gradient: nesc's law on a measured gradient
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from nesc_cosim import controllers
+from nesc_cosim.scenario import Agent
+
+G, E, H, F = 0.3, 0.4, 0.7, 2.5
+X0 = (0.3, -1.2, 0.8)         # z, u, xi
+
+
+def agent(algorithm: str, kind: str = "cost", a: float = 0.1, gain: float = 1.0) -> Agent:
+    return Agent(name="a", algorithm=algorithm, kind=kind, drives=(), measures=None, a=a, gamma=G, epsilon=E,
+                 kappa=1.0, gain=gain, u0=0.0, z0=0.0, xi0=0.0, noise_sigma=0.0)
+
+
+def step(ag: Agent) -> np.ndarray:
+    T = controllers.transition(ag, H, "exact")
+    return T[:, :3] @ np.array(X0) + T[:, 3] * F
+
+
+def xi_by_hand(xi0: float) -> float:
+    return F + (xi0 - F) * math.exp(-G * H)
+
+
+def integral_of_xi(xi0: float) -> float:          # int_0^h xi(t) dt
+    return F * H + (xi0 - F) * (1 - math.exp(-G * H)) / G
+
+
+@pytest.mark.parametrize("algorithm,kind", [("nesc", "cost"), ("gradient", "gradient"), ("nesc", "gradient")])
+def test_nesc(algorithm, kind):
+    """s = z + u and d = u - z decouple: s' = -g e xi, d' = -2 g e d - g e xi."""
+    z0, u0, xi0 = X0
+    ge = G * E
+    s = (z0 + u0) - ge * integral_of_xi(xi0)
+    d = ((u0 - z0) * math.exp(-2 * ge * H) - F * (1 - math.exp(-2 * ge * H)) / 2
+         - ge * (xi0 - F) * (math.exp(-G * H) - math.exp(-2 * ge * H)) / (2 * ge - G))
+    np.testing.assert_allclose(step(agent(algorithm, kind)), [(s - d) / 2, (s + d) / 2, xi_by_hand(xi0)],
+                               rtol=1e-13, atol=1e-14)
+
+
+def test_frihauf():
+    z0, u0, xi0 = X0
+    np.testing.assert_allclose(step(agent("frihauf")), [z0, u0 - G * E * H * F, xi0], rtol=1e-14)
+
+
+def test_frihauf_filtered():
+    z0, u0, xi0 = X0
+    np.testing.assert_allclose(step(agent("frihauf-filtered")),
+                               [z0, u0 - G * E * integral_of_xi(xi0), xi_by_hand(xi0)], rtol=1e-13)
+
+
+def test_pseudogradient_play():
+    z0, u0, xi0 = X0
+    np.testing.assert_allclose(step(agent("pseudogradient", "gradient")), [z0, u0 - G * H * F, xi0], rtol=1e-14)
+
+
+@pytest.mark.parametrize("kind,a,gain,expected", [("cost", 0.1, 1.0, 20.0), ("payoff", 0.1, 1.0, -20.0),
+                                                  ("cost", 0.5, 3.0, 12.0), ("gradient", 0.1, 3.0, 3.0)])
+def test_demodulation_gain(kind, a, gain, expected):
+    """F = c y mu_1: c = gain 2/a for a cost (the first harmonic of J(u + a cos) is a J'(u) cos,
+    and the mean of cos^2 is 1/2), its negative for a payoff, gain alone on a measured gradient."""
+    assert controllers.demodulation_gain(agent("nesc", kind, a, gain)) == pytest.approx(expected)
+
+
+@pytest.mark.parametrize("algorithm", ["nesc", "frihauf", "frihauf-filtered", "pseudogradient"])
+def test_every_law_has_its_full_information_counterpart(tmp_path, algorithm):
+    """kind = "gradient" runs an algorithm's law on the exact gradient (no dither): on the
+    strongly monotone quadratic game each reaches the NE from the formula."""
+    from nesc_cosim import master, problems, scenario
+
+    raw = problems.scenario_dict("quadratic", "pseudogradient", {"q": 1.0})
+    for a in raw["agents"].values():
+        a["algorithm"] = algorithm
+        if algorithm != "pseudogradient":
+            a["gamma"] = a["gamma"] / a["epsilon"]     # the template's gamma (the cell holds gamma eps)
+    raw["run"]["stop_time"] *= 3
+    f = tmp_path / "full.toml"
+    f.write_text(scenario._dump_toml(raw))
+    sc = scenario.load(f)
+    assert all(a.kind == "gradient" and a.a == 0.0 for a in sc.agents)
+    res, _ = master.simulate(sc)
+    np.testing.assert_allclose(res.final["u"][0], sc.nash, atol=1e-3)
+    with pytest.raises(scenario.ScenarioError, match="algorithm 'pseudogradient' cannot use a measurement of kind"):
+        raw2 = dict(raw, agents={k: {**v, "algorithm": "pseudogradient", "kind": "cost", "a": 0.1, "kappa": 1.0}
+                                 for k, v in raw["agents"].items()})
+        f.write_text(scenario._dump_toml(raw2))
+        scenario.load(f)
