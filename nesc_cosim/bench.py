@@ -64,6 +64,7 @@ class BenchSpec:
     problems: tuple             # ((name, params dict as tuple), ...)
     algorithms: tuple
     gains: tuple
+    draw: tuple = ()            # what each seed draws besides its noise ([sweep.draw] of every cell)
 
 
 MAX_SEEDS = 10_000   # members per cell
@@ -95,6 +96,7 @@ def load(path: str | Path, out: str | Path | None = None, seeds: int | None = No
     if not isinstance(gains, list) or not gains or not all(isinstance(g, (int, float)) and g > 0 for g in gains):
         raise b.err("gains", "must be a list of positive numbers (multipliers of the algorithms' gamma)")
     rel_out = b.string("out", "") or None
+    draw = sweep._read_draw(b.table("draw", {}))
     b.done()
     pt = top.table("problems", {})
     probs = []
@@ -123,7 +125,8 @@ def load(path: str | Path, out: str | Path | None = None, seeds: int | None = No
         raise scn.ScenarioError(path, "problems", "names no problem")
     out_dir = Path(out) if out else (path.parent / rel_out if rel_out else Path("bench") / path.stem)
     return BenchSpec(file=path, out=out_dir, seeds=n_seeds, seed=seed, chunk=chunk, tolerance=tol,
-                     problems=tuple(probs), algorithms=tuple(algos), gains=tuple(float(g) for g in gains))
+                     problems=tuple(probs), algorithms=tuple(algos), gains=tuple(float(g) for g in gains),
+                     draw=draw)
 
 
 def cells(spec: BenchSpec) -> list[Cell]:
@@ -136,6 +139,8 @@ def cells(spec: BenchSpec) -> list[Cell]:
             for gain in spec.gains:
                 raw = pb.scenario_dict(kind, algo, dict(params), gain, spec.tolerance)
                 raw["title"] = f"bench cell: {name}, " + raw["title"]
+                if spec.draw:          # what each seed draws: the cell's sweep reads it from here
+                    raw["sweep"] = {"draw": dict(spec.draw)}
                 text = ("# written by nesc-cosim bench from " + spec.file.name + "; run it with nesc-cosim run\n"
                         + scn._dump_toml(raw))
                 f = folder / (f"{name}__{algo}" + (f"__g{gain:g}" if len(spec.gains) > 1 else "") + ".toml")

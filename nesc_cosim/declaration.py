@@ -176,6 +176,7 @@ _ACTION = (
       example="game.u1"),
     F("kappa", "number", "dither frequency, Hz, distinct per agent (> 0; none for the gradient algorithm)",
       COMPUTED, default_doc="required for ESC agents"),
+    F("phase", "number", "the dither's phase at the start, radians: u + a cos(2 pi kappa t + phase)", 0.0),
     F("u0", "number", "initial action", 0.0),
     F("z0", "number", "initial z", COMPUTED, default_doc="u0"),
     F("xi0", "number", "initial xi", 0.0),
@@ -215,6 +216,11 @@ SWEEP = Table("sweep", "a Monte Carlo sweep (nesc-cosim sweep)", (
     F("window", "number", "the sampled window, s", COMPUTED, positive=True, default_doc="analysis.window"),
     F("bin_width", "number", "histogram bin width", 0.05, positive=True),
     F("grid", "table", "field = [values]: the grid of points", {}, example={"noise.sigma": [250.0, 500.0]}),
+    F("draw", "table", "what each member's seed draws besides its noise: u0_spread = w (each action's "
+                       "u0 + U(-w, w) max(1, |u0|, |u*|), u* from [nash]), kappa_spread = s (each dither's "
+                       "kappa (1 + U(-s, s)), redrawn until no two coincide or relate harmonically), "
+                       "phase = true (each dither's phase U(0, 2 pi))", {},
+      example={"u0_spread": 0.5, "phase": True}),
 ))
 
 TABLES = (TOP, RUN, RECORD, ANALYSIS, SOLVER, FMU, TABLE_INPUT, SYSTEM, CONNECTION, NOISE, AGENT, ACTION, NASH, SWEEP)

@@ -193,9 +193,10 @@ class Ensemble:
         self.SIG = np.zeros((K, plan.W))
         self.IN = [np.zeros((K, len(v))) for v in plan.in_vars]
         self.groups = self._open_instances(members)
-        # ---- the controllers' state X = (z, u, xi, F) x K x n, the oscillators mu(0) = (1, 0)
+        # ---- the controllers' state X = (z, u, xi, F) x K x n, the oscillators mu(0) = (cos, sin)(phase)
         self.X = [np.ascontiguousarray(plan.init.transpose(2, 0, 1)).copy(), np.zeros((4, K, n))]
-        self.mu = (np.ones((K, n)), np.zeros((K, n)))
+        phase = np.array([[a.phase for a in m.agents] for m in members], dtype=float).reshape(K, n)
+        self.mu = (np.cos(phase), np.sin(phase))     # mu(0): the dither a cos(2 pi kappa t + phase)
         self.amp, self.coef = plan.amp0.copy(), plan.coef0.copy()     # a failed member's go quiet
         self.eta = np.zeros((K, n))
         # the measurement of the last step (the outputs after initialisation before the first): what a

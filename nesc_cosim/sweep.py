@@ -53,6 +53,7 @@ class SweepSpec:
     record_members: bool = False
     out: str = ""                 # where member recordings go (record_members)
     nash: tuple = ()              # per grid point: the NE the members are judged against in the run (or None)
+    draw: tuple = ()              # ((what, value), ...): what each member's seed draws besides its noise
 
     def key(self) -> str:
         d = dataclasses.asdict(self)
@@ -131,6 +132,7 @@ def spec_from(file: str | Path, *, sets: list | None = None, runs: int | None = 
         raise scn.ScenarioError(path, "sweep.window", f"must lie between sample_every ({sample_every:g} s) and the "
                                                       f"run's length ({length:g} s), got {window!r}")
     bin_width = d["bin_width"]
+    draw = _read_draw(t.table("draw", {}))
     grid_t = t.table("grid", {})
     grid_items: list[tuple[str, tuple]] = []
     for k in list(grid_t.data):
@@ -159,7 +161,9 @@ def spec_from(file: str | Path, *, sets: list | None = None, runs: int | None = 
         raise scn.ScenarioError(path, "sweep.sample_every", f"must be a whole number of steps of {base.step}") from None
     spec = SweepSpec(scenario=str(path), text=path.read_text(), sets=tuple(sets), runs=runs, seed=seed,
                      grid=tuple(grid_items), chunk=chunk, quantity=quantity, label=label, sample_every=sample_every,
-                     window=window, bin_width=bin_width, record_members=record_members, out=out)
+                     window=window, bin_width=bin_width, record_members=record_members, out=out, draw=draw)
+    if draw:                  # a member's draw must make a valid scenario too (the first's, as a check)
+        member_scenarios(spec, (0,))
     if base.nash is None:     # the members measure their distance to the NE as they run: it is solved first
         spec = dataclasses.replace(spec, nash=tuple(_solve_point(spec, g) for g in range(len(spec.points))))
     return spec
@@ -174,6 +178,82 @@ def _solve_point(spec: SweepSpec, g: int):
         return tuple(sc.nash)
     sol, _, _ = supervise.solve(sc)
     return tuple(float(v) for v in sol.u) if sol is not None else None
+
+
+DRAWS = {"u0_spread": "number", "kappa_spread": "number", "phase": "boolean"}
+
+
+def _read_draw(t) -> tuple:
+    """[sweep.draw]: u0_spread (>= 0), kappa_spread (in [0, 0.3]), phase (true/false)."""
+    out = []
+    for key in list(t.data):
+        if key not in DRAWS:
+            raise t.err(key, f"unknown draw (known: {', '.join(DRAWS)})")
+        v = t.raw(key)
+        if DRAWS[key] == "boolean":
+            if not isinstance(v, bool):
+                raise t.err(key, f"must be true or false, got {v!r}")
+        elif isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v <= (0.3 if key == "kappa_spread"
+                                                                                       else 1e6):
+            raise t.err(key, "must be a number " + ("in [0, 0.3] (a relative spread of the frequencies)"
+                                                    if key == "kappa_spread" else ">= 0"))
+        if v:
+            out.append((key, float(v) if DRAWS[key] == "number" else True))
+    return tuple(sorted(out))
+
+
+def _related(kappas: list[float], near: float = 0.02) -> bool:
+    """Whether two dither frequencies coincide, one is twice another, or one is the sum of two
+    others (within ``near``): the relations that mix the agents' gradient estimates (check's)."""
+    close = lambda x, y: abs(x - y) <= near * max(abs(x), abs(y))   # noqa: E731
+    n = len(kappas)
+    for i in range(n):
+        for j in range(n):
+            if i != j and (close(kappas[i], kappas[j]) or close(kappas[i], 2 * kappas[j])):
+                return True
+            for k in range(j + 1, n):
+                if len({i, j, k}) == 3 and close(kappas[i], kappas[j] + kappas[k]):
+                    return True
+    return False
+
+
+def draw_member(raw: dict, draw: tuple, seed: int, path: str | Path = "") -> dict:
+    """A member's scenario (as a dict) with what its seed draws: the initial actions from a box
+    about each u0, the dither frequencies about each kappa (redrawn until unrelated), the dither
+    phases; from a stream of its own (the noise keeps run.seed's)."""
+    d = dict(draw)
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x6472617721]))   # "draw!"
+    actions = []      # (action table, a gradient is measured, its NE value): a scalar agent's own table,
+    nash = raw.get("nash", {}) if isinstance(raw.get("nash"), dict) else {}   # or each of its actions = [...]
+    for name, a in raw.get("agents", {}).items():
+        entries = a.get("actions") if isinstance(a.get("actions"), list) else [a]
+        gradient = a.get("kind") == "gradient" or a.get("algorithm") in ("gradient", "pseudogradient")
+        ne = nash.get(name)
+        nes = ne if isinstance(ne, list) else [ne] * len(entries)
+        actions += [(e, gradient, v if isinstance(v, (int, float)) else 0.0) for e, v in zip(entries, nes)]
+    if "u0_spread" in d:
+        w = d["u0_spread"]
+        for e, _, ne in actions:
+            u0 = float(e.get("u0", 0.0))
+            e["u0"] = u0 + float(rng.uniform(-w, w)) * max(1.0, abs(u0), abs(ne))
+            lo, hi = e.get("u_min", -math.inf), e.get("u_max", math.inf)
+            e["u0"] = min(max(e["u0"], lo), hi)
+            e.pop("z0", None)                     # z0 defaults to u0: it moves with it
+    esc = [e for e, gradient, _ in actions if not gradient and "kappa" in e]
+    if "kappa_spread" in d and esc:
+        s, base = d["kappa_spread"], [float(e["kappa"]) for e in esc]
+        for _ in range(1000):
+            new = [k * (1.0 + float(rng.uniform(-s, s))) for k in base]
+            if not _related(new):
+                break
+        else:
+            raise scn.ScenarioError(path, "sweep.draw.kappa_spread", f"{s:g}: no unrelated frequencies in 1000 draws")
+        for e, k in zip(esc, new):
+            e["kappa"] = round(k, 9)
+    if d.get("phase"):
+        for e in esc:
+            e["phase"] = float(rng.uniform(0.0, 2.0 * math.pi))
+    return raw
 
 
 def _pick(given, from_table):
@@ -192,6 +272,8 @@ def member_scenarios(spec: SweepSpec, indices: tuple[int, ...]) -> list[scn.Scen
             if not spec.record_members:
                 sets.append(("record.every", 10 ** 12))   # no trace beyond the first and last rows
             member_raw = scn.apply_sets(raw, sets, path)
+            if spec.draw:
+                member_raw = draw_member(member_raw, spec.draw, member_seed(spec.seed, i), path)
             # the scenario as run is written out only where a recording shows it
             text = scn._dump_toml(member_raw) if spec.record_members else ""
             m = scn.from_dict(member_raw, path, text=text)

@@ -137,3 +137,20 @@ def test_a_bench_on_a_real_dask_cluster_gives_the_local_table(tmp_path):
     for name in ("bench.csv", "members.csv", "bench.md"):
         assert (tmp_path / "dask" / name).read_bytes() == (tmp_path / "local" / name).read_bytes(), name
     assert len(local.cells) == 6
+
+
+def test_bench_seeds_sample_starts_frequencies_and_phases(tmp_path):
+    """[bench] draw: every cell's seeds draw u(0), the dither frequencies and phases (before, seeds
+    changed only the small measurement noise). The cells' scenarios say what is drawn."""
+    f = tmp_path / "spec.toml"
+    f.write_text('[bench]\nseeds = 3\nseed = 5\nalgorithms = ["nesc"]\n'
+                 'draw = { u0_spread = 0.5, kappa_spread = 0.05, phase = true }\n[problems.quadratic]\nq = 1.0\n')
+    (tmp_path / "p").mkdir()
+    plain = small_spec(tmp_path / "p", "[problems.quadratic]\nq = 1.0\n", ["nesc"], seeds=3)
+    res = bench.run(bench.load(f, out=tmp_path / "drawn"), sweep.LocalExecutor(2), progress=False)
+    same = bench.run(bench.load(plain, out=tmp_path / "plain"), sweep.LocalExecutor(2), progress=False)
+    (cell,), (fixed,) = res.cells, same.cells
+    assert cell.verdicts == {"converged": 3}
+    # the noise alone spreads the times by about a second; the draws by tens of seconds
+    assert np.ptp(cell.t_ne) > 10 * np.ptp(fixed.t_ne), (cell.t_ne, fixed.t_ne)
+    assert "[sweep.draw]" in cell.cell.file.read_text()

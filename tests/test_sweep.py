@@ -355,3 +355,33 @@ def test_set_overrides_the_sweep_table(tmp_path):
     assert spec.n_members == 4
     with pytest.raises(sweep.scn.ScenarioError, match="sweep.rnus: unknown field .did you mean 'runs'"):
         sweep.spec_from(noise, sets=[("sweep.rnus", 2)], out=str(tmp_path))
+
+
+def test_seeds_draw_initial_actions_frequencies_and_phases(tmp_path):
+    """[sweep.draw]: each member's seed draws its u0 from the stated box, its dither frequencies
+    (unrelated: none equal, twice or the sum of others) and phases; the same seed draws the same,
+    the noise keeps its own stream, and the first applied action is u0 + a cos(phase)."""
+    from nesc_cosim import master
+
+    sets = [("sweep.draw.u0_spread", 0.5), ("sweep.draw.kappa_spread", 0.1), ("sweep.draw.phase", True),
+            ("run.stop_time", 20.0)]
+    spec = sweep.spec_from(SCENARIOS / "fixed_demand_noise.toml", runs=6, sets=sets, window=10.0, out=str(tmp_path))
+    members = sweep.member_scenarios(spec, tuple(range(6)))
+    again = sweep.member_scenarios(spec, tuple(range(6)))
+    base = sweep.scn.load(SCENARIOS / "fixed_demand_noise.toml")
+    for m, m2 in zip(members, again):
+        assert [(a.u0, a.kappa, a.phase) for a in m.agents] == [(a.u0, a.kappa, a.phase) for a in m2.agents]
+        esc = [(a, b) for a, b in zip(m.agents, base.agents) if a.kind != "gradient"]
+        for a, b in zip(m.agents, base.agents):
+            ne = abs(base.nash[base.agent_names.index(b.name)])
+            assert abs(a.u0 - b.u0) <= 0.5 * max(1.0, abs(b.u0), ne) and a.z0 == a.u0
+        assert all(abs(a.kappa / b.kappa - 1) <= 0.1 and 0 <= a.phase < 2 * np.pi for a, b in esc)
+        assert not sweep._related([a.kappa for a, _ in esc])
+    assert len({m.agents[0].u0 for m in members}) == 6 and len({m.agents[0].phase for m in members}) == 6
+    r, trace = master.simulate(members[:3], engine="plain")
+    r2, trace2 = master.simulate(members[:3], engine="compiled")
+    assert np.array_equal(trace.data[: trace.rows], trace2.data[: trace2.rows])   # engines alike, phases too
+    applied = trace.column("applied")[0]
+    for k, m in enumerate(members[:3]):
+        for j, a in enumerate(m.agents):
+            assert applied[k, j] == pytest.approx(a.u0 + a.a * np.cos(a.phase), abs=1e-12)
