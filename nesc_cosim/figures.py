@@ -87,46 +87,103 @@ EPS_NOTE = ("The bilinear runs use epsilon = {eps:g} for all three algorithms wh
             "with epsilon = 1, NESC does not converge on this game (measured; see scenarios/bilinear_nesc.toml).")
 
 
-def figure1_2(out: Path, runs: list[tuple]) -> list[Path]:
+def _units(rec: dict) -> dict[str, str]:
+    """Column -> unit, from the FMUs' model descriptions as the recording keeps them."""
+    import json
+
+    try:
+        return dict(json.loads(rec.get("/summary_data", "{}")).get("units", {}))
+    except (TypeError, ValueError):
+        return {}
+
+
+def _label(name: str, unit: str) -> str:
+    return f"{name} [{unit}]" if unit else name
+
+
+def _arrows(ax, x, y, colour: str, n: int = 4) -> None:
+    """Direction arrows along a trajectory, at n points spread over its arc length."""
+    import numpy as np
+
+    x, y = np.asarray(x), np.asarray(y)
+    if len(x) < 3:
+        return
+    arc = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))])
+    if arc[-1] <= 0:
+        return
+    for f in np.linspace(0.08, 0.6, n):
+        i = int(np.searchsorted(arc, f * arc[-1]))
+        i = min(max(i, 0), len(x) - 2)
+        j = min(len(x) - 1, i + max(1, len(x) // 400))
+        ax.annotate("", xy=(x[j], y[j]), xytext=(x[i], y[i]), zorder=6,
+                    arrowprops=dict(arrowstyle="-|>", color=colour, lw=1.0, mutation_scale=12))
+
+
+def draw_fig1(runs: list[tuple]):
+    """The phase plane: NESC's spiral on top of the Frihauf orbits (drawn last), direction arrows
+    on each, equal aspect, the legend outside the data."""
     plt = _plt()
+    sc0, rec0 = runs[0]
+    units = _units(rec0)
+    fig, ax = plt.subplots(figsize=(7.2, 5))
+    order = list(zip(runs, BILINEAR))[::-1]            # NESC (the first) drawn last, on top
+    for z, ((sc, rec), (_, label, style)) in enumerate(order):
+        u1, u2 = rec["/u/player1"][1], rec["/u/player2"][1]
+        ax.plot(u1, u2, style, lw=0.9 if label == "NESC" else 0.7, color=COLOURS[label], label=label, zorder=2 + z)
+        _arrows(ax, u1, u2, COLOURS[label])
+    u0 = (sc0.agents[0].u0, sc0.agents[1].u0)
+    ax.plot(*u0, "o", mfc="none", mec=START, mew=1.5, ms=9, label="u(0)", zorder=7)
+    ax.plot(*sc0.nash[:2], "*", color=TARGET, ms=14, label="u*", zorder=7)
+    ax.set_xlabel(_label("u1", units.get("u.player1", "")))
+    ax.set_ylabel(_label("u2", units.get("u.player2", "")))
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(alpha=0.3)
+    handles, labels = ax.get_legend_handles_labels()
+    want = ["NESC", "Frihauf et al.", "Frihauf et al., filtered", "u(0)", "u*"]
+    pairs = sorted(zip(labels, handles), key=lambda p: want.index(p[0]) if p[0] in want else 99)
+    ax.legend([h for _, h in pairs], [lab for lab, _ in pairs], fontsize=8, loc="upper left",
+              bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
+    ax.set_title("Fig. 1: input trajectories, bilinear game", fontsize=10)
+    return fig
+
+
+def draw_fig2(runs: list[tuple]):
+    """u1 and u2 over time, each panel with its own NE line in the legend, legends outside."""
+    plt = _plt()
+    sc0, rec0 = runs[0]
+    units = _units(rec0)
+    fig, axes = plt.subplots(2, 1, figsize=(8.5, 5), sharex=True)
+    for (sc, rec), (_, label, style) in zip(runs, BILINEAR):
+        for ax, agent in zip(axes, ("player1", "player2")):
+            t, u = rec[f"/u/{agent}"]
+            ax.plot(t, u, style, lw=0.8, color=COLOURS[label], label=label)
+    for ax, name, agent, ne in zip(axes, ("u1", "u2"), ("player1", "player2"), sc0.nash):
+        ax.axhline(ne, color=TARGET, lw=1.0, ls=":", label=f"{name}* = {ne:g}")
+        ax.set_ylabel(_label(name, units.get(f"u.{agent}", "")))
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+    axes[1].set_xlabel("t [s]")
+    axes[0].set_title("Fig. 2: u1 and u2 over time (NESC solid, Frihauf dash-dot, filtered dashed)", fontsize=10)
+    return fig
+
+
+def figure1_2(out: Path, runs: list[tuple]) -> list[Path]:
     sc0 = runs[0][0]
     a = sc0.agents[0]
     params = f"a = {a.a:g}, gamma = {a.gamma:g}, epsilon = {a.epsilon:g}, kappa = ({sc0.agents[0].kappa:g}, " \
              f"{sc0.agents[1].kappa:g}), h = {sc0.step:g} s, T = {sc0.stop_time:g} s, recorded every " \
              f"{sc0.record.every * sc0.step:g} s"
-    fig, ax = plt.subplots(figsize=(6, 5))
-    for (sc, rec), (_, label, style) in zip(runs, BILINEAR):
-        u1, u2 = rec["/u/player1"][1], rec["/u/player2"][1]
-        ax.plot(u1, u2, style, lw=0.8, color=COLOURS[label], label=label)
     u0 = (sc0.agents[0].u0, sc0.agents[1].u0)
-    ax.plot(*u0, "o", mfc="none", mec=START, mew=1.5, ms=9, label="u(0)", zorder=5)
-    ax.plot(*sc0.nash[:2], "*", color=TARGET, ms=14, label="u*", zorder=5)
-    ax.set_xlabel("u1")
-    ax.set_ylabel("u2")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title("Fig. 1: input trajectories, bilinear game", fontsize=10)
-    p1 = _save(fig, out / "fig1_trajectories.png")
+    p1 = _save(draw_fig1(runs), out / "fig1_trajectories.png")
     eps = EPS_NOTE.format(eps=a.epsilon)
     _caption(p1, f"Figure 1. Input trajectories of the bilinear game J1 = (u1 - 2)(u2 + 3), J2 = -J1 from "
-                 f"u(0) = {u0} (black circle) towards u* = {sc0.nash[:2]} (violet star), for NESC and both "
-                 f"variants of Frihauf et al. Parameters: {params}. {eps}")
-    fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
-    for (sc, rec), (_, label, style) in zip(runs, BILINEAR):
-        for ax, agent in zip(axes, ("player1", "player2")):
-            t, u = rec[f"/u/{agent}"]
-            ax.plot(t, u, style, lw=0.8, color=COLOURS[label], label=label)
-    for ax, name, ne in zip(axes, ("u1", "u2"), sc0.nash):
-        ax.axhline(ne, color=TARGET, lw=0.8, ls=":", label=f"{name}* = {ne:g}")
-        ax.set_ylabel(name)
-        ax.grid(alpha=0.3)
-    axes[1].set_xlabel("t [s]")
-    axes[0].legend(fontsize=8, loc="upper right")
-    axes[0].set_title("Fig. 2: u1 and u2 over time (NESC solid, Frihauf dash-dot, filtered dashed)", fontsize=10)
-    p2 = _save(fig, out / "fig2_inputs.png")
+                 f"u(0) = {u0} (black circle) towards u* = {sc0.nash[:2]} (violet star), for NESC (on top) and "
+                 f"both variants of Frihauf et al.; arrows give the direction of time. Equal scales on both "
+                 f"axes. Parameters: {params}. {eps}")
+    p2 = _save(draw_fig2(runs), out / "fig2_inputs.png")
     _caption(p2, f"Figure 2. u1 and u2 over time for NESC (solid), the original algorithm of Frihauf et al. "
-                 f"(dash-dot) and its filtered version (dashed); dotted: the NE. Parameters: {params}. {eps}")
+                 f"(dash-dot) and its filtered version (dashed); dotted: the NE (u1*, u2*). Parameters: {params}. "
+                 f"{eps}")
     return [p1, p2]
 
 
@@ -139,68 +196,111 @@ def _running_mean(t, v, width: float):
     return trailing_mean(v, max(1, int(round(width / float(t[1] - t[0])))))
 
 
-def figure3(out: Path, sc: scenario.Scenario, rec: dict) -> Path:
+def draw_fig3(sc: scenario.Scenario, rec: dict):
+    """Every state of every agent: u (producers, then the price), z (all, the regulator's too),
+    xi in full (the demodulated dither's band) and xi's mean over three periods of the slowest
+    dither (the band would swamp the means); NE lines with a legend entry, units from the FMUs."""
     import numpy as np
 
     plt = _plt()
+    units = _units(rec)
     producers = [a for a in sc.agents if a.kind != "gradient"]
     regulator = [a for a in sc.agents if a.kind == "gradient"]
-    fig, axes = plt.subplots(4, 1, figsize=(7, 9), sharex=True)
+    fig, axes = plt.subplots(5, 1, figsize=(8.5, 11), sharex=True)
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    colour = {a.name: ("black" if a.kind == "gradient" else colours[j % len(colours)])
+              for j, a in enumerate(sc.agents)}
     ne = dict(zip(sc.agent_names, sc.nash)) if sc.nash is not None else {}
-    for j, a in enumerate(producers):
-        c = colours[j % len(colours)]
+    for a in producers:
         t, u = rec[f"/u/{a.name}"]
-        axes[0].plot(t, u, lw=0.8, color=c, label=a.name)
+        axes[0].plot(t, u, lw=0.8, color=colour[a.name], label=a.name)
         if a.name in ne:
-            axes[0].axhline(ne[a.name], color=c, lw=0.8, ls=":")
-        t, z = rec[f"/z/{a.name}"]
-        axes[2].plot(t, z, lw=0.8, color=c)
+            axes[0].axhline(ne[a.name], color=colour[a.name], lw=0.9, ls=":")
+    if any(a.name in ne for a in producers):
+        axes[0].plot([], [], color="grey", lw=0.9, ls=":", label="NE u* (dotted)")
     for a in regulator:
         t, u = rec[f"/u/{a.name}"]
-        axes[1].plot(t, u, lw=0.8, color="black", label="lambda (regulator)")
+        axes[1].plot(t, u, lw=0.8, color="black", label=f"lambda ({a.name})")
         if a.name in ne:
-            axes[1].axhline(ne[a.name], color=TARGET, lw=0.8, ls=":", label=f"lambda* = {ne[a.name]:.4g}")
-    # xi carries the demodulated dither: drawn faint, with its mean over three periods of the
-    # slowest dither on top and the axis scaled to the means (producer 1's dither band would
-    # otherwise swamp the panel)
+            axes[1].axhline(ne[a.name], color=TARGET, lw=0.9, ls=":", label=f"lambda* = {ne[a.name]:.4g}")
+    for a in sc.agents:
+        t, z = rec[f"/z/{a.name}"]
+        axes[2].plot(t, z, lw=0.8, color=colour[a.name], label=a.name)
     width = 3.0 / min(a.kappa for a in producers) if producers else 10.0
     lo, hi = np.inf, -np.inf
-    for j, a in enumerate(sc.agents):
+    for a in sc.agents:
         t, xi = rec[f"/xi/{a.name}"]
-        c = "black" if a.kind == "gradient" else colours[j % len(colours)]
-        axes[3].plot(t, xi, lw=0.4, color=c, alpha=0.2)
+        axes[3].plot(t, xi, lw=0.4, color=colour[a.name], alpha=0.5, label=a.name)
         m = _running_mean(t, xi, width)
-        axes[3].plot(t, m, lw=1.0, color=c)
+        axes[4].plot(t, m, lw=1.0, color=colour[a.name], label=a.name)
         settled = m[len(m) // 20:]
         lo, hi = min(lo, float(settled.min())), max(hi, float(settled.max()))
     if np.isfinite(lo) and hi > lo:
         pad = 0.1 * (hi - lo)
-        axes[3].set_ylim(lo - pad, hi + pad)
-    for ax, name in zip(axes, ("u (producers)", "lambda", "z (producers)", f"xi ({width:.3g} s mean)")):
+        axes[4].set_ylim(lo - pad, hi + pad)
+    first = producers[0].name if producers else sc.agent_names[0]
+    reg = regulator[0].name if regulator else ""
+    names = (_label("u (producers)", units.get(f"u.{first}", "")), _label("lambda", units.get(f"u.{reg}", "")),
+             _label("z", units.get(f"z.{first}", "")), "xi (every sample)", f"xi ({width:.3g} s mean)")
+    for ax, name in zip(axes, names):
         ax.set_ylabel(name)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8, ncol=3)
-    axes[1].legend(fontsize=8)
-    axes[3].set_xlabel("t [s]")
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+    axes[4].set_xlabel("t [s]")
     p = sc.agents[0]
     axes[0].set_title(f"Fig. 3: fixed-demand problem, N = {len(producers)}, a = {p.a:g}, gamma = {p.gamma:g}, "
                       f"epsilon = {p.epsilon:.3g}", fontsize=10)
-    path = _save(fig, out / "fig3_fixed_demand.png")
+    return fig
+
+
+def figure3(out: Path, sc: scenario.Scenario, rec: dict) -> Path:
+    producers = [a for a in sc.agents if a.kind != "gradient"]
+    width = 3.0 / min(a.kappa for a in producers) if producers else 10.0
+    p = sc.agents[0]
+    path = _save(draw_fig3(sc, rec), out / "fig3_fixed_demand.png")
     U = [f.parameters[0][3] for f in sc.fmus if f.parameters and f.parameters[0][0] == "U"]
-    _caption(path, f"Figure 3. Time evolution of all states (u, z, xi) of the fixed-demand problem: producers with "
-                   f"U = {U}, demand U_d = 350, kappa = {[a.kappa for a in producers]}, a = {p.a:g}, "
-                   f"gamma = {p.gamma:g}, epsilon = {p.epsilon:.4g}, zero initial conditions, h = {sc.step:g} s, "
-                   f"T = {sc.stop_time:g} s. NE (dotted): {[round(v, 3) for v in sc.nash]}. The price lambda "
-                   f"has a panel of its own; xi is drawn as its mean over {width:.3g} s, three periods of the slowest "
-                   f"dither (faint: every sample).")
+    _caption(path, f"Figure 3. Time evolution of all states (u, z, xi) of every agent of the fixed-demand problem, "
+                   f"the regulator's included: producers with U = {U}, demand U_d = 350, kappa = "
+                   f"{[a.kappa for a in producers]}, a = {p.a:g}, gamma = {p.gamma:g}, epsilon = {p.epsilon:.4g}, "
+                   f"zero initial conditions, h = {sc.step:g} s, T = {sc.stop_time:g} s. NE (dotted): "
+                   f"{[round(v, 3) for v in sc.nash]}. The price lambda has a panel of its own; xi is drawn in "
+                   f"full (the demodulated dither's band) and as its mean over {width:.3g} s, three periods of "
+                   f"the slowest dither.")
     return path
+
+
+def draw_fig4(result, base: scenario.Scenario, spec):
+    """The price's distribution per noise level: one x range for every panel (so the widths
+    compare at a glance), lambda* and the mean in each legend, the price's unit on the axis."""
+    plt = _plt()
+    lam_star = base.nash[base.agent_names.index(spec.quantity)] if base.nash is not None else None
+    q = next(a for a in base.agents if a.name == spec.quantity)
+    unit = q.drives[0].unit if q.drives else ""
+    pts = result.points
+    fig, axes = plt.subplots(1, len(pts), figsize=(4.2 * len(pts), 3.6), squeeze=False, sharex=True, sharey=True)
+    for ax, pt in zip(axes[0], pts):
+        total = max(1, int(pt.counts.sum()))
+        if pt.counts.size:
+            ax.stairs(pt.counts / total, pt.edges, fill=True, color="#4c72b0")
+        if lam_star is not None:
+            ax.axvline(lam_star, color=TARGET, lw=1.2, ls="--", label=f"lambda* = {lam_star:.4f}")
+        ax.axvline(pt.mean, color="black", lw=0.8, label=f"mean = {pt.mean:.4f}")
+        sigma = pt.point.get("noise.sigma")
+        ax.set_title(f"sigma = {sigma:g}" if sigma is not None else pt.label, fontsize=10)
+        ax.set_xlabel(_label(spec.label if spec.label != spec.quantity else "price lambda", unit))
+        ax.legend(fontsize=7, loc="upper right")
+        ax.text(0.02, 0.97, f"std {pt.std:.3g}\n{pt.members - pt.failed} runs\n{int(pt.counts.size)} bins",
+                transform=ax.transAxes, va="top", fontsize=8)
+    axes[0][0].set_ylabel("frequency")
+    h = base.step
+    fig.suptitle(f"Fig. 4: price distributions under measurement noise (sigma per communication step, "
+                 f"h = {h:g} s: std(lambda) grows as sigma sqrt(h))", fontsize=10)
+    return fig
 
 
 def figure4(out: Path, quick: bool, sweeps_dir: Path, progress: bool) -> Path:
     import numpy as np
 
-    plt = _plt()
     kw = dict(runs=10, sets=[("run.stop_time", 600.0)]) if quick else {}
     spec = sweep.spec_from(SCENARIOS / "fixed_demand_noise.toml", **kw)
     folder = sweeps_dir / ("fixed_demand_noise_quick" if quick else "fixed_demand_noise")
@@ -220,25 +320,8 @@ def figure4(out: Path, quick: bool, sweeps_dir: Path, progress: bool) -> Path:
     base = scenario.load(SCENARIOS / "fixed_demand_noise.toml", list(spec.sets))
     lam_star = base.nash[base.agent_names.index(spec.quantity)] if base.nash is not None else None
     pts = result.points
-    fig, axes = plt.subplots(1, len(pts), figsize=(4.2 * len(pts), 3.6), squeeze=False)
-    for ax, pt in zip(axes[0], pts):
-        total = max(1, int(pt.counts.sum()))
-        if pt.counts.size:
-            ax.stairs(pt.counts / total, pt.edges, fill=True, color="#4c72b0")
-        if lam_star is not None:
-            ax.axvline(lam_star, color=TARGET, lw=1.2, ls="--", label=f"lambda* = {lam_star:.4f}")
-        ax.axvline(pt.mean, color="black", lw=0.8, label=f"mean = {pt.mean:.4f}")
-        sigma = pt.point.get("noise.sigma")
-        ax.set_title(f"sigma = {sigma:g}" if sigma is not None else pt.label, fontsize=10)
-        ax.set_xlabel("price lambda")
-        ax.set_ylabel("frequency")
-        ax.legend(fontsize=7, loc="upper right")
-        ax.text(0.02, 0.97, f"std {pt.std:.3g}\n{pt.members - pt.failed} runs", transform=ax.transAxes, va="top",
-                fontsize=8)
     h = base.step
-    fig.suptitle(f"Fig. 4: price distributions under measurement noise (sigma per communication step, "
-                 f"h = {h:g} s: std(lambda) grows as sigma sqrt(h))", fontsize=10)
-    path = _save(fig, out / "fig4_price_distribution.png")
+    path = _save(draw_fig4(result, base, spec), out / "fig4_price_distribution.png")
     sig = ", ".join(f"sigma = {p.point.get('noise.sigma', float('nan')):g}" for p in pts)
     ratio = [p.std / (p.point.get("noise.sigma", np.nan) * np.sqrt(h)) for p in pts]
     _caption(path, f"Figure 4. Price (lambda) frequency distributions of the fixed-demand problem with Gaussian "

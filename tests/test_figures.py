@@ -54,3 +54,44 @@ def test_figures_quick(tmp_path):
     assert r.returncode == 0, r.stderr
     assert stamps and all(p.stat().st_mtime_ns == s for p, s in stamps.items())
     assert chunks and all(p.stat().st_mtime_ns == s for p, s in chunks.items())
+
+
+def test_figures_pass_review(tmp_path):
+    """What a reviewer sent back, read from the figures' artists: Fig. 1 has equal scales, NESC on
+    top, direction arrows and u(0), u* in its legend; Fig. 2 a legend entry for each NE line
+    (u2* had none); Fig. 3 the z of every agent, the regulator's too, a legend entry for the NE
+    lines, units from the FMUs, and the xi band inside its axes; Fig. 4 one x range for every panel
+    and the price's name on its axis."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from nesc_cosim import figures, sweep
+
+    out = tmp_path / "figs"
+    r = run_cli("figures", "--out", str(out), "--quick", "--no-progress", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    short = [("run.stop_time", 300.0)]
+    runs = [figures.run_or_reuse(name, short + [("record.every", 4)], out / "runs") for name, _, _ in figures.BILINEAR]
+    (ax,) = figures.draw_fig1(runs).axes
+    assert ax.get_aspect() == 1.0
+    z = {ln.get_label(): ln.get_zorder() for ln in ax.get_lines()}
+    assert z["NESC"] > z["Frihauf et al."] and z["NESC"] > z["Frihauf et al., filtered"]
+    assert sum(1 for t in ax.texts if t.arrow_patch is not None) >= 3 * 3
+    assert {"NESC", "u(0)", "u*"} <= {t.get_text() for t in ax.get_legend().get_texts()}
+    ax1, ax2 = figures.draw_fig2(runs).axes
+    assert "u1* = 2" in [t.get_text() for t in ax1.get_legend().get_texts()]
+    assert "u2* = -3" in [t.get_text() for t in ax2.get_legend().get_texts()]
+    sc, rec = figures.run_or_reuse("fixed_demand.toml", short, out / "runs")
+    axes = figures.draw_fig3(sc, rec).axes
+    assert {ln.get_label() for ln in axes[2].get_lines()} == set(sc.agent_names)       # z of every agent
+    assert "NE u* (dotted)" in [t.get_text() for t in axes[0].get_legend().get_texts()]
+    assert any(t.get_text().startswith("lambda* = ") for t in axes[1].get_legend().get_texts())
+    assert axes[0].get_ylabel() == "u (producers) [kW]" and axes[2].get_ylabel() == "z [kW]"
+    lo, hi = axes[3].get_ylim()
+    assert all(lo <= ln.get_ydata().min() and ln.get_ydata().max() <= hi for ln in axes[3].get_lines())
+    spec = sweep.spec_from(SCENARIOS / "fixed_demand_noise.toml", runs=10, sets=[("run.stop_time", 600.0)])
+    result = sweep.run(spec, out / "sweeps" / "fixed_demand_noise_quick", sweep.LocalExecutor(), progress=False)
+    assert result.resumed == 30                                  # read back, not run again
+    base = figures.scenario.load(SCENARIOS / "fixed_demand_noise.toml", list(spec.sets))
+    panels = figures.draw_fig4(result, base, spec).axes
+    assert len({p.get_xlim() for p in panels}) == 1 and all(p.get_xlabel().startswith("price lambda") for p in panels)
