@@ -323,12 +323,32 @@ def _write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+# a cell without a median time (half its seeds or more never stayed within the tolerance): grey
+# when no seed converged, sand when some did by the verdict (they were white alike)
+NO_TIME = {False: ("#d0d0d0", "no seed converged"), True: ("#f3d9a4", "some seeds converged, the median never "
+                                                                     "within the tolerance")}
+
+
 def figure(res: BenchResult, path: Path) -> None:
+    """bench.png: the heatmaps (draw), written whole or not at all."""
+    import os
+
+    import matplotlib.pyplot as plt
+
+    fig = draw(res)
+    tmp = path.with_name(f".{path.stem}.part.png")
+    fig.savefig(tmp, dpi=150, format="png")
+    os.replace(tmp, path)
+    plt.close(fig)
+
+
+def draw(res: BenchResult):
     """Heatmaps of the median time to the NE, problem x algorithm, one per gain."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
 
     probs = list(dict.fromkeys(r.cell.problem for r in res.cells))
     algos = list(dict.fromkeys(r.cell.algorithm for r in res.cells))
@@ -354,6 +374,9 @@ def figure(res: BenchResult, path: Path) -> None:
                     continue
                 med = r.median(r.t_ne)
                 conv = r.verdicts.get("converged", 0)
+                if not math.isfinite(med):   # no colour on the scale: say which kind of "not reached" it is
+                    ax.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, facecolor=NO_TIME[conv > 0][0], edgecolor="none",
+                                           label=NO_TIME[conv > 0][1], zorder=1))
                 txt = (f"{med:.0f} s" if math.isfinite(med) else "not\nreached") + f"\n{conv}/{r.members}"
                 ax.text(j, i, txt, ha="center", va="center", fontsize=7,    # dark text on the light (short) end
                         color="white" if math.isfinite(med) and med > mid else "black")
@@ -361,12 +384,25 @@ def figure(res: BenchResult, path: Path) -> None:
         ax.set_yticks(range(len(probs)), probs, fontsize=8)
         ax.set_title(f"median time to the NE (gain {g:g}); converged / members", fontsize=9)
         fig.colorbar(im, ax=ax, label="s", shrink=0.8)
-    import os
+        seen = {}
+        for patch in ax.patches:
+            seen.setdefault(patch.get_label(), patch)
+        if seen:
+            ax.legend(seen.values(), seen.keys(), fontsize=7, loc="upper left", bbox_to_anchor=(0.0, -0.22),
+                      ncol=2, frameon=False)
+    return fig
 
-    tmp = path.with_name(f".{path.stem}.part.png")
-    fig.savefig(tmp, dpi=150, format="png")
-    os.replace(tmp, path)
-    plt.close(fig)
+
+def plt_colours(n: int) -> list[tuple[int, int, int]]:
+    """n distinct colours (matplotlib's tab10, then tab20), as RGB bytes: an algorithm keeps its
+    colour across the bench's views."""
+    base = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22",
+            "#17becf"]
+    out = []
+    for i in range(n):
+        h = base[i % len(base)]
+        out.append(tuple(int(h[k:k + 2], 16) for k in (1, 3, 5)))
+    return out
 
 
 def record(res: BenchResult, path: Path) -> None:
@@ -387,10 +423,17 @@ def record(res: BenchResult, path: Path) -> None:
     rec = rr.RecordingStream("nesc-cosim", recording_id=uuid.uuid4())
     rec.save(str(tmp), default_blueprint=bp)
     try:
+        algos = list(dict.fromkeys(r.cell.algorithm for r in res.cells))
+        cmap = plt_colours(len(algos))
         for p in probs:
             cells = [r for r in res.cells if r.cell.problem == p]
-            vals = np.array([float(r.verdicts.get("converged", 0)) for r in cells])
-            rec.log(f"/converged/{rr.escape_entity_path_part(p)}", rr.BarChart(vals), static=True)
+            # a bar per cell, each its own entity named after its algorithm (and gain): the view's
+            # legend names the bars (a bar chart in rerun 0.41 has no labels on its x axis)
+            for k, r in enumerate(cells):
+                name = r.cell.algorithm + (f" @ gain {r.cell.gain:g}" if len(res.spec.gains) > 1 else "")
+                rec.log(f"/converged/{rr.escape_entity_path_part(p)}/{rr.escape_entity_path_part(name)}",
+                        rr.BarChart(np.array([float(r.verdicts.get("converged", 0))]), abscissa=np.array([float(k)]),
+                                    color=cmap[algos.index(r.cell.algorithm)]), static=True)
         legend = "; ".join(f"{p}: " + ", ".join(f"{k}={r.cell.algorithm}" + (f"@{r.cell.gain:g}" if len(res.spec.gains) > 1 else "")
                                                  for k, r in enumerate(x for x in res.cells if x.cell.problem == p))
                            for p in probs)

@@ -154,3 +154,25 @@ def test_bench_seeds_sample_starts_frequencies_and_phases(tmp_path):
     # the noise alone spreads the times by about a second; the draws by tens of seconds
     assert np.ptp(cell.t_ne) > 10 * np.ptp(fixed.t_ne), (cell.t_ne, fixed.t_ne)
     assert "[sweep.draw]" in cell.cell.file.read_text()
+
+
+def test_bench_views_name_their_bars_and_tell_empty_cells_apart(tmp_path):
+    """summary.rrd: each bar is an entity named after its algorithm (rerun 0.41's bar charts have
+    no x labels; the view's legend names them). bench.png: a cell without a median time is grey
+    when no seed converged and sand when some did (both were white)."""
+    import dataclasses
+
+    from rerun.chunk import RrdReader
+
+    f = small_spec(tmp_path, "[problems.bilinear]\nN = 2\nstop_time = 600.0\n", ["nesc", "frihauf"], seeds=2)
+    res = bench.run(bench.load(f, out=tmp_path / "out"), sweep.LocalExecutor(2), progress=False)
+    paths = {c.entity_path for c in RrdReader(str(tmp_path / "out" / "summary.rrd")).stream()}
+    assert {"/converged/bilinear/nesc", "/converged/bilinear/frihauf"} <= paths
+    assert all(not np.isfinite(r.median(r.t_ne)) and not r.verdicts.get("converged") for r in res.cells)
+    (ax,) = [a for a in bench.draw(res).axes if a.get_title().startswith("median time")]
+    assert {p.get_facecolor()[:3] for p in ax.patches} == {tuple(int(bench.NO_TIME[False][0][k:k + 2], 16) / 255
+                                                                for k in (1, 3, 5))}
+    some = dataclasses.replace(res.cells[0], verdicts={"converged": 1, "not converged": 1})
+    (ax,) = [a for a in bench.draw(dataclasses.replace(res, cells=[some] + res.cells[1:])).axes
+             if a.get_title().startswith("median time")]
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == [bench.NO_TIME[True][1], bench.NO_TIME[False][1]]
