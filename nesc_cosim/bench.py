@@ -19,7 +19,8 @@ communication step, not samples), judged as ``run`` judges (``summary.verdict``)
 
 Outputs in ``<out>``: ``bench.csv`` (a row per cell), ``bench.md`` (the same as a markdown
 table), ``members.csv`` (a row per member), ``bench.png`` (heatmaps of the median time to the NE per
-problem x algorithm, one per gain) and ``summary.rrd``.
+problem x algorithm, one per gain), ``summary.rrd`` and ``provenance.json`` (the spec, the code's
+commit and digest, each FMU's hash, the machine).
 """
 
 from __future__ import annotations
@@ -307,6 +308,9 @@ def aggregate(spec: BenchSpec, cs: list[Cell], jobs: list, renderer=None) -> Ben
     _write(spec.out / "bench.csv", buf.getvalue())
     _write(spec.out / "members.csv", members_buf.getvalue())
     _write(spec.out / "bench.md", res.markdown())
+    from . import provenance
+
+    provenance.write(spec.out, spec.file, [f.path for c in cs for f in scn.load(c.file).fmus])
     if renderer is not None:
         renderer.finish(res, spec.out / "bench.png", spec.out / "summary.rrd")
     else:

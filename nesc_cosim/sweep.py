@@ -968,6 +968,9 @@ def aggregate(spec: SweepSpec, out: Path, renderer=None) -> SweepResult:
             for c, lo, hi in zip(p.counts, p.edges[:-1], p.edges[1:]):
                 hw.writerow([g, *[p.point[k] for k in keys], repr(float(lo)), repr(float(hi)), int(c)])
     np.savez(out / "histograms.npz", **hist)
+    from . import provenance
+
+    provenance.write(out, Path(spec.scenario), [f.path for f in base.fmus])
     result = SweepResult(spec, out, summaries)
     if renderer is not None:
         renderer.finish(result, out / "histograms.png", out / "summary.rrd")

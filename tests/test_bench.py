@@ -176,3 +176,22 @@ def test_bench_views_name_their_bars_and_tell_empty_cells_apart(tmp_path):
     (ax,) = [a for a in bench.draw(dataclasses.replace(res, cells=[some] + res.cells[1:])).axes
              if a.get_title().startswith("median time")]
     assert [t.get_text() for t in ax.get_legend().get_texts()] == [bench.NO_TIME[True][1], bench.NO_TIME[False][1]]
+
+
+def test_bench_outputs_carry_their_provenance(tmp_path):
+    """provenance.json beside the tables: the spec's text and hash, the checkout's commit, the
+    engine's digest, every FMU's hash (of the file the cells ran), the machine."""
+    import hashlib
+    import json
+
+    f = small_spec(tmp_path, "[problems.quadratic]\nq = 1.0\nstop_time = 100.0\n", ["nesc"], seeds=1)
+    bench.run(bench.load(f, out=tmp_path / "out"), sweep.LocalExecutor(1), progress=False)
+    prov = json.loads((tmp_path / "out" / "provenance.json").read_text())
+    assert prov["spec"]["sha256"] == hashlib.sha256(f.read_bytes()).hexdigest() and prov["spec"]["text"] == f.read_text()
+    head = subprocess.run(["git", "-C", str(Path(bench.__file__).parent), "rev-parse", "HEAD"], capture_output=True,
+                          text=True)
+    if head.returncode == 0:
+        assert prov["code"]["commit"] == head.stdout.strip()
+    assert len(prov["code"]["engine_digest"]) == 16 and prov["machine"]["cpus"] >= 1
+    (fmu,) = prov["fmus"]
+    assert prov["fmus"][fmu] == hashlib.sha256(Path(fmu).read_bytes()).hexdigest()
