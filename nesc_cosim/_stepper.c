@@ -114,6 +114,8 @@ typedef struct {
     const double *tab_block;
     double amin;           /* bounds: the shrunk dither's floor, a fraction of a (master.BOUND_DITHER_FLOOR) */
     double *coefb;         /* K x n: bounded agents' demodulation gains this step, coef a / a_eff */
+    int64_t demod;         /* some agent demodulates with a phase: F = c y (dc mu_1 + ds mu_2) */
+    const double *dc, *ds; /* K x n: cos and sin of each agent's demodulation phase */
 } Ctx;
 
 /* The analysis update at step k with the state U = u_k: the same operations, in the same order,
@@ -240,6 +242,10 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
     const double *const lo = x->lo, *const hi = x->hi, *const wc = x->wc;
     double *const amp = x->amp, *const coef = x->coef, *const eta = x->eta, *const Yw = x->Yw, *const zs = x->zs;
     const double *const cf = bounded ? x->coefb : coef;   /* this step's demodulation gains */
+    const int64_t demod = x->demod;
+    const double *const dc = x->dc, *const ds = x->ds;
+    /* the demodulating signal: mu_1, or cos(theta - delta) = dc mu_1 + ds mu_2 with a phase */
+#define DEMOD(i) (demod ? dc[i] * mc[i] + ds[i] * ms[i] : mc[i])
     double *const trace_t = x->trace_t, *const trace_data = x->trace_data, *const sample_u = x->sample_u;
     bitgen_t **const bg = x->bg;
     int64_t *const header = x->header, *const failed = x->failed;
@@ -425,7 +431,7 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
             if (!washed)
                 for (a = 0; a < n; a++) {
                     double d = cf[m * n + a] * Ym[a];
-                    F[m * n + a] = d * mc[m * n + a];
+                    F[m * n + a] = d * DEMOD(m * n + a);
                 }
         }
         if (washed) {
@@ -436,7 +442,7 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
                 Yw[i] = yw;
                 eta[i] = eta[i] + d;
             }
-            for (i = 0; i < KN; i++) { double d = cf[i] * Yw[i]; F[i] = d * mc[i]; }
+            for (i = 0; i < KN; i++) { double d = cf[i] * Yw[i]; F[i] = d * DEMOD(i); }
         }
         if (k == next_sample) {
             double *sm = sample_u + js * KN;

@@ -177,6 +177,9 @@ _ACTION = (
     F("kappa", "number", "dither frequency, Hz, distinct per agent (> 0; none for the gradient algorithm)",
       COMPUTED, default_doc="required for ESC agents"),
     F("phase", "number", "the dither's phase at the start, radians: u + a cos(2 pi kappa t + phase)", 0.0),
+    F("demod_phase", "number", "the phase lag, radians, the measurement is demodulated with: F = c y "
+                               "cos(2 pi kappa t + phase - demod_phase) (a dynamic plant's lag at the dither "
+                               "frequency, as tune measures it; Krstic & Wang's demodulation phase)", 0.0),
     F("u0", "number", "initial action", 0.0),
     F("z0", "number", "initial z", COMPUTED, default_doc="u0"),
     F("xi0", "number", "initial xi", 0.0),

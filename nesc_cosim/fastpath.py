@@ -74,7 +74,7 @@ class Ctx(ctypes.Structure):
                 ("gwatch", c_int64), ("glim", c_void_p), ("alim", c_void_p), ("gstep", c_void_p), ("gcol", c_void_p),
                 ("gok", c_void_p), ("gval", c_void_p),
                 ("ntab", c_int64), ("tab_k0", c_int64), ("tab_dst", c_void_p), ("tab_block", c_void_p),
-                ("amin", c_double), ("coefb", c_void_p)]
+                ("amin", c_double), ("coefb", c_void_p), ("demod", c_int64), ("dc", c_void_p), ("ds", c_void_p)]
 
 
 def _build(header: str | None = None) -> Path:
@@ -283,6 +283,7 @@ def context(ens, trace, samples) -> tuple[Ctx, list]:
     ctx.ntab, ctx.tab_k0, ctx.tab_dst, ctx.tab_block = len(tab_dst), 0, _p(tab_dst), _p(ens._tab_block)
     ens._coefb = np.zeros((K, n))
     ctx.amin, ctx.coefb = BOUND_DITHER_FLOOR, _p(ens._coefb)
+    ctx.demod, ctx.dc, ctx.ds = int(ens.plan.demodulated), _p(ens.plan.demod[0]), _p(ens.plan.demod[1])
     ctx.gwatch = int(bool((ens.gstep < 0).any()) and len(chk) > 0)
     for name in ("glim", "alim", "gstep", "gcol", "gok", "gval"):
         setattr(ctx, name, _p(getattr(ens, name)))

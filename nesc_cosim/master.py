@@ -537,6 +537,7 @@ def plain_steps(plan: Plan, st: Ensemble, trace: Trace, samples: Samples, pause:
     cur = 0
     mc, ms = st.mu
     rc, rs = plan.rot
+    demodulated, (dc, ds) = plan.demodulated, plan.demod
     noisy, block = plan.noisy, np.zeros((NOISE_BLOCK, K, n))
     take, mul, add, sub = np.take, np.multiply, np.add, np.subtract
     isfinite = math.isfinite
@@ -628,7 +629,13 @@ def plain_steps(plan: Plan, st: Ensemble, trace: Trace, samples: Samples, pause:
                 mul(coefb, Yw, out=tmp)
             else:
                 mul(coefb, Y, out=tmp)
-            mul(tmp, mc, out=Fa)
+            if demodulated:             # F = c y cos(theta - delta) = c y (cos delta mu_1 + sin delta mu_2)
+                mul(dc, mc, out=t1)
+                mul(ds, ms, out=t2)
+                add(t1, t2, out=t1)
+                mul(tmp, t1, out=Fa)
+            else:
+                mul(tmp, mc, out=Fa)
             if k == next_sample:
                 sample_u[js] = Ua
                 js += 1

@@ -52,9 +52,11 @@ class Plan:
     lo: np.ndarray                # K x n bounds
     hi: np.ndarray
     wc: np.ndarray                # K x n washout filter coefficients (0: none)
+    demod: tuple                  # (cos, sin) of each agent's demodulation phase, K x n
     noisy: bool
     bounded: bool
     washed: bool
+    demodulated: bool             # some agent demodulates with a phase (F = c y (dc mu_1 + ds mu_2))
 
     @property
     def R(self) -> int:
@@ -159,7 +161,9 @@ def _controllers(members: list[Scenario]) -> dict:
     # washout (high-pass) on the measurement: eta += wc (y - eta), the agent demodulates y - eta
     wc = np.array([[-math.expm1(-2.0 * math.pi * a.washout * h) if a.washout else 0.0 for a in m.agents]
                    for m in members])
+    dphi = np.array([[a.demod_phase for a in m.agents] for m in members], dtype=float).reshape(K, -1)
     return dict(T=_frozen(T.transpose(2, 3, 0, 1)), rot=(_frozen(np.cos(w)), _frozen(np.sin(w))),
+                demod=(_frozen(np.cos(dphi)), _frozen(np.sin(dphi))), demodulated=bool(dphi.any()),
                 init=_frozen(np.array([[[a.z0, a.u0, a.xi0, 0.0] for a in m.agents] for m in members])),
                 amp0=_frozen(np.array([[a.a for a in m.agents] for m in members])),
                 coef0=_frozen(np.array([[controllers.demodulation_gain(a) for a in m.agents] for m in members])),

@@ -15,8 +15,9 @@ Algorithms (the equations are in nesc_cosim/controllers.py; interpretations here
   ES with decreasing step sizes, which this is not; the name said more than the code did.)
 - ``krstic-wang``: the classic extremum-seeking loop of Krstic & Wang (Automatica 2000) run by
   each agent: high-pass filter on the cost, demodulation, low-pass filter (xi), integrator.
-  Deviation: no demodulation phase (the plant's phase lag at the dither frequency is not
-  compensated), which matters on dynamic plants.
+  Its demodulation phase is the plant's phase lag at each agent's dither frequency, atan(omega
+  tau) for the lag-market's first-order generators (the lag ``tune`` measures as tau; 0 on the
+  static plants): F = c y cos(omega t - atan(omega tau)).
 - ``pseudogradient``: plain pseudogradient play u' = -gamma eps F(u) on the exact gradient (each
   agent measures its own dJ_i/du_i, an output of every problem's FMU): the negative control.
   On a merely monotone game (the bilinear one) it does not converge: its orbit keeps its
@@ -43,8 +44,8 @@ SOURCES = {
     "frihauf-filtered": "the paper's filtered variant of Frihauf et al.",
     "frihauf-washout": "Frihauf, Krstic & Basar (IEEE TAC 2012) on a high-pass filtered cost",
     "krstic-wang": "Krstic & Wang, Stability of extremum seeking feedback for general nonlinear dynamic "
-                   "systems, Automatica 2000 (per agent: high-pass, demodulation, low-pass, integrator; no "
-                   "demodulation phase)",
+                   "systems, Automatica 2000 (per agent: high-pass, demodulation with the plant's phase lag, "
+                   "low-pass, integrator)",
     "pseudogradient": "full-information pseudogradient play u' = -gamma eps dJ_i/du_i (the negative control)",
     "nesc-full": "NESC's dynamics on the measured dJ_i/du_i (its full-information counterpart)",
 }
@@ -302,6 +303,8 @@ def scenario_dict(problem: str, algorithm: str, params: dict, gain: float = 1.0,
         if a["algorithm"] != "gradient" or grad is not None:        # the regulator is not a player here
             a = apply_algorithm(a, algorithm, grad)
             a["gamma"] = round(a["gamma"] * gain, 12)
+            if algorithm == "krstic-wang" and p.get("lag"):          # demodulate with the plant's phase lag
+                a["demod_phase"] = round(math.atan(2.0 * math.pi * a["kappa"] * float(p["lag"])), 12)
         agents[name] = a
     raw["agents"] = agents
     if algorithm in FULL:

@@ -116,6 +116,7 @@ class Agent:
     u_max: float = math.inf
     washout: float = 0.0       # corner frequency (Hz) of a high-pass filter on the measurement; 0: none
     phase: float = 0.0         # the dither's phase at the start time (rad): u + a cos(2 pi kappa t + phase)
+    demod_phase: float = 0.0   # demodulation with cos(2 pi kappa t + phase - demod_phase) (rad)
     group: str = ""            # the agent that owns this action (a vector agent has several)
     component: int = 0         # which of its actions (0-based)
 
@@ -888,7 +889,7 @@ def _agent(ctx: "_Plants", t: _Table, name: str, noise_sigma: float, noise_agent
                   gain=g["gain"], noise_sigma=sigma, washout=g["washout"])
     out = []
     if g["actions"] is not None:   # a vector agent: several actions, each with its own dither, one J
-        for key in ("drives", "kappa", "phase", "u0", "z0", "xi0", "u_min", "u_max"):
+        for key in ("drives", "kappa", "phase", "demod_phase", "u0", "z0", "xi0", "u_min", "u_max"):
             if t.has(key):
                 raise t.err(key, "goes into each entry of actions = [...] for an agent with several actions")
         acts = g["actions"]
@@ -1234,6 +1235,9 @@ def _action(t: "_Table", name: str, group: str, component: int, common: dict, a_
     phase = t.number("phase", 0.0)
     if not esc and phase != 0.0:
         raise t.err("phase", "a gradient is measured here: there is no dither to shift; leave phase out")
+    demod_phase = t.number("demod_phase", 0.0)
+    if not esc and demod_phase != 0.0:
+        raise t.err("demod_phase", "a gradient is measured here: nothing is demodulated; leave demod_phase out")
     u0 = t.number("u0", 0.0)
     if not u_min <= u0 <= u_max:
         raise t.err("u0", f"must lie within [u_min, u_max] = [{u_min:g}, {u_max:g}], got {u0:g}")
@@ -1246,7 +1250,7 @@ def _action(t: "_Table", name: str, group: str, component: int, common: dict, a_
     if group:
         t.done()
     return Agent(name=name, drives=tuple(drives), a=a, kappa=kappa, u0=u0, z0=z0, xi0=xi0, u_min=u_min, u_max=u_max,
-                 group=group, component=component, phase=phase, **common)
+                 group=group, component=component, phase=phase, demod_phase=demod_phase, **common)
 
 
 def stepping_order(instances: list[FmuInstance], connections: list[Connection], scheme: str,

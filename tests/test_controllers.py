@@ -101,3 +101,27 @@ def test_every_law_has_its_full_information_counterpart(tmp_path, algorithm):
                                  for k, v in raw["agents"].items()})
         f.write_text(scenario._dump_toml(raw2))
         scenario.load(f)
+
+
+def test_a_demodulation_phase_recovers_a_lagging_plants_gradient(tmp_path):
+    """Krstic & Wang demodulate with the plant's phase lag: on the lag generator with tau = 2 s
+    and a 0.5 Hz dither (lag atan(omega tau) = 81 degrees, so demodulating with mu_1 keeps only
+    cos 81 = 16 % of the gradient), demod_phase = atan(omega tau) brings u much nearer u* = 4 in
+    the same time; both engines give the same numbers, the phase included."""
+    from pathlib import Path
+
+    from nesc_cosim import master, scenario
+
+    text = (Path(__file__).resolve().parent.parent / "scenarios" / "lag_generator_me.toml").read_text()
+    text = text.replace("tau = 0.2", "tau = 2.0").replace("stop_time = 600.0", "stop_time = 300.0")
+    lag = math.atan(2 * math.pi * 0.5 * 2.0)
+    finals = {}
+    for name, extra in (("mu_1", ""), ("lagged", f"demod_phase = {lag!r}\n")):
+        f = tmp_path / f"{name}.toml"
+        f.write_text(text.replace("u0 = 1.0\n", "u0 = 1.0\n" + extra))
+        sc = scenario.load(f)
+        assert sc.agents[0].demod_phase == (lag if extra else 0.0)
+        traces = [master.simulate(sc, engine=e)[1] for e in ("plain", "compiled")]
+        assert np.array_equal(traces[0].data[: traces[0].rows], traces[1].data[: traces[1].rows])
+        finals[name] = traces[0].column("u")[-1, 0, 0]
+    assert abs(finals["lagged"] - 4.0) < 0.5 * abs(finals["mu_1"] - 4.0), finals    # measured 0.77 vs 2.36
