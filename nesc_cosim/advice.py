@@ -321,7 +321,9 @@ def with_probes(sc: Scenario, probes: list[Probe]) -> Advice:
             adv.warnings.append(f"agent '{a.name}': its measurement settles in {p.settle:.3g} s (time constant "
                                 f"~{p.tau:.3g} s), slow against the dither (kappa = {a.kappa:g} Hz: omega tau = "
                                 f"{w * p.tau:.2g}, the plant passes {gain:.2g} of the dither with a phase lag of "
-                                f"{math.degrees(math.atan(w * p.tau)):.0f} degrees): use kappa <= {k_new:.3g} Hz")
+                                f"{math.degrees(math.atan(w * p.tau)):.0f} degrees): use kappa <= {k_new:.3g} Hz"
+                                + ("" if a.demod_phase else f", or demodulate with that lag: demod_phase = "
+                                                            f"{math.atan(w * p.tau):.4g}"))
             _propose(adv, a, "kappa", k_new)
             w = 2 * math.pi * k_new
         if a.washout == 0.0 and p.J0 > 0:

@@ -176,6 +176,8 @@ def test_tune_warns_when_the_dither_is_fast_for_the_plant(cli, tmp_path):
     assert r.returncode == 0, r.stderr
     assert "slow against the dither (kappa = 1 Hz: omega tau = 12" in r.stdout
     assert "--set agents.gen.kappa=0.02" in r.stdout
+    lag = float(r.stdout.split("demod_phase = ")[1].split()[0].rstrip(")"))    # or keep kappa, demodulate lagged
+    assert 1.45 < lag < 1.5          # atan(omega tau) of the measured tau (~1.9 s against the FMU's 2 s)
 
 
 def test_check_warns_about_the_papers_near_equal_frequencies(cli):
