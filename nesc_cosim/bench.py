@@ -66,6 +66,7 @@ class BenchSpec:
     algorithms: tuple
     gains: tuple
     draw: tuple = ()            # what each seed draws besides its noise ([sweep.draw] of every cell)
+    tune: tuple = ()            # (gains grid, widen, ripple budget): each algorithm tuned per problem
 
 
 MAX_SEEDS = 10_000   # members per cell
@@ -98,6 +99,7 @@ def load(path: str | Path, out: str | Path | None = None, seeds: int | None = No
         raise b.err("gains", "must be a list of positive numbers (multipliers of the algorithms' gamma)")
     rel_out = b.string("out", "") or None
     draw = sweep._read_draw(b.table("draw", {}))
+    tune = _read_tune(b, gains_given=b.has("gains")) if b.has("tune") else ()
     b.done()
     pt = top.table("problems", {})
     probs = []
@@ -127,24 +129,46 @@ def load(path: str | Path, out: str | Path | None = None, seeds: int | None = No
     out_dir = Path(out) if out else (path.parent / rel_out if rel_out else Path("bench") / path.stem)
     return BenchSpec(file=path, out=out_dir, seeds=n_seeds, seed=seed, chunk=chunk, tolerance=tol,
                      problems=tuple(probs), algorithms=tuple(algos), gains=tuple(float(g) for g in gains),
-                     draw=draw)
+                     draw=draw, tune=tune)
 
 
-def cells(spec: BenchSpec) -> list[Cell]:
-    """The cells, each written as a scenario file (rewritten only when its text changes)."""
+def _read_tune(b, gains_given: bool) -> tuple:
+    """[bench] tune = { gains = [...], widen = 2, ripple = 0.05, bias = 0.01 }: every algorithm's gain
+    searched per problem on the same grid, widened by factors of 2 (at most ``widen`` times per side)
+    while the best is at an edge; ``ripple`` and ``bias`` (relative medians, optional) are the common
+    budget a cell must keep to count (the dither amplitude is the template's, the same for all)."""
+    if gains_given:
+        raise b.err("gains", "is the tuning grid's job when tune is given: put it in tune.gains")
+    t = b.table("tune")
+    gains = t.raw("gains", [0.25, 0.5, 1.0, 2.0, 4.0])
+    if not isinstance(gains, list) or len(gains) < 3 or not all(
+            isinstance(g, (int, float)) and not isinstance(g, bool) and g > 0 for g in gains) \
+            or len(set(gains)) != len(gains):
+        raise t.err("gains", "must be a list of at least 3 distinct positive numbers (multipliers of gamma)")
+    widen = t.integer("widen", 2, minimum=0)
+    ripple = t.number("ripple", 0.0, nonneg=True)
+    bias = t.number("bias", 0.0, nonneg=True)
+    t.done()
+    return (tuple(sorted(float(g) for g in gains)), widen, (ripple, bias))
+
+
+def cells(spec: BenchSpec, grids: dict | None = None) -> list[Cell]:
+    """The cells, each written as a scenario file (rewritten only when its text changes); with
+    ``grids``, (problem, algorithm) -> its own gains (a tuning round)."""
     folder = spec.out / "scenarios"
     folder.mkdir(parents=True, exist_ok=True)
     out = []
+    named = grids is not None or len(spec.gains) > 1
     for name, kind, params in spec.problems:
         for algo in spec.algorithms:
-            for gain in spec.gains:
+            for gain in (grids[(name, algo)] if grids is not None else spec.gains):
                 raw = pb.scenario_dict(kind, algo, dict(params), gain, spec.tolerance)
                 raw["title"] = f"bench cell: {name}, " + raw["title"]
                 if spec.draw:          # what each seed draws: the cell's sweep reads it from here
                     raw["sweep"] = {"draw": dict(spec.draw)}
                 text = ("# written by nesc-cosim bench from " + spec.file.name + "; run it with nesc-cosim run\n"
                         + scn._dump_toml(raw))
-                f = folder / (f"{name}__{algo}" + (f"__g{gain:g}" if len(spec.gains) > 1 else "") + ".toml")
+                f = folder / (f"{name}__{algo}" + (f"__g{gain:g}" if named else "") + ".toml")
                 if not f.is_file() or f.read_text() != text:
                     f.write_text(text)
                 out.append(Cell(name, params, algo, gain, f))
@@ -163,6 +187,8 @@ def _sweep_of(spec: BenchSpec, cell: Cell) -> sweep.SweepSpec:
 def run(spec: BenchSpec, executor, *, progress: bool = True, fresh: bool = False) -> "BenchResult":
     from .sweep_outputs import Renderer
 
+    if spec.tune:
+        return _run_tuned(spec, executor, progress=progress, fresh=fresh)
     # the heatmaps and the summary recording are drawn by helpers that import while the cells run
     renderer = Renderer({"nesc_cosim.bench:figure": "matplotlib", "nesc_cosim.bench:record": "rerun"}, start=False)
     try:
@@ -176,6 +202,125 @@ def run(spec: BenchSpec, executor, *, progress: bool = True, fresh: bool = False
         renderer.close()
     result.resumed = resumed
     return result
+
+
+def _run_tuned(spec: BenchSpec, executor, *, progress: bool, fresh: bool) -> "BenchResult":
+    """Rounds of cells: every (problem, algorithm) on the tuning grid; where its best gain is at
+    the grid's edge, the grid grows by a factor of 2 on that side (at most ``widen`` times), and
+    the new cells run; cells already run are resumed, never run twice."""
+    from .sweep_outputs import Renderer
+
+    base, widen, budget = spec.tune
+    grids = {(name, algo): list(base) for name, _, _ in spec.problems for algo in spec.algorithms}
+    grown = {k: [0, 0] for k in grids}
+    renderer = Renderer({"nesc_cosim.bench:figure": "matplotlib", "nesc_cosim.bench:record": "rerun"}, start=False)
+    resumed, ran = 0, set()
+    try:
+        with scn.shared_fmus():
+            while True:
+                cs = cells(spec, grids)
+                jobs = [(_sweep_of(spec, c), spec.out / "cells" / c.file.stem) for c in cs]
+                new = [j for c, j in zip(cs, jobs) if c.file not in ran]
+                got = sweep.run_many(new, executor, progress=progress, fresh=fresh and not ran,
+                                     desc=f"bench {spec.file.stem} (tuning)", on_tail=renderer.start)
+                resumed += got
+                ran |= {c.file for c in cs}
+                res = aggregate(spec, cs, jobs, write=False)
+                grew = False
+                for key, gains in grids.items():
+                    best = best_cell(res, key, budget)
+                    if best is None:
+                        continue
+                    g = best.cell.gain
+                    if g == gains[0] and grown[key][0] < widen:
+                        gains.insert(0, g / 2.0)
+                        grown[key][0] += 1
+                        grew = True
+                    elif g == gains[-1] and grown[key][1] < widen:
+                        gains.append(g * 2.0)
+                        grown[key][1] += 1
+                        grew = True
+                if not grew:
+                    break
+            res = aggregate(spec, cs, jobs, renderer=None, write=True, draw=False)
+            res.tuned = tuned_rows(res, grids, budget)
+            best = BenchResult(spec, [r.best for r in res.tuned if r.best is not None], tuned=res.tuned)
+            _write(spec.out / "tuned.csv", _csv(best.tuned_table_rows()))
+            _write(spec.out / "tuned.md", best.tuned_markdown())
+            renderer.finish(best, spec.out / "bench.png", spec.out / "summary.rrd")
+    finally:
+        renderer.close()
+    res.resumed = resumed
+    return res
+
+
+def _csv(rows: list[list[str]]) -> str:
+    buf = io.StringIO()
+    csv.writer(buf, lineterminator="\n").writerows(rows)
+    return buf.getvalue()
+
+
+def best_cell(res: "BenchResult", key: tuple, budget: tuple = (0.0, 0.0)) -> "CellResult | None":
+    """The cell of (problem, algorithm) with the shortest median time to the NE among those where
+    at least half the seeds converged and the median ripple and bias stay within the budget (0:
+    none)."""
+    ok = [r for r in res.cells if (r.cell.problem, r.cell.algorithm) == key and not _why_not(r, budget)]
+    return min(ok, key=lambda r: (r.median(r.t_ne), r.cell.gain)) if ok else None
+
+
+def _why_not(r: "CellResult", budget: tuple) -> str:
+    """Why a cell does not count in the tuning ("" when it does): a member failed (a diverging
+    controller), most seeds did not converge, or the median ripple or bias of the members that
+    ran is over the budget."""
+    ripple, bias = budget
+    failed = r.verdicts.get("failed", 0)
+    if failed:
+        return f"{failed} of {r.members} failed"
+    if 2 * r.verdicts.get("converged", 0) < r.members or not math.isfinite(r.median(r.t_ne)):
+        return "most seeds not converged"
+    with np.errstate(all="ignore"):
+        if (ripple and np.nanmedian(r.ripple) > ripple) or (bias and np.nanmedian(r.bias) > bias):
+            return "over the budget"
+    return ""
+
+
+@dataclasses.dataclass
+class Tuned:
+    problem: str
+    algorithm: str
+    gains: tuple                # the grid searched (after widening)
+    best: "CellResult | None"
+    edge: str                   # "", "low" or "high": the best is at the grid's edge after widening
+    lower: float                # median time at the next lower / higher gain over the best's (inf: not reached)
+    higher: float
+    lower_ok: bool = True       # that neighbour counts: most seeds converged and the budget kept
+    higher_ok: bool = True      # (a faster one that does not count is said so)
+    lower_why: str = ""
+    higher_why: str = ""
+
+
+def tuned_rows(res: "BenchResult", grids: dict, budget: tuple) -> list[Tuned]:
+    out = []
+    by = {(r.cell.problem, r.cell.algorithm, r.cell.gain): r for r in res.cells}
+    for (p, a), gains in grids.items():
+        best = best_cell(res, (p, a), budget)
+        if best is None:
+            out.append(Tuned(p, a, tuple(gains), None, "", math.nan, math.nan))
+            continue
+        i = gains.index(best.cell.gain)
+        t = best.median(best.t_ne)
+
+        def ratio(j: int) -> tuple[float, bool, str]:
+            if not 0 <= j < len(gains):
+                return math.nan, True, ""
+            other = by[(p, a, gains[j])]
+            why = _why_not(other, budget)
+            return (other.median(other.t_ne) / t if t > 0 else math.nan), not why, why
+
+        edge = "low" if i == 0 else "high" if i == len(gains) - 1 else ""
+        (lo, lo_ok, lo_why), (hi, hi_ok, hi_why) = ratio(i - 1), ratio(i + 1)
+        out.append(Tuned(p, a, tuple(gains), best, edge, lo, hi, lo_ok, hi_ok, lo_why, hi_why))
+    return out
 
 
 # ------------------------------------------------------------ analysis --
@@ -235,6 +380,31 @@ class BenchResult:
     spec: BenchSpec
     cells: list
     resumed: int = 0
+    tuned: list | None = None       # a tuned bench: one Tuned per (problem, algorithm)
+
+    TUNED_HEAD = ("problem", "algorithm", "best gain", "at the grid's edge", "gains searched", "converged",
+                  "members", "time to NE q1 s", "time to NE median s", "time to NE q3 s", "ripple median",
+                  "bias median", "time at the lower gain / best", "time at the higher gain / best")
+
+    def tuned_table_rows(self) -> list[list[str]]:
+        out = [list(self.TUNED_HEAD)]
+        for t in self.tuned or []:
+            b = t.best
+            if b is None:
+                out.append([t.problem, t.algorithm, "", "", " ".join(f"{g:g}" for g in t.gains), "0", "", "", "", "",
+                            "", "", "", ""])
+                continue
+            q1, med, q3 = b.quartiles(b.t_ne)
+            out.append([t.problem, t.algorithm, f"{b.cell.gain:g}", t.edge, " ".join(f"{g:g}" for g in t.gains),
+                        str(b.verdicts.get("converged", 0)), str(b.members), _fmt_t(q1), _fmt_t(med), _fmt_t(q3),
+                        _fmt(b.median(b.ripple)), _fmt(b.median(b.bias)), _fmt_ratio(t.lower, t.lower_why),
+                        _fmt_ratio(t.higher, t.higher_why)])
+        return out
+
+    def tuned_markdown(self) -> str:
+        rows = self.tuned_table_rows()
+        head = "| " + " | ".join(rows[0]) + " |\n|" + "---|" * len(rows[0]) + "\n"
+        return head + "".join("| " + " | ".join(c or "—" for c in r) + " |\n" for r in rows[1:])
 
     HEAD = ("problem", "algorithm", "gain", "members", "converged", "not converged", "no NE known", "cannot judge",
             "failed", "time to NE q1 s", "time to NE median s", "time to NE q3 s", "censored",
@@ -265,6 +435,9 @@ class BenchResult:
     def table(self) -> str:
         from .summary import format_table
 
+        if self.tuned is not None:     # the best-tuned cells (every cell is in bench.csv)
+            keep = [0, 1, 2, 3, 5, 8, 10, 12, 13]
+            return format_table([tuple((r[i] or "—") for i in keep) for r in self.tuned_table_rows()])
         keep = [0, 1, 2, 3, 4, 5, 10, 12, 13, 14, 15]
         return format_table([tuple((r[i] or "—") for i in keep) for r in self.rows()])
 
@@ -277,7 +450,14 @@ def _fmt(x: float) -> str:
     return "" if x != x else f"{x:.3g}"
 
 
-def aggregate(spec: BenchSpec, cs: list[Cell], jobs: list, renderer=None) -> BenchResult:
+def _fmt_ratio(x: float, why: str = "") -> str:
+    if x != x:
+        return ""
+    return ("not reached" if x == math.inf else f"{x:.2f}") + (f" ({why})" if why and x != math.inf else "")
+
+
+def aggregate(spec: BenchSpec, cs: list[Cell], jobs: list, renderer=None, write: bool = True,
+              draw: bool = True) -> BenchResult:
     results = []
     members_buf = io.StringIO()
     mw = csv.writer(members_buf, lineterminator="\n")
@@ -302,6 +482,8 @@ def aggregate(spec: BenchSpec, cs: list[Cell], jobs: list, renderer=None) -> Ben
         results.append(CellResult(cell, sw.n_members, verdicts, cols["t_ne"], cols["final_error"],
                                   cols["integrated_error"], cols["ripple"], cols["bias"], cols["gap"]))
     res = BenchResult(spec, results)
+    if not write:
+        return res
     spec.out.mkdir(parents=True, exist_ok=True)
     buf = io.StringIO()
     csv.writer(buf, lineterminator="\n").writerows(res.rows())
@@ -311,6 +493,8 @@ def aggregate(spec: BenchSpec, cs: list[Cell], jobs: list, renderer=None) -> Ben
     from . import provenance
 
     provenance.write(spec.out, spec.file, [f.path for c in cs for f in scn.load(c.file).fmus])
+    if not draw:
+        return res
     if renderer is not None:
         renderer.finish(res, spec.out / "bench.png", spec.out / "summary.rrd")
     else:
@@ -356,10 +540,11 @@ def draw(res: BenchResult):
 
     probs = list(dict.fromkeys(r.cell.problem for r in res.cells))
     algos = list(dict.fromkeys(r.cell.algorithm for r in res.cells))
-    gains = list(dict.fromkeys(r.cell.gain for r in res.cells))
+    tuned = res.tuned is not None       # one panel: each (problem, algorithm)'s best-tuned cell
+    gains = [None] if tuned else list(dict.fromkeys(r.cell.gain for r in res.cells))
     fig, axes = plt.subplots(1, len(gains), figsize=(1.3 * len(algos) * len(gains) + 2.5, 0.55 * len(probs) + 2.2),
                              squeeze=False, layout="constrained")
-    by = {(r.cell.problem, r.cell.algorithm, r.cell.gain): r for r in res.cells}
+    by = {(r.cell.problem, r.cell.algorithm, None if tuned else r.cell.gain): r for r in res.cells}
     for ax, g in zip(axes[0], gains):
         M = np.full((len(probs), len(algos)), np.nan)
         for i, p in enumerate(probs):
@@ -381,12 +566,14 @@ def draw(res: BenchResult):
                 if not math.isfinite(med):   # no colour on the scale: say which kind of "not reached" it is
                     ax.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, facecolor=NO_TIME[conv > 0][0], edgecolor="none",
                                            label=NO_TIME[conv > 0][1], zorder=1))
-                txt = (f"{med:.0f} s" if math.isfinite(med) else "not\nreached") + f"\n{conv}/{r.members}"
+                txt = (f"{med:.0f} s" if math.isfinite(med) else "not\nreached") + f"\n{conv}/{r.members}" \
+                    + (f"\ngain {r.cell.gain:g}" if tuned else "")
                 ax.text(j, i, txt, ha="center", va="center", fontsize=7,    # dark text on the light (short) end
                         color="white" if math.isfinite(med) and med > mid else "black")
         ax.set_xticks(range(len(algos)), algos, rotation=30, ha="right", fontsize=8)
         ax.set_yticks(range(len(probs)), probs, fontsize=8)
-        ax.set_title(f"median time to the NE (gain {g:g}); converged / members", fontsize=9)
+        ax.set_title("median time to the NE, each algorithm at its best-tuned gain; converged / members"
+                     if tuned else f"median time to the NE (gain {g:g}); converged / members", fontsize=9)
         fig.colorbar(im, ax=ax, label="s", shrink=0.8)
         seen = {}
         for patch in ax.patches:

@@ -195,3 +195,36 @@ def test_bench_outputs_carry_their_provenance(tmp_path):
     assert len(prov["code"]["engine_digest"]) == 16 and prov["machine"]["cpus"] >= 1
     (fmu,) = prov["fmus"]
     assert prov["fmus"][fmu] == hashlib.sha256(Path(fmu).read_bytes()).hexdigest()
+
+
+def test_each_algorithm_is_tuned_on_the_same_grid_until_its_best_is_interior(tmp_path):
+    """[bench] tune: every (problem, algorithm) searched on one gain grid, the grid doubled outwards
+    while the best sits at its edge (at most widen times), a common ripple budget; the tuned table
+    gives each best gain with its times at the neighbouring gains (>= 1: the best is the fastest),
+    and a cell is never run twice."""
+    import csv
+
+    f = tmp_path / "spec.toml"
+    f.write_text('[bench]\nseeds = 2\nseed = 5\nalgorithms = ["nesc", "frihauf"]\n'
+                 'tune = { gains = [0.5, 1.0, 2.0], widen = 2, ripple = 0.0005 }\n'
+                 '[problems.quadratic]\nq = 1.0\nstop_time = 600.0\n')
+    spec = bench.load(f, out=tmp_path / "out")
+    res = bench.run(spec, sweep.LocalExecutor(2), progress=False)
+    rows = {r.algorithm: r for r in res.tuned}
+    nesc, fri = rows["nesc"], rows["frihauf"]
+    assert nesc.best is not None and len(nesc.gains) > 3            # its best was at 2: the grid grew
+    assert nesc.best.cell.gain in nesc.gains[1:-1] or nesc.edge      # interior, or said to be at the edge
+    for t in (nesc, fri):            # the best is the fastest of the cells within the budget
+        assert all(x >= 1.0 for x, ok in ((t.lower, t.lower_ok), (t.higher, t.higher_ok)) if x == x and ok)
+        assert t.best.median(t.best.ripple) <= 0.0005
+    # the budget binds: Frihauf's unfiltered update ripples more at higher gains, and a faster cell
+    # over the budget is said to be so
+    assert not (fri.higher_ok and nesc.higher_ok)
+    assert "(over the budget)" in (tmp_path / "out" / "tuned.md").read_text()
+    table = list(csv.reader(open(tmp_path / "out" / "tuned.csv")))
+    assert table[0][:3] == ["problem", "algorithm", "best gain"] and len(table) == 3
+    files = [p.name for p in (tmp_path / "out" / "cells").iterdir()]
+    assert len(files) == len(set(files)) == len(nesc.gains) + len(fri.gains)
+    with pytest.raises(scenario.ScenarioError, match="put it in tune.gains"):
+        f.write_text(f.read_text().replace("[bench]\n", "[bench]\ngains = [1.0]\n"))
+        bench.load(f, out=tmp_path / "o2")
