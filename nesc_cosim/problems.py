@@ -138,6 +138,45 @@ def _monotone_set(N: int, q: float = 0.0, **_) -> list:
     return [[1.0 if i % 2 == 0 else 0.0 for i in range(N)]] if q == 0.0 and N % 2 == 1 else []
 
 
+def _exp_game(N: int, k: float = 1.0, stop_time: float = 1500.0, gamma: float = 0.2, epsilon: float = 0.3,
+              a: float = 0.6, kappa: float = 0.61, sigma: float = 0.002) -> dict:
+    star = _exp_ne(N)
+    return _one_fmu_game(f"exponential-cost game, N = {N}, a = {a:g}", "game", "ExpGame", N,
+                         {"k": k, **{f"a_{i + 1}": star[i] for i in range(N)}}, player="player", drive="u",
+                         measure="J", gradient="g", kind="cost", stop_time=stop_time, window=stop_time / 6.0, a=a,
+                         gamma=gamma, epsilon=epsilon, kappa=kappa, sigma=sigma, u0=0.0)
+
+
+def _exp_ne(N: int, **_) -> list:
+    return [1.0 if i % 2 == 0 else -1.0 for i in range(N)]
+
+
+def _exp_F(N: int, u: list, k: float = 1.0, **_) -> list:
+    """F_i(u) = exp(e_i) - 1 + k (S e)_i, e = u - a."""
+    e = [ui - ai for ui, ai in zip(u, _exp_ne(N))]
+    return [math.exp(e[i]) - 1.0 + k * ((e[i + 1] if i + 1 < N else 0.0) - (e[i - 1] if i > 0 else 0.0))
+            for i in range(N)]
+
+
+def exp_biased_point(N: int, a: float, k: float = 1.0) -> list:
+    """Where a dither of amplitude a (cosine, demodulated at its own frequency) leads the averaged
+    dynamics of the exponential-cost game: exp(e_i) c - 1 + k (S e)_i = 0 with c = 2 I1(a) / a
+    = 1 + a^2/8 + a^4/192 + ... (the demodulated first harmonic of exp(e + a cos theta) is exp(e)
+    2 I1(a) / a, I1 the modified Bessel function): u* = a shifted by about -ln(c)."""
+    import numpy as np
+    from scipy.optimize import fsolve
+    from scipy.special import i1
+
+    c = 2.0 * i1(a) / a
+
+    def F(e):
+        Se = np.array([(e[i + 1] if i + 1 < N else 0.0) - (e[i - 1] if i > 0 else 0.0) for i in range(N)])
+        return np.exp(e) * c - 1.0 + k * Se
+
+    e = fsolve(F, np.zeros(N), xtol=1e-12)
+    return [float(x + y) for x, y in zip(e, _exp_ne(N))]
+
+
 def _market(N: int, stop_time: float = 3000.0, gamma: float = 0.02, epsilon: float = 1 / 3, a: float = 20.0,
             kappa: float = 0.15, lag: float = 0.0, sigma: float = 250.0) -> dict:
     U = _market_U(N)
@@ -261,6 +300,8 @@ PROBLEMS = {
     "quadratic": Problem("quadratic", "strongly monotone quadratic game, margin q (q -> 0: the bilinear game)",
                          lambda N, q=1.0, **p: _monotone(N, q=q, **{"stop_time": 1000.0, **p}), _monotone_ne,
                          {"N": 2, "q": 1.0}, _monotone_F, _monotone_set),
+    "exp-game": Problem("exp-game", "a strictly monotone game with exponential costs: the dither's O(a^2) bias "
+                                    "shows", _exp_game, _exp_ne, {"N": 2}, _exp_F),
     "market": Problem("market", "the paper's fixed-demand market (N producers, a regulator)", _market, _market_ne,
                       {"N": 3}, _market_F),
     "lag-market": Problem("lag-market", "the market with generators of first-order dynamics (tau = lag)",

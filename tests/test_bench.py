@@ -28,7 +28,8 @@ def cell_scenario(tmp_path, problem, algorithm="nesc", **params):
 @pytest.mark.parametrize("problem,params", [("bilinear", {"N": 2}), ("bilinear", {"N": 4}), ("quadratic", {"q": 0.5}),
                                             ("market", {"N": 3}), ("market", {"N": 5}), ("lag-market", {}),
                                             ("cournot", {"N": 3}), ("cournot", {"N": 4}),
-                                            ("source-seeking", {"N": 4, "c": 2.0})])
+                                            ("source-seeking", {"N": 4, "c": 2.0}), ("exp-game", {"N": 2}),
+                                            ("exp-game", {"N": 3})])
 def test_each_problems_ne_formula_is_the_solvers(tmp_path, problem, params):
     sc = cell_scenario(tmp_path, problem, **params)
     start = np.array(sc.nash) * 1.1 + 0.5       # near, not at, the formula's NE
@@ -228,3 +229,24 @@ def test_each_algorithm_is_tuned_on_the_same_grid_until_its_best_is_interior(tmp
     with pytest.raises(scenario.ScenarioError, match="put it in tune.gains"):
         f.write_text(f.read_text().replace("[bench]\n", "[bench]\ngains = [1.0]\n"))
         bench.load(f, out=tmp_path / "o2")
+
+
+def test_a_non_quadratic_cost_shows_the_dithers_predicted_bias(tmp_path):
+    """The exponential-cost game: the third derivative exp(e) does not vanish, so a dither of
+    amplitude a leads the averaged dynamics to the root of exp(e_i) 2 I1(a)/a - 1 + k (S e)_i = 0,
+    not to the NE. NESC's window mean lands there (4.5 % of the scale from u* at a = 0.6, measured
+    within 5e-4 of the prediction) while NESC on the exact gradient reaches the NE itself."""
+    from nesc_cosim import master
+
+    predicted = np.array(problems.exp_biased_point(2, 0.6))
+    means = {}
+    for algo in ("nesc", "nesc-full"):
+        raw = problems.scenario_dict("exp-game", algo, {})
+        raw.pop("noise", None)
+        f = tmp_path / f"{algo}.toml"
+        f.write_text(scenario._dump_toml(raw))
+        res, _ = master.simulate(scenario.load(f))
+        means[algo] = res.metrics["mean"][0]
+    assert np.abs(predicted - [1.0, -1.0]).max() > 0.04                  # the bias is not small ...
+    np.testing.assert_allclose(means["nesc"], predicted, atol=5e-4)     # ... and it is the predicted one
+    np.testing.assert_allclose(means["nesc-full"], [1.0, -1.0], atol=1e-6)
