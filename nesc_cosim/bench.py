@@ -48,10 +48,12 @@ class Cell:
     algorithm: str
     gain: float
     file: Path
+    step: float = 0.0           # the communication step h of a step study (0: the template's)
 
     @property
     def label(self) -> str:
-        return f"{self.problem} / {self.algorithm}" + (f" / gain {self.gain:g}" if self.gain != 1.0 else "")
+        return f"{self.problem} / {self.algorithm}" + (f" / gain {self.gain:g}" if self.gain != 1.0 else "") \
+            + (f" / h {self.step:g}" if self.step else "")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,6 +69,7 @@ class BenchSpec:
     gains: tuple
     draw: tuple = ()            # what each seed draws besides its noise ([sweep.draw] of every cell)
     tune: tuple = ()            # (gains grid, widen, ripple budget): each algorithm tuned per problem
+    steps: tuple = ()           # a step study: every cell at each communication step h (finest last)
 
 
 MAX_SEEDS = 10_000   # members per cell
@@ -100,6 +103,12 @@ def load(path: str | Path, out: str | Path | None = None, seeds: int | None = No
     rel_out = b.string("out", "") or None
     draw = sweep._read_draw(b.table("draw", {}))
     tune = _read_tune(b, gains_given=b.has("gains")) if b.has("tune") else ()
+    steps = b.raw("steps", [])
+    if not isinstance(steps, list) or (steps and (len(steps) < 3 or len(set(steps)) != len(steps) or not all(
+            isinstance(h, (int, float)) and not isinstance(h, bool) and 0 < h <= 1.0 for h in steps))):
+        raise b.err("steps", "must be a list of at least 3 distinct communication steps in (0, 1] s")
+    if steps and (tune or len(gains) > 1):
+        raise b.err("steps", "a step study runs one gain: leave tune and several gains out")
     b.done()
     pt = top.table("problems", {})
     probs = []
@@ -129,7 +138,7 @@ def load(path: str | Path, out: str | Path | None = None, seeds: int | None = No
     out_dir = Path(out) if out else (path.parent / rel_out if rel_out else Path("bench") / path.stem)
     return BenchSpec(file=path, out=out_dir, seeds=n_seeds, seed=seed, chunk=chunk, tolerance=tol,
                      problems=tuple(probs), algorithms=tuple(algos), gains=tuple(float(g) for g in gains),
-                     draw=draw, tune=tune)
+                     draw=draw, tune=tune, steps=tuple(sorted((float(h) for h in steps), reverse=True)))
 
 
 def _read_tune(b, gains_given: bool) -> tuple:
@@ -161,17 +170,21 @@ def cells(spec: BenchSpec, grids: dict | None = None) -> list[Cell]:
     named = grids is not None or len(spec.gains) > 1
     for name, kind, params in spec.problems:
         for algo in spec.algorithms:
-            for gain in (grids[(name, algo)] if grids is not None else spec.gains):
+            for gain, h in ((g, h) for g in (grids[(name, algo)] if grids is not None else spec.gains)
+                            for h in (spec.steps or (0.0,))):
                 raw = pb.scenario_dict(kind, algo, dict(params), gain, spec.tolerance)
+                if h:
+                    raw["run"]["step"] = h
                 raw["title"] = f"bench cell: {name}, " + raw["title"]
                 if spec.draw:          # what each seed draws: the cell's sweep reads it from here
                     raw["sweep"] = {"draw": dict(spec.draw)}
                 text = ("# written by nesc-cosim bench from " + spec.file.name + "; run it with nesc-cosim run\n"
                         + scn._dump_toml(raw))
-                f = folder / (f"{name}__{algo}" + (f"__g{gain:g}" if named else "") + ".toml")
+                f = folder / (f"{name}__{algo}" + (f"__g{gain:g}" if named else "") + (f"__h{h:g}" if h else "")
+                              + ".toml")
                 if not f.is_file() or f.read_text() != text:
                     f.write_text(text)
-                out.append(Cell(name, params, algo, gain, f))
+                out.append(Cell(name, params, algo, gain, f, h))
     return out
 
 
@@ -416,15 +429,35 @@ class BenchResult:
         that half the seeds or more did not reach: the censored column counts those)."""
         from .summary import CANNOT_JUDGE, CONVERGED, NO_NE, NOT_CONVERGED
 
-        out = [list(self.HEAD)]
+        studied = bool(self.spec.steps)        # a step study: the step h after the gain
+        out = [list(self.HEAD[:3]) + (["step s"] if studied else []) + list(self.HEAD[3:])]
         for r in self.cells:
             v = r.verdicts
             q1, med, q3 = r.quartiles(r.t_ne)
-            out.append([r.cell.problem, r.cell.algorithm, f"{r.cell.gain:g}", str(r.members),
+            out.append([r.cell.problem, r.cell.algorithm, f"{r.cell.gain:g}"] + ([f"{r.cell.step:g}"] if studied else [])
+                       + [str(r.members),
                         str(v.get(CONVERGED, 0)), str(v.get(NOT_CONVERGED, 0)), str(v.get(NO_NE, 0)),
                         str(v.get(CANNOT_JUDGE, 0)), str(v.get("failed", 0)), _fmt_t(q1), _fmt_t(med), _fmt_t(q3),
                         str(sum(1 for t in r.t_ne if t == math.inf)),
                         *[_fmt(r.median(getattr(r, c))) for c in COLUMNS]])
+        return out
+
+    def step_rows(self) -> list[list[str]]:
+        """A step study: per (problem, algorithm, gain) the median time to the NE and the median
+        final distance at each h, and whether they settle as h -> 0: the change between the two
+        finest steps within 5 % of the finer value (an absolute 1e-3 of the scale for distances
+        below it)."""
+        hs = list(self.spec.steps)
+        out = [["problem", "algorithm", "gain"] + [f"time to NE median s at h = {h:g}" for h in hs]
+               + [f"final distance median at h = {h:g}" for h in hs] + ["as h -> 0"]]
+        by: dict = {}
+        for r in self.cells:
+            by.setdefault((r.cell.problem, r.cell.algorithm, r.cell.gain), {})[r.cell.step] = r
+        for (p, a, g), per in by.items():
+            t = [per[h].median(per[h].t_ne) for h in hs]
+            d = [per[h].median(per[h].final_error) for h in hs]
+            out.append([p, a, f"{g:g}"] + [_fmt_t(x) or ("not reached" if x == math.inf else "") for x in t]
+                       + [_fmt(x) for x in d] + [_h_verdict(t, d)])
         return out
 
     def markdown(self) -> str:
@@ -438,8 +471,32 @@ class BenchResult:
         if self.tuned is not None:     # the best-tuned cells (every cell is in bench.csv)
             keep = [0, 1, 2, 3, 5, 8, 10, 12, 13]
             return format_table([tuple((r[i] or "—") for i in keep) for r in self.tuned_table_rows()])
+        if self.spec.steps:            # a step study: its curves over h and their verdicts
+            return format_table([tuple(c or "—" for c in r) for r in self.step_rows()])
         keep = [0, 1, 2, 3, 4, 5, 10, 12, 13, 14, 15]
         return format_table([tuple((r[i] or "—") for i in keep) for r in self.rows()])
+
+
+def _h_verdict(t: list[float], d: list[float]) -> str:
+    """Whether a cell's figures settle as the step h shrinks (coarse to fine)."""
+    def settles(xs: list[float], floor: float) -> tuple[bool, float]:
+        if any(not math.isfinite(x) for x in xs[-2:]):
+            return False, math.nan
+        last = abs(xs[-1] - xs[-2])
+        return last <= max(0.05 * abs(xs[-1]), floor), last / max(abs(xs[-1]), floor)
+
+    ok_d, rd = settles(d, 1e-3)
+    if all(x == math.inf for x in t[-2:]):
+        return ("settles (the NE not reached at any h; the final distance settles)" if ok_d else
+                f"does not settle: the final distance still changes by {rd:.0%} between the two finest steps"
+                if rd == rd else "does not settle")
+    ok_t, rt = settles(t, 1e-9)
+    if ok_t and ok_d:
+        return "settles"
+    what = "the time to the NE" if not ok_t else "the final distance"
+    r = rt if not ok_t else rd
+    return f"does not settle: {what} still changes by {r:.0%} between the two finest steps" if r == r else \
+        f"does not settle: {what} is not reached at every step"
 
 
 def _fmt_t(x: float) -> str:
@@ -490,16 +547,22 @@ def aggregate(spec: BenchSpec, cs: list[Cell], jobs: list, renderer=None, write:
     _write(spec.out / "bench.csv", buf.getvalue())
     _write(spec.out / "members.csv", members_buf.getvalue())
     _write(spec.out / "bench.md", res.markdown())
+    if spec.steps:
+        rows = res.step_rows()
+        _write(spec.out / "steps.csv", _csv(rows))
+        _write(spec.out / "steps.md", "| " + " | ".join(rows[0]) + " |\n|" + "---|" * len(rows[0]) + "\n"
+               + "".join("| " + " | ".join(c or "—" for c in r) + " |\n" for r in rows[1:]))
     from . import provenance
 
     provenance.write(spec.out, spec.file, [f.path for c in cs for f in scn.load(c.file).fmus])
     if not draw:
         return res
-    if renderer is not None:
-        renderer.finish(res, spec.out / "bench.png", spec.out / "summary.rrd")
+    shown = res if not spec.steps else BenchResult(spec, [r for r in results if r.cell.step == min(spec.steps)])
+    if renderer is not None:             # (a step study draws its finest step)
+        renderer.finish(shown, spec.out / "bench.png", spec.out / "summary.rrd")
     else:
-        figure(res, spec.out / "bench.png")
-        record(res, spec.out / "summary.rrd")
+        figure(shown, spec.out / "bench.png")
+        record(shown, spec.out / "summary.rrd")
     return res
 
 

@@ -250,3 +250,25 @@ def test_a_non_quadratic_cost_shows_the_dithers_predicted_bias(tmp_path):
     assert np.abs(predicted - [1.0, -1.0]).max() > 0.04                  # the bias is not small ...
     np.testing.assert_allclose(means["nesc"], predicted, atol=5e-4)     # ... and it is the predicted one
     np.testing.assert_allclose(means["nesc-full"], [1.0, -1.0], atol=1e-6)
+
+
+def test_a_step_study_says_which_results_settle_as_h_shrinks(tmp_path):
+    """[bench] steps: every cell at each communication step. NESC's bilinear result settles as
+    h -> 0; Frihauf's final distance on the bilinear game grows as h shrinks (0.23, 0.34, 0.49,
+    0.58 here: its "41 %" was a property of the step, the issue measured), and the study says so."""
+    import csv
+
+    f = tmp_path / "spec.toml"
+    f.write_text('[bench]\nseeds = 1\nseed = 5\nalgorithms = ["nesc", "frihauf"]\nsteps = [0.02, 0.01, 0.005, 0.0025]\n'
+                 '[problems.bilinear]\nN = 2\n')
+    res = bench.run(bench.load(f, out=tmp_path / "out"), sweep.LocalExecutor(2), progress=False)
+    assert len(res.cells) == 8 and {r.cell.step for r in res.cells} == {0.02, 0.01, 0.005, 0.0025}
+    rows = {r[1]: r for r in list(csv.reader(open(tmp_path / "out" / "steps.csv")))[1:]}
+    assert rows["nesc"][-1] == "settles"
+    assert rows["frihauf"][-1].startswith("does not settle: the final distance still changes by")
+    d = [float(x) for x in rows["frihauf"][7:11]]
+    assert d == sorted(d) and d[-1] > 2 * d[0]                       # it grows as h shrinks
+    assert "step s" in (tmp_path / "out" / "bench.csv").read_text().splitlines()[0]
+    with pytest.raises(scenario.ScenarioError, match="at least 3 distinct"):
+        f.write_text(f.read_text().replace("steps = [0.02, 0.01, 0.005, 0.0025]", "steps = [0.01]"))
+        bench.load(f, out=tmp_path / "o2")
