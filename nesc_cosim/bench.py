@@ -20,7 +20,9 @@ communication step, not samples), judged as ``run`` judges (``summary.verdict``)
 Outputs in ``<out>``: ``bench.csv`` (a row per cell), ``bench.md`` (the same as a markdown
 table), ``members.csv`` (a row per member), ``bench.png`` (heatmaps of the median time to the NE per
 problem x algorithm, one per gain), ``summary.rrd`` and ``provenance.json`` (the spec, the code's
-commit and digest, each FMU's hash, the machine).
+commit and digest, each FMU's hash, the machine); a tuned bench (``tune``) adds ``tuned.csv`` and
+``tuned.md`` (each algorithm at its best gain per problem), a step study (``steps``) ``steps.csv``
+and ``steps.md`` (each cell over h, and whether it settles as h -> 0).
 """
 
 from __future__ import annotations
