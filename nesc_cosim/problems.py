@@ -177,6 +177,31 @@ def exp_biased_point(N: int, a: float, k: float = 1.0) -> list:
     return [float(x + y) for x, y in zip(e, _exp_ne(N))]
 
 
+def _ev_desired(N: int) -> list:
+    base = [12.0, 7.0, 10.0, 15.0, 9.0, 11.0, 8.0, 13.0, 6.0, 14.0]
+    return [base[i % len(base)] for i in range(N)]
+
+
+def _ev(N: int, p0: float = 1.0, c: float = 0.2, q: float = 1.0, stop_time: float = 1500.0, gamma: float = 0.1,
+        epsilon: float = 0.2, a: float = 0.5, kappa: float = 0.61, sigma: float = 0.002) -> dict:
+    d = _ev_desired(N)
+    return _one_fmu_game(f"electric-vehicle charging, N = {N}", "grid", "EVCharging", N,
+                         {"p0": p0, "c": c, "q": q, **{f"d_{i + 1}": d[i] for i in range(N)}}, player="ev",
+                         drive="u", measure="J", gradient="g", kind="cost", stop_time=stop_time,
+                         window=stop_time / 6.0, a=a, gamma=gamma, epsilon=epsilon, kappa=kappa, sigma=sigma, u0=0.0)
+
+
+def _ev_ne(N: int, p0: float = 1.0, c: float = 0.2, q: float = 1.0, **_) -> list:
+    d = _ev_desired(N)
+    S = (q * sum(d) - N * p0) / (q + (N + 1) * c)
+    return [(q * di - p0 - c * S) / (c + q) for di in d]
+
+
+def _ev_F(N: int, u: list, p0: float = 1.0, c: float = 0.2, q: float = 1.0, **_) -> list:
+    d, S = _ev_desired(N), sum(u)
+    return [p0 + c * S + c * ui + q * (ui - di) for ui, di in zip(u, d)]
+
+
 def _market(N: int, stop_time: float = 3000.0, gamma: float = 0.02, epsilon: float = 1 / 3, a: float = 20.0,
             kappa: float = 0.15, lag: float = 0.0, sigma: float = 250.0) -> dict:
     U = _market_U(N)
@@ -302,6 +327,8 @@ PROBLEMS = {
                          {"N": 2, "q": 1.0}, _monotone_F, _monotone_set),
     "exp-game": Problem("exp-game", "a strictly monotone game with exponential costs: the dither's O(a^2) bias "
                                     "shows", _exp_game, _exp_ne, {"N": 2}, _exp_F),
+    "ev-charging": Problem("ev-charging", "an aggregative game: electric vehicles charging against a price rising "
+                                          "with the total load", _ev, _ev_ne, {"N": 3}, _ev_F),
     "market": Problem("market", "the paper's fixed-demand market (N producers, a regulator)", _market, _market_ne,
                       {"N": 3}, _market_F),
     "lag-market": Problem("lag-market", "the market with generators of first-order dynamics (tau = lag)",
