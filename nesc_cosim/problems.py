@@ -16,8 +16,8 @@ Algorithms (the equations are in nesc_cosim/controllers.py; interpretations here
 - ``krstic-wang``: the classic extremum-seeking loop of Krstic & Wang (Automatica 2000) run by
   each agent: high-pass filter on the cost, demodulation, low-pass filter (xi), integrator.
   Its demodulation phase is the plant's phase lag at each agent's dither frequency, atan(omega
-  tau) for the lag-market's first-order generators (the lag ``tune`` measures as tau; 0 on the
-  static plants): F = c y cos(omega t - atan(omega tau)).
+  tau) for the lag-market's first-order generators (the lag ``tune`` measures as tau) and
+  4 atan(omega D / 4) for the delay-market's four-lag delay (0 on the static plants).
 - ``pseudogradient``: plain pseudogradient play u' = -gamma eps F(u) on the exact gradient (each
   agent measures its own dJ_i/du_i, an output of every problem's FMU): the negative control.
   On a merely monotone game (the bilinear one) it does not converge: its orbit keeps its
@@ -203,9 +203,10 @@ def _ev_F(N: int, u: list, p0: float = 1.0, c: float = 0.2, q: float = 1.0, **_)
 
 
 def _market(N: int, stop_time: float = 3000.0, gamma: float = 0.02, epsilon: float = 1 / 3, a: float = 20.0,
-            kappa: float = 0.15, lag: float = 0.0, sigma: float = 250.0) -> dict:
+            kappa: float = 0.15, lag: float = 0.0, sigma: float = 250.0, delay: float = 0.0) -> dict:
     U = _market_U(N)
-    raw = {"title": f"fixed-demand market, N = {N}" + (f", generators with lag {lag:g} s" if lag else ""),
+    raw = {"title": f"fixed-demand market, N = {N}" + (f", generators with lag {lag:g} s" if lag else "")
+                    + (f", generators with a delay of {delay:g} s" if delay else ""),
            "run": {"step": 0.01, "stop_time": stop_time}, "analysis": {"window": stop_time / 12.0},
            "fmus": {"market": {"fmu": "Market", "build": {"N": N}, "parameters": {"U_d": _market_demand(N)}}},
            "agents": {}, "connections": []}
@@ -213,8 +214,9 @@ def _market(N: int, stop_time: float = 3000.0, gamma: float = 0.02, epsilon: flo
     for i, kap in enumerate(kappas(N, kappa)):
         p = f"producer{i + 1}"
         names.append(p)
-        if lag:
-            raw["fmus"][p] = {"fmu": "LagGenerator", "parameters": {"Pref": U[i], "tau": lag}}
+        if lag or delay:
+            raw["fmus"][p] = ({"fmu": "LagGenerator", "parameters": {"Pref": U[i], "tau": lag}} if lag else
+                              {"fmu": "DelayGenerator", "parameters": {"Pref": U[i], "D": delay}})
             raw["connections"].append({"from": f"{p}.P", "to": f"market.u_{i + 1}"})
             drives = [f"{p}.u"]
         else:
@@ -228,7 +230,7 @@ def _market(N: int, stop_time: float = 3000.0, gamma: float = 0.02, epsilon: flo
     if not raw["connections"]:
         del raw["connections"]
     else:       # the full-information solver waits for the generators to settle (5 time constants and more)
-        raw["solver"] = {"max_settle_time": 40.0 * lag}
+        raw["solver"] = {"max_settle_time": 40.0 * max(lag, delay)}
     return _noisy(raw, sigma)
 
 
@@ -334,6 +336,9 @@ PROBLEMS = {
     "lag-market": Problem("lag-market", "the market with generators of first-order dynamics (tau = lag)",
                           lambda N, lag=1.0, **p: _market(N, lag=lag, **p), _market_ne, {"N": 3, "lag": 1.0},
                           _market_F),
+    "delay-market": Problem("delay-market", "the market with generators behind a transport delay (four lags of "
+                                            "delay/4)", lambda N, delay=1.0, **p: _market(N, delay=delay, **p),
+                            _market_ne, {"N": 3, "delay": 1.0}, _market_F),
     "cournot": Problem("cournot", "Cournot oligopoly with payoffs, quantities >= 0 (the last firm drops out)",
                        _cournot, _cournot_ne, {"N": 3}, _cournot_F, lower=0.0),
     "source-seeking": Problem("source-seeking", "source seeking by mobile agents with a coupling cost "
@@ -371,8 +376,10 @@ def scenario_dict(problem: str, algorithm: str, params: dict, gain: float = 1.0,
         if a["algorithm"] != "gradient" or grad is not None:        # the regulator is not a player here
             a = apply_algorithm(a, algorithm, grad)
             a["gamma"] = round(a["gamma"] * gain, 12)
-            if algorithm == "krstic-wang" and p.get("lag"):          # demodulate with the plant's phase lag
-                a["demod_phase"] = round(math.atan(2.0 * math.pi * a["kappa"] * float(p["lag"])), 12)
+            if algorithm == "krstic-wang" and (p.get("lag") or p.get("delay")):   # the plant's phase lag
+                w = 2.0 * math.pi * a["kappa"]
+                a["demod_phase"] = round(math.atan(w * float(p["lag"])) if p.get("lag") else
+                                         4.0 * math.atan(w * float(p["delay"]) / 4.0), 12)   # four lags of D/4
         agents[name] = a
     raw["agents"] = agents
     if algorithm in FULL:
