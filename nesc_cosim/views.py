@@ -178,12 +178,30 @@ class Layout:
         rec.log("/scenario", rr.TextDocument(scenario_document(sc), media_type=rr.MediaType.MARKDOWN), static=True)
         if self.plane is not None:
             self.plane.draw_static(rec, rr)
+        self._nash_points(rec, rr, sc.start_time, style=True)   # from the first row: a live viewer sees them
+
+    def _nash_points(self, rec, rr, t: float, style: bool = False) -> None:
+        """The NE's reference lines, a point at t (at the start, with every batch, at the end: the
+        line grows with the run, so that a viewer streaming it live sees it from the first row)."""
+        sc = self.sc
+        if sc.nash is None:
+            return
+        for j, a in enumerate(sc.agents):
+            v = sc.nash[j]
+            if v == v:
+                if style:
+                    rec.log(f"/nash/{a.name}", rr.SeriesLines(colors=[PALETTE[j % len(PALETTE)]],
+                                                              names=[f"{a.name}*"], widths=[0.5]), static=True)
+                rec.send_columns(f"/nash/{a.name}", indexes=[rr.TimeColumn("sim_time", duration=np.array([t]))],
+                                 columns=rr.Scalars.columns(scalars=np.array([v])))
 
     def rows(self, rec, rr, t: np.ndarray, u: np.ndarray) -> None:
         """What a batch of rows adds besides the series: the NE error and the phase plane's path."""
         if self.sc.nash is not None:
             rec.send_columns("/ne_error", indexes=[rr.TimeColumn("sim_time", duration=t.copy())],
                              columns=rr.Scalars.columns(scalars=ne_error(self.sc, u).copy()))
+            if len(t):
+                self._nash_points(rec, rr, float(t[-1]))
         if self.plane is not None:
             uv = np.ascontiguousarray(self.plane.flip(u[:, :2]))      # u2 upwards (see Plane)
             strip = uv if self.last_uv is None else np.vstack([self.last_uv, uv])
@@ -195,15 +213,5 @@ class Layout:
                              columns=rr.Points2D.columns(positions=uv.copy()))
 
     def finish(self, rec, rr, summary: Summary) -> None:
-        """The NE as reference lines over the run."""
-        sc = self.sc
-        if sc.nash is None:
-            return
-        t0, t1 = sc.start_time, max(summary.time, sc.start_time)
-        for j, a in enumerate(sc.agents):
-            v = sc.nash[j]
-            if v == v:
-                rec.log(f"/nash/{a.name}", rr.SeriesLines(colors=[PALETTE[j % len(PALETTE)]], names=[f"{a.name}*"],
-                                                          widths=[0.5]), static=True)
-                rec.send_columns(f"/nash/{a.name}", indexes=[rr.TimeColumn("sim_time", duration=np.array([t0, t1]))],
-                                 columns=rr.Scalars.columns(scalars=np.array([v, v])))
+        """The NE's reference lines to the end of the run."""
+        self._nash_points(rec, rr, max(summary.time, self.sc.start_time))

@@ -61,6 +61,10 @@ def test_kill_9_of_the_process_group_leaves_a_readable_prefix(tmp_path):
         n = rows_in(part)
     assert n > 1000
     assert n < 300_000
+    # the NE's reference lines were there before the end (a live viewer sees them from the start)
+    with pytest.warns(Warning):
+        ne = sum(c.num_rows for c in RrdReader(str(part)).stream() if c.entity_path == "/nash/player1")
+    assert ne >= 2
 
 
 def test_sigterm_keeps_the_recording_and_exits_143(tmp_path):

@@ -79,7 +79,10 @@ def test_blueprint_views(bilinear_run, tmp_path):
     # the NE as reference lines in the u view
     rec = recording.read(out)
     t, ne = rec["/nash/player1"]
-    assert list(ne) == [2.0, 2.0] and t[0] == 0.0 and t[-1] == pytest.approx(200.0)
+    # ... from the first row on (a point at the start, one with every batch, one at the end), so
+    # that a viewer watching the run live has them while it runs
+    assert set(ne) == {2.0} and len(ne) >= 3 and t[0] == 0.0 and t[-1] == pytest.approx(200.0)
+    assert list(t) == sorted(t)
     # a market of four agents has no phase plane
     sc4 = scenario.load(SCENARIOS / "fixed_demand.toml", [("run.stop_time", 10.0)])
     r4, t4 = master.simulate(sc4)
