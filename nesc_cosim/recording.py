@@ -137,6 +137,11 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+# the longest a flush of the recording may wait for its sink: a file sink takes milliseconds, and a
+# sink whose disk failed must not hold the run's end (the file is then cut to its last whole message)
+FLUSH_TIMEOUT = 30.0
+
+
 class RecordingError(Exception):
     """The recording could not be written (the disk is full, the path is not writable)."""
 
@@ -385,7 +390,7 @@ class Writer:
         self._send_pending()
         if self.stopped:
             return
-        self.rec.flush()
+        self.rec.flush(timeout_sec=FLUSH_TIMEOUT)
         self.last_flush = time.monotonic()
         size = self.partial.stat().st_size if self.partial.exists() else 0
         if self.rows:
@@ -397,7 +402,7 @@ class Writer:
             self.stopped = why
             try:
                 self.rec.log("/fault", self.rr.TextDocument(f"recording stopped: {why}"), static=True)
-                self.rec.flush()
+                self.rec.flush(timeout_sec=FLUSH_TIMEOUT)
             except Exception:  # noqa: BLE001 - the file keeps what was flushed
                 pass
 
@@ -418,7 +423,7 @@ class Writer:
                 if summary.status != "ok" and not self.stopped:
                     self.rec.log("/fault", rr.TextDocument(f"{summary.status} at t = {summary.time:g} s: "
                                                            f"{summary.message}"), static=True)
-            self.rec.flush()
+            self.rec.flush(timeout_sec=FLUSH_TIMEOUT)
         except Exception as exc:  # noqa: BLE001
             self.stopped = self.stopped or f"writing the recording failed: {exc}"
         finally:

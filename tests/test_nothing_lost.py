@@ -149,8 +149,13 @@ wait $pid || echo "exit $?" > {tmp_path}/rc
 {sys.executable} -W ignore -c "from pathlib import Path; from nesc_cosim import recording; \
 print(recording.rows_readable(Path('{out}'), '/u/player1'))" > {tmp_path}/readable
 """)
-    r = subprocess.run(["unshare", "--mount", "--propagation", "private", "bash", str(script)], capture_output=True,
-                       text=True, timeout=300)
+    try:
+        r = subprocess.run(["unshare", "--mount", "--propagation", "private", "bash", str(script)],
+                           capture_output=True, text=True, timeout=300)
+    except subprocess.TimeoutExpired:     # (seen once in CI, not reproduced: say where it stood)
+        said = {n: (tmp_path / n).read_text()[-2000:] if (tmp_path / n).exists() else "(none)"
+                for n in ("stdout", "stderr", "rc")}
+        pytest.fail(f"the run on the filled tmpfs did not end within 300 s: {said}")
     if r.returncode != 0 and ("Operation not permitted" in r.stderr or "mount" in r.stderr):
         pytest.skip(f"no private tmpfs here ({r.stderr.strip()[:80]})")
     assert (tmp_path / "rc").read_text().strip() == "exit 1"
