@@ -13,7 +13,6 @@ the same result type.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -237,12 +236,9 @@ def write_dsres(to: Path, cols: dict[str, np.ndarray], units: dict[str, str]) ->
            "dataInfo": info, "data_1": data_1, "data_2": data_2}
     plain = dict(zip(matlab_names(names), (np.asarray(cols[k], dtype=float).reshape(-1, 1) for k in names)))
     mat.update({k: v for k, v in plain.items() if k not in mat})
-    tmp = to.with_name(f".{to.name}.part")
-    try:
-        savemat(tmp, mat, format="4")
-        os.replace(tmp, to)
-    finally:
-        tmp.unlink(missing_ok=True)
+    from .files import write_whole
+
+    write_whole(to, lambda tmp: savemat(tmp, mat, format="4"))
 
 
 def export(recording_path: str | Path, to: str | Path) -> Path:

@@ -39,6 +39,8 @@ import numpy as np
 from . import problems as pb
 from . import scenario as scn
 from . import sweep
+from .files import write_text, write_whole
+from .views import PALETTE
 
 TUNABLE = ("stop_time", "gamma", "epsilon", "a", "kappa", "sigma")   # what every problem's template takes
 
@@ -260,13 +262,19 @@ def _run_tuned(spec: BenchSpec, executor, *, progress: bool, fresh: bool) -> "Be
             res = aggregate(spec, cs, jobs, renderer=None, write=True, draw=False)
             res.tuned = tuned_rows(res, grids, budget)
             best = BenchResult(spec, [r.best for r in res.tuned if r.best is not None], tuned=res.tuned)
-            _write(spec.out / "tuned.csv", _csv(best.tuned_table_rows()))
-            _write(spec.out / "tuned.md", best.tuned_markdown())
+            write_text(spec.out / "tuned.csv", _csv(best.tuned_table_rows()))
+            write_text(spec.out / "tuned.md", best.tuned_markdown())
             renderer.finish(best, spec.out / "bench.png", spec.out / "summary.rrd")
     finally:
         renderer.close()
     res.resumed = resumed
     return res
+
+
+def _markdown(rows: list[list[str]]) -> str:
+    """A table (header row first) in markdown, "—" where a cell is empty."""
+    head = "| " + " | ".join(rows[0]) + " |\n|" + "---|" * len(rows[0]) + "\n"
+    return head + "".join("| " + " | ".join(c or "—" for c in r) + " |\n" for r in rows[1:])
 
 
 def _csv(rows: list[list[str]]) -> str:
@@ -417,9 +425,7 @@ class BenchResult:
         return out
 
     def tuned_markdown(self) -> str:
-        rows = self.tuned_table_rows()
-        head = "| " + " | ".join(rows[0]) + " |\n|" + "---|" * len(rows[0]) + "\n"
-        return head + "".join("| " + " | ".join(c or "—" for c in r) + " |\n" for r in rows[1:])
+        return _markdown(self.tuned_table_rows())
 
     HEAD = ("problem", "algorithm", "gain", "members", "converged", "not converged", "no NE known", "cannot judge",
             "failed", "time to NE q1 s", "time to NE median s", "time to NE q3 s", "censored",
@@ -463,9 +469,7 @@ class BenchResult:
         return out
 
     def markdown(self) -> str:
-        rows = self.rows()
-        head = "| " + " | ".join(rows[0]) + " |\n|" + "---|" * len(rows[0]) + "\n"
-        return head + "".join("| " + " | ".join(c or "—" for c in r) + " |\n" for r in rows[1:])
+        return _markdown(self.rows())
 
     def table(self) -> str:
         from .summary import format_table
@@ -544,16 +548,13 @@ def aggregate(spec: BenchSpec, cs: list[Cell], jobs: list, renderer=None, write:
     if not write:
         return res
     spec.out.mkdir(parents=True, exist_ok=True)
-    buf = io.StringIO()
-    csv.writer(buf, lineterminator="\n").writerows(res.rows())
-    _write(spec.out / "bench.csv", buf.getvalue())
-    _write(spec.out / "members.csv", members_buf.getvalue())
-    _write(spec.out / "bench.md", res.markdown())
+    write_text(spec.out / "bench.csv", _csv(res.rows()))
+    write_text(spec.out / "members.csv", members_buf.getvalue())
+    write_text(spec.out / "bench.md", res.markdown())
     if spec.steps:
         rows = res.step_rows()
-        _write(spec.out / "steps.csv", _csv(rows))
-        _write(spec.out / "steps.md", "| " + " | ".join(rows[0]) + " |\n|" + "---|" * len(rows[0]) + "\n"
-               + "".join("| " + " | ".join(c or "—" for c in r) + " |\n" for r in rows[1:]))
+        write_text(spec.out / "steps.csv", _csv(rows))
+        write_text(spec.out / "steps.md", _markdown(rows))
     from . import provenance
 
     provenance.write(spec.out, spec.file, [f.path for c in cs for f in scn.load(c.file).fmus])
@@ -568,14 +569,6 @@ def aggregate(spec: BenchSpec, cs: list[Cell], jobs: list, renderer=None, write:
     return res
 
 
-def _write(path: Path, text: str) -> None:
-    import os
-
-    tmp = path.with_name(f".{path.name}.part")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 # a cell without a median time (half its seeds or more never stayed within the tolerance): grey
 # when no seed converged, sand when some did by the verdict (they were white alike)
 NO_TIME = {False: ("#d0d0d0", "no seed converged"), True: ("#f3d9a4", "some seeds converged, the median never "
@@ -584,14 +577,10 @@ NO_TIME = {False: ("#d0d0d0", "no seed converged"), True: ("#f3d9a4", "some seed
 
 def figure(res: BenchResult, path: Path) -> None:
     """bench.png: the heatmaps (draw), written whole or not at all."""
-    import os
-
     import matplotlib.pyplot as plt
 
     fig = draw(res)
-    tmp = path.with_name(f".{path.stem}.part.png")
-    fig.savefig(tmp, dpi=150, format="png")
-    os.replace(tmp, path)
+    write_whole(path, lambda tmp: fig.savefig(tmp, dpi=150, format="png"))
     plt.close(fig)
 
 
@@ -649,23 +638,9 @@ def draw(res: BenchResult):
     return fig
 
 
-def plt_colours(n: int) -> list[tuple[int, int, int]]:
-    """n distinct colours (matplotlib's tab10, then tab20), as RGB bytes: an algorithm keeps its
-    colour across the bench's views."""
-    base = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22",
-            "#17becf"]
-    out = []
-    for i in range(n):
-        h = base[i % len(base)]
-        out.append(tuple(int(h[k:k + 2], 16) for k in (1, 3, 5)))
-    return out
-
-
 def record(res: BenchResult, path: Path) -> None:
     """summary.rrd: the table as a document, and a bar chart of the converged members per cell
     for each problem."""
-    import uuid
-
     import rerun as rr
     import rerun.blueprint as rrb
 
@@ -675,12 +650,18 @@ def record(res: BenchResult, path: Path) -> None:
              for p in probs]
     bp = rrb.Blueprint(rrb.Vertical(rrb.Grid(*views), rrb.TextDocumentView(origin="/table", name="bench table"),
                                     row_shares=[2, 2]), collapse_panels=True)
-    tmp = path.with_name(f".{path.name}.part")
+    write_whole(path, lambda tmp: _record_into(res, tmp, probs, bp))
+
+
+def _record_into(res: BenchResult, tmp: Path, probs: list, bp) -> None:
+    import uuid
+
+    import rerun as rr
+
     rec = rr.RecordingStream("nesc-cosim", recording_id=uuid.uuid4())
     rec.save(str(tmp), default_blueprint=bp)
     try:
         algos = list(dict.fromkeys(r.cell.algorithm for r in res.cells))
-        cmap = plt_colours(len(algos))
         for p in probs:
             cells = [r for r in res.cells if r.cell.problem == p]
             # a bar per cell, each its own entity named after its algorithm (and gain): the view's
@@ -689,7 +670,7 @@ def record(res: BenchResult, path: Path) -> None:
                 name = r.cell.algorithm + (f" @ gain {r.cell.gain:g}" if len(res.spec.gains) > 1 else "")
                 rec.log(f"/converged/{rr.escape_entity_path_part(p)}/{rr.escape_entity_path_part(name)}",
                         rr.BarChart(np.array([float(r.verdicts.get("converged", 0))]), abscissa=np.array([float(k)]),
-                                    color=cmap[algos.index(r.cell.algorithm)]), static=True)
+                                    color=PALETTE[algos.index(r.cell.algorithm) % len(PALETTE)]), static=True)
         legend = "; ".join(f"{p}: " + ", ".join(f"{k}={r.cell.algorithm}" + (f"@{r.cell.gain:g}" if len(res.spec.gains) > 1 else "")
                                                  for k, r in enumerate(x for x in res.cells if x.cell.problem == p))
                            for p in probs)
@@ -698,6 +679,3 @@ def record(res: BenchResult, path: Path) -> None:
     finally:
         rec.flush()
         rec.disconnect()
-    import os
-
-    os.replace(tmp, path)

@@ -76,6 +76,8 @@ def cmd_run(args) -> int:
     if args.in_process:
         from .master import Ensemble, Trace
 
+        from .nash import with_nash
+
         sc, ne_note = with_nash(sc)
         ens = Ensemble([sc], engine=args.engine)
         try:
@@ -145,21 +147,6 @@ def signal_name(signum: int) -> str:
     import signal
 
     return signal.Signals(signum).name
-
-
-def with_nash(sc):
-    """A scenario without a known NE gets the one the solver finds in its FMUs."""
-    if sc.nash is not None:
-        return sc, ""
-    import dataclasses
-
-    from . import nash
-
-    try:
-        sol = nash.solve(sc)
-    except nash.NashError as exc:
-        return sc, f"NE: not known, and the solver found none: {exc}"
-    return dataclasses.replace(sc, nash=tuple(float(v) for v in sol.u)), sol.describe(sc.agent_names)
 
 
 def cmd_nash(args) -> int:

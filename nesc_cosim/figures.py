@@ -9,13 +9,13 @@ redraws without simulating and the user's own results are never replaced.
 
 from __future__ import annotations
 
-import os
 import shutil
 import sys
 from pathlib import Path
 
 
 from . import recording, scenario, sweep
+from .files import write_whole
 from .master import simulate
 from .summary import summarize
 
@@ -53,9 +53,7 @@ def run_or_reuse(name: str, sets: list, runs_dir: Path) -> tuple[scenario.Scenar
             continue
         if rec.get("/scenario", "") == recording.scenario_document(sc):
             if cand is not path:
-                tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
-                shutil.copyfile(cand, tmp)
-                os.replace(tmp, path)
+                write_whole(path, lambda tmp: shutil.copyfile(cand, tmp))
             return sc, rec
     result, trace = simulate(sc)
     recording.write(path, sc, trace, summarize(sc, trace, result))
@@ -196,6 +194,11 @@ def _running_mean(t, v, width: float):
     return trailing_mean(v, max(1, int(round(width / float(t[1] - t[0])))))
 
 
+def _xi_width(producers: list) -> float:
+    """What xi's mean in Fig. 3 is taken over: three periods of the slowest dither."""
+    return 3.0 / min(a.kappa for a in producers) if producers else 10.0
+
+
 def draw_fig3(sc: scenario.Scenario, rec: dict):
     """Every state of every agent: u (producers, then the price), z (all, the regulator's too),
     xi in full (the demodulated dither's band) and xi's mean over three periods of the slowest
@@ -226,7 +229,7 @@ def draw_fig3(sc: scenario.Scenario, rec: dict):
     for a in sc.agents:
         t, z = rec[f"/z/{a.name}"]
         axes[2].plot(t, z, lw=0.8, color=colour[a.name], label=a.name)
-    width = 3.0 / min(a.kappa for a in producers) if producers else 10.0
+    width = _xi_width(producers)
     lo, hi = np.inf, -np.inf
     for a in sc.agents:
         t, xi = rec[f"/xi/{a.name}"]
@@ -255,7 +258,7 @@ def draw_fig3(sc: scenario.Scenario, rec: dict):
 
 def figure3(out: Path, sc: scenario.Scenario, rec: dict) -> Path:
     producers = [a for a in sc.agents if a.kind != "gradient"]
-    width = 3.0 / min(a.kappa for a in producers) if producers else 10.0
+    width = _xi_width(producers)
     p = sc.agents[0]
     path = _save(draw_fig3(sc, rec), out / "fig3_fixed_demand.png")
     U = [f.parameters[0][3] for f in sc.fmus if f.parameters and f.parameters[0][0] == "U"]

@@ -66,6 +66,15 @@ H_ROWS, H_STEP, H_CRUMB, H_PHASE, H_DRAINED, H_CAP, H_CALLS = range(7)
 PHASE_INIT = -2  # breadcrumb while the FMUs are instantiated and initialised (-1: between FMI calls)
 
 
+def crumb_call(sc: Scenario, crumb: int, K: int = 1) -> tuple:
+    """The FMI call a breadcrumb (>= 0) names, as Ensemble._open_instances numbers them (three
+    codes per comp: set, step, get; comps in stepping order, member-minor): (the FMU instance,
+    the member, the function's name)."""
+    c = crumb // 3
+    f = sc.fmus[sc.order[c // K]] if sc.order else sc.fmus[c // K]
+    return f, c % K, plant.function_names(f.fmi, f.kind)[crumb % 3]
+
+
 class Trace:
     """The recorded rows of a run, in one buffer (shared memory when supervised):
     a header (rows written, current step, breadcrumb, phase, rows drained,

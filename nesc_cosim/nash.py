@@ -356,3 +356,17 @@ def solve(sc: Scenario, u0: np.ndarray | None = None, *, tol: float = 1e-10, hea
         ev.close()
         if header is not None:
             header[3] = 0
+
+
+def with_nash(sc: Scenario) -> tuple[Scenario, str]:
+    """A scenario without a known NE gets the one the solver finds in its FMUs (in this process),
+    with a line about it; one whose NE the solver cannot find keeps none, and the line says why."""
+    if sc.nash is not None:
+        return sc, ""
+    import dataclasses
+
+    try:
+        sol = solve(sc)
+    except NashError as exc:
+        return sc, f"NE: not known, and the solver found none: {exc}"
+    return dataclasses.replace(sc, nash=tuple(float(v) for v in sol.u)), sol.describe(sc.agent_names)

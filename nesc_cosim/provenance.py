@@ -59,8 +59,6 @@ def collect(spec_file: Path, fmu_paths: list[Path]) -> dict:
 
 
 def write(folder: Path, spec_file: Path, fmu_paths: list[Path]) -> Path:
-    path = Path(folder) / "provenance.json"
-    tmp = path.with_name(f".{path.name}.part")
-    tmp.write_text(json.dumps(collect(spec_file, fmu_paths), indent=1) + "\n")
-    os.replace(tmp, path)
-    return path
+    from .files import write_text
+
+    return write_text(Path(folder) / "provenance.json", json.dumps(collect(spec_file, fmu_paths), indent=1) + "\n")

@@ -64,15 +64,17 @@ class Live:
 
     def __init__(self, how: str, where: str | int | None = None):
         self.how, self.where, self.url, self.failed = how, where, "", ""
+        if how == "serve":
+            if where is None:
+                self.where = free_port()       # not rerun's own 9876: a viewer there would take it
+            self.url = f"rerun+http://127.0.0.1:{int(self.where)}/proxy"
+        elif how == "connect":                 # HOST:PORT, or a URL
+            self.url = str(where) if "://" in str(where) else f"rerun+http://{where}/proxy"
 
     def attach(self, rec, rr, blueprint) -> None:
         """Point the stream ``rec`` where this says."""
         if self.how == "connect":
-            url = str(self.where)
-            if "://" not in url:                              # HOST:PORT
-                url = f"rerun+http://{url}/proxy"
-            self.url = url
-            rec.connect_grpc(url, default_blueprint=blueprint)
+            rec.connect_grpc(self.url, default_blueprint=blueprint)
         elif self.how == "spawn":
             port = free_port()
             self.url = f"rerun+http://127.0.0.1:{port}/proxy"
@@ -82,11 +84,8 @@ class Live:
             viewer = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))   # rerun-sdk's own
             rr.spawn(port=port, connect=False, hide_welcome_screen=True, executable_path=viewer, recording=rec)
             rec.connect_grpc(self.url, default_blueprint=blueprint)
-        else:
-            port = int(self.where or free_port())
-            self.url = f"rerun+http://127.0.0.1:{port}/proxy"
-            # this machine only (tunnel it to share)
-            rec.set_sinks(rr.GrpcServerSink(bind_ip="127.0.0.1", port=port), default_blueprint=blueprint)
+        else:                                  # this machine only (tunnel it to share)
+            rec.set_sinks(rr.GrpcServerSink(bind_ip="127.0.0.1", port=int(self.where)), default_blueprint=blueprint)
 
     def probe(self) -> str:
         """Before the run: why this cannot work ('' when it can). --connect: the viewer must be
@@ -96,10 +95,7 @@ class Live:
         from urllib.parse import urlsplit
 
         if self.how == "serve":
-            if self.where is None:
-                self.where = free_port()       # not rerun's own 9876: a viewer there would take it
             port = int(self.where)
-            self.url = f"rerun+http://127.0.0.1:{port}/proxy"
             with socket.socket() as s:
                 try:
                     s.bind(("127.0.0.1", port))
@@ -108,8 +104,6 @@ class Live:
                            "port, or give none for a free one"
             return ""
         if self.how == "connect":
-            url = str(self.where)
-            self.url = url if "://" in url else f"rerun+http://{url}/proxy"
             parts = urlsplit(self.url)
             try:
                 host, port = parts.hostname or "127.0.0.1", parts.port or 9876

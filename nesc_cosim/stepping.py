@@ -14,7 +14,6 @@ so a run stepped in pieces, with nothing set, gives the numbers of an unbroken r
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from pathlib import Path
 from typing import Any
@@ -30,15 +29,12 @@ class Simulation:
     """One scenario's FMUs and controllers, paused between communication steps."""
 
     def __init__(self, scenario: str | Path | Scenario, **overrides: Any):
-        from . import api, nash
+        from . import api
         from .master import Ensemble, Samples, Trace
+        from .nash import with_nash
 
         sc = api.load(scenario, **overrides) if not isinstance(scenario, Scenario) else scenario
-        if sc.nash is None:     # as a run does: the members measure their distance to it
-            try:
-                sc = dataclasses.replace(sc, nash=tuple(float(v) for v in nash.solve(sc).u))
-            except nash.NashError:
-                pass
+        sc, _ = with_nash(sc)     # as a run does: the rows measure their distance to it
         self.scenario = sc
         self._ens = Ensemble([sc], engine="plain")
         try:

@@ -26,7 +26,7 @@ import os
 import signal
 import time as _time
 
-from .master import PHASE_INIT, Ensemble, Result, Trace, n_rows
+from .master import PHASE_INIT, Ensemble, Result, Trace, crumb_call, n_rows
 from . import plant
 from .plant import function_names
 from .scenario import Scenario
@@ -135,8 +135,8 @@ def _place(sc: Scenario, trace: Trace) -> tuple[str | None, str, str]:
         return None, "", "while instantiating and initialising the FMUs"
     if crumb < 0:
         return None, "", f"at t = {t:g} s, outside any FMI call"
-    f = sc.fmus[sc.order[crumb // 3]] if sc.order else sc.fmus[crumb // 3]
-    return f.name, function_names(f.fmi, f.kind)[crumb % 3], f"at t = {t:g} s"
+    f, _, fn = crumb_call(sc, crumb)
+    return f.name, fn, f"at t = {t:g} s"
 
 
 def crash_message(sc: Scenario, trace: Trace, exitcode: int | None) -> str:

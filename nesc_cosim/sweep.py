@@ -31,7 +31,8 @@ from typing import Any, Iterator
 import numpy as np
 
 from . import scenario as scn
-from .master import HEADER, PHASE_INIT
+from .files import write_text, write_whole
+from .master import HEADER, PHASE_INIT, crumb_call
 
 FORMAT = 1
 
@@ -202,10 +203,12 @@ def _read_draw(t) -> tuple:
     return tuple(sorted(out))
 
 
-def _related(kappas: list[float], near: float = 0.02) -> bool:
+def _related(kappas: list[float]) -> bool:
     """Whether two dither frequencies coincide, one is twice another, or one is the sum of two
-    others (within ``near``): the relations that mix the agents' gradient estimates (check's)."""
-    close = lambda x, y: abs(x - y) <= near * max(abs(x), abs(y))   # noqa: E731
+    others (within check's closeness, advice._close): the relations that mix the agents' gradient
+    estimates."""
+    from .advice import _close as close
+
     n = len(kappas)
     for i in range(n):
         for j in range(n):
@@ -227,7 +230,7 @@ def draw_member(raw: dict, draw: tuple, seed: int, path: str | Path = "") -> dic
     nash = raw.get("nash", {}) if isinstance(raw.get("nash"), dict) else {}   # or each of its actions = [...]
     for name, a in raw.get("agents", {}).items():
         entries = a.get("actions") if isinstance(a.get("actions"), list) else [a]
-        gradient = a.get("kind") == "gradient" or a.get("algorithm") in ("gradient", "pseudogradient")
+        gradient = a.get("kind") == "gradient" or a.get("algorithm") in scn.GRADIENT_ONLY
         ne = nash.get(name)
         nes = ne if isinstance(ne, list) else [ne] * len(entries)
         actions += [(e, gradient, v if isinstance(v, (int, float)) else 0.0) for e, v in zip(entries, nes)]
@@ -448,12 +451,9 @@ def _place(header, sc, indices) -> tuple[str, str]:
         return "", "while loading the FMUs"
     if crumb < 0:
         return "", f"at t = {t:g} s, outside any FMI call"
-    c = crumb // 3
-    f = sc.fmus[sc.order[c // K]] if sc.order else sc.fmus[c // K]
-    from .plant import function_names
-
-    name = f.name if K == 1 else f"{f.name}[{c % K}]"
-    return f"FMU instance '{name}' (member {indices[c % K]})", f"{function_names(f.fmi, f.kind)[crumb % 3]} at t = {t:g} s"
+    f, k, fn = crumb_call(sc, crumb, K)
+    name = f.name if K == 1 else f"{f.name}[{k}]"
+    return f"FMU instance '{name}' (member {indices[k]})", f"{fn} at t = {t:g} s"
 
 
 def _hung_message(trace, members, indices) -> str:
@@ -631,16 +631,11 @@ class DaskExecutor:
 # ------------------------------------------------------------------ run --
 
 def _save(path: Path, data: dict) -> None:
-    tmp = path.with_suffix(".part")
-    try:
+    def write(tmp: Path) -> None:         # (a file object: np.savez would append .npz to a name)
         with open(tmp, "wb") as fh:
             np.savez(fh, **data)
-        os.replace(tmp, path)
-    except OSError as exc:                # (a full disk: no half chunk is left to be read as one)
-        tmp.unlink(missing_ok=True)
-        if exc.filename is None:
-            exc.filename = str(path)
-        raise
+
+    write_whole(path, write)              # a full disk leaves no half chunk to be read as one
 
 
 def _load_done(folder: Path, valid=None) -> dict[int, dict]:
@@ -696,14 +691,10 @@ def _prepare(spec: SweepSpec, out: Path, fresh: bool, retry_failed: bool):
         for f in chunk_dir.glob("*.npz"):
             f.unlink()
     chunk_dir.mkdir(parents=True, exist_ok=True)
-    tmp = meta.with_name(f".sweep.json.{os.getpid()}.part")
-    try:
-        tmp.write_text(json.dumps({"key": spec.key(), "format": FORMAT, "scenario": spec.scenario,
-                                   "grid": [[k, list(v)] for k, v in spec.grid], "runs": spec.runs,
-                                   "seed": spec.seed, "chunk": spec.chunk}, indent=1))
-        os.replace(tmp, meta)             # a full disk leaves the old marker or none, never half of one
-    finally:
-        tmp.unlink(missing_ok=True)
+    # written whole: a full disk leaves the old marker or none, never half of one
+    write_text(meta, json.dumps({"key": spec.key(), "format": FORMAT, "scenario": spec.scenario,
+                                 "grid": [[k, list(v)] for k, v in spec.grid], "runs": spec.runs,
+                                 "seed": spec.seed, "chunk": spec.chunk}, indent=1))
     all_chunks = chunks(spec)
     chunk_len = {cid: len(idx) for cid, idx in all_chunks}
     keys = {cid: content_key(spec, idx) for cid, idx in all_chunks}

@@ -19,20 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
+from .files import write_whole
+
 
 WRITE_FAILED = "nesc-cosim-write-failed"   # a helper's last line when it could not write its output
 
 
-def _atomic(path: Path, write) -> None:
-    """``write(tmp)`` then rename: a reader sees the old file or the whole new one."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
 
 
 def figure(result, path: Path, dpi: int = 200) -> None:
@@ -60,7 +52,7 @@ def figure(result, path: Path, dpi: int = 200) -> None:
                  f"{result.spec.window:g} s, sampled every {result.spec.sample_every:g} s, bins of "
                  f"{result.spec.bin_width:g}", fontsize=10)
     fmt = Path(path).suffix.lstrip(".") or "png"
-    _atomic(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format=fmt))
+    write_whole(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format=fmt))
     plt.close(fig)
 
 
@@ -96,7 +88,7 @@ def record(result, path: Path) -> None:
             rec.flush()
             rec.disconnect()
 
-    _atomic(path, write)
+    write_whole(path, write)
 
 
 DRAW = {"figure": figure, "record": record}
