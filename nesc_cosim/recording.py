@@ -384,8 +384,17 @@ class Writer:
         self._send_pending()
         if self.stopped:
             return
+        t0 = time.monotonic()
         self.rec.flush(timeout_sec=FLUSH_TIMEOUT)
         self.last_flush = time.monotonic()
+        # a disk filled by another process since the last check (the check before each block cannot
+        # see it coming): rerun's sink fails and every later flush waits for it, so the file is
+        # closed here, once, instead of at every flush
+        room = _room(self.partial)
+        if room < self.MARGIN or self.last_flush - t0 >= FLUSH_TIMEOUT:
+            self._stop(f"the disk is full: {max(room, 0) / 1e6:.3g} MB left for {self.path.name}; the recording "
+                       f"stopped after {self.rows} rows")
+            return
         size = self.partial.stat().st_size if self.partial.exists() else 0
         if self.rows:
             self.bytes_per_row = max(self.bytes_per_row, size / self.rows)
@@ -396,7 +405,7 @@ class Writer:
             self.stopped = why
             try:
                 self.rec.log("/fault", self.rr.TextDocument(f"recording stopped: {why}"), static=True)
-                self.rec.flush(timeout_sec=FLUSH_TIMEOUT)
+                self.rec.flush(timeout_sec=1.0)     # (a sink that failed will not take it)
             except Exception:  # noqa: BLE001 - the file keeps what was flushed
                 pass
 
