@@ -17,6 +17,7 @@ import hashlib
 import os
 import shutil
 import subprocess
+import re
 import tempfile
 import tomllib
 import uuid
@@ -102,6 +103,7 @@ class ModelTable:
     has_step: bool
     variables: tuple[Variable, ...]
     folder: Path
+    substep: str | None = None     # the RK4 sub-step of co-simulation, a C expression of parameters
 
     @property
     def states(self) -> list[Variable]:
@@ -170,7 +172,36 @@ def load_table(name: str, build: dict[str, int] | None = None) -> ModelTable:
                 raise BuildError(f"{path}: variable '{v.name}': depends on unknown variable '{d}'")
     return ModelTable(name=name, model_identifier=raw.get("model_identifier", name),
                       description=raw.get("description", ""), build=params,
-                      has_step=bool(raw.get("has_step", False)), variables=tuple(variables), folder=folder)
+                      has_step=bool(raw.get("has_step", False)), variables=tuple(variables), folder=folder,
+                      substep=_substep(raw.get("substep"), by_name, path))
+
+
+def _substep(expr, by_name: dict, path: Path) -> str | None:
+    """``substep = "0.1 * tau"``: the co-simulation step's RK4 sub-step from the plant's own time
+    constants (default CS_MAX_SUBSTEP, 1 ms, whatever the plant). Arithmetic on numbers and
+    parameters only, turned into C here, so a typo is the builder's message, not gcc's."""
+    if expr is None:
+        return None
+    where = f"{path}: substep"
+    if not isinstance(expr, str) or not expr.strip():
+        raise BuildError(f"{where} must be an expression of the parameters, e.g. \"0.1 * tau\"")
+    out, pos = [], 0
+    token = re.compile(r"\s*(?:(\d+\.?\d*(?:[eE][-+]?\d+)?|\.\d+(?:[eE][-+]?\d+)?)|([A-Za-z_]\w*)|([-+*/()]))")
+    while pos < len(expr.rstrip()):
+        mt = token.match(expr, pos)
+        if mt is None:
+            raise BuildError(f"{where}: cannot read {expr[pos:].strip()!r} (numbers, parameters, + - * / ( ))")
+        num, ident, op = mt.groups()
+        if ident is not None:
+            v = by_name.get(ident)
+            if v is None or v.causality != "parameter":
+                params = ", ".join(n for n, x in by_name.items() if x.causality == "parameter") or "none"
+                raise BuildError(f"{where}: '{ident}' is not a parameter of the plant (its parameters: {params})")
+            out.append(f"(m)->r[VR_{ident}]")
+        else:
+            out.append(num if num is not None else op)
+        pos = mt.end()
+    return " ".join(out)
 
 
 def _vars_h(table: ModelTable, guid: str) -> str:
@@ -180,6 +211,8 @@ def _vars_h(table: ModelTable, guid: str) -> str:
              "enum { CAUS_PARAMETER, CAUS_INPUT, CAUS_OUTPUT, CAUS_LOCAL };"]
     if table.has_step:
         lines.append("#define MODEL_HAS_STEP 1")
+    if table.substep:
+        lines.append(f"#define CS_SUBSTEP(m) ({table.substep})")
     for key, value in sorted(table.build.items()):
         lines.append(f"#define {key} {value}")
     for vr, v in enumerate(table.variables):

@@ -124,6 +124,34 @@ def test_market_inputs_follow_the_build_parameter():
     assert inputs == [f"u_{i}" for i in range(1, 11)] + ["lambda"]
 
 
+@pytest.mark.parametrize("tau", [0.02, 0.3, 1.0, 50.0])
+def test_lag_generator_step_follows_the_exact_lag(tau):
+    """The co-simulation step's RK4 sub-step comes from the plant (substep = 0.05 tau in
+    model.toml; one RK4 step per 10 ms step at tau = 1 s, where the glue's default took ten):
+    P after each step against the exact first-order response to a held set-point: within 3e-8 of
+    the set-points' range (10 kW) at h/tau = 0.05, within 1e-10 from tau = 1 s (one RK4 step)."""
+    s = Stepper("LagGenerator", params={"tau": tau, "Pref": 3.0, "P0": 1.0})
+    p, worst = 1.0, 0.0
+    for u in RNG.uniform(-5, 5, 300):
+        (got,) = s.step({"u": u, "lambda": 0.0}, ["P"])
+        p = u + (p - u) * np.exp(-0.01 / tau)
+        worst = max(worst, abs(got - p))
+    s.close()
+    assert worst <= (3e-7 if tau < 1.0 else 1e-10), worst
+
+
+def test_substep_names_only_parameters(tmp_path, monkeypatch):
+    lib = tmp_path / "fmus"
+    shutil.copytree(ROOT / "fmus", lib)
+    toml = lib / "LagGenerator" / "model.toml"
+    toml.write_text(toml.read_text().replace('substep = "0.05 * tau"', 'substep = "0.05 * taau"'))
+    monkeypatch.setenv("NESC_COSIM_FMUS", str(lib))
+    monkeypatch.setenv("NESC_COSIM_CACHE", str(tmp_path / "cache"))
+    with pytest.raises(fmu_build.BuildError, match=r"model.toml: substep: 'taau' is not a parameter of the plant "
+                                                   r"\(its parameters: tau, Pref, P0\)"):
+        fmu_build.build_fmu("LagGenerator")
+
+
 def test_rebuild_skipped_when_sources_unchanged(tmp_path, monkeypatch):
     monkeypatch.setenv("NESC_COSIM_CACHE", str(tmp_path / "cache"))
     p1 = fmu_build.build_fmu("Gain")

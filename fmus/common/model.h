@@ -45,7 +45,8 @@ void model_derivatives(Model *m);
 
 /* One communication step [t, t + h] of co-simulation. The default (when the
  * model does not define MODEL_HAS_STEP) integrates the continuous states, if
- * any, with fixed-step RK4 (sub-steps of at most CS_MAX_SUBSTEP s), then calls
+ * any, with fixed-step RK4 (sub-steps of at most CS_MAX_SUBSTEP s, or of the
+ * plant's own CS_SUBSTEP(m), model.toml's substep, when it declares one), then calls
  * model_outputs. A model may set m->terminate and return MODEL_DISCARD to
  * ask the importer to end the simulation. */
 ModelStatus model_step(Model *m, double t, double h);

@@ -63,6 +63,7 @@ static void model_reset(Model *m) {
 #ifndef CS_MAX_SUBSTEP
 #define CS_MAX_SUBSTEP 1e-3
 #endif
+#define CS_MIN_SUBSTEP 1e-6   /* a declared sub-step is never below this */
 
 #if NX > 0
 static const int state_vr[NX] = STATE_VRS;
@@ -112,7 +113,14 @@ void model_derivatives(Model *m) { (void)m; }
 #ifndef MODEL_HAS_STEP
 ModelStatus model_step(Model *m, double t, double h) {
 #if NX > 0
-    int n = (int)ceil(h / CS_MAX_SUBSTEP - 1e-9), i, s;
+    double hmax = CS_MAX_SUBSTEP;
+#ifdef CS_SUBSTEP
+    {   /* the plant's own sub-step (model.toml's substep, from its time constants) */
+        const double hs = CS_SUBSTEP(m);
+        if (hs > 0.0 && hs < INFINITY) hmax = hs > CS_MIN_SUBSTEP ? hs : CS_MIN_SUBSTEP;
+    }
+#endif
+    int n = (int)ceil(h / hmax - 1e-9), i, s;
     double x[NX], k1[NX], k2[NX], k3[NX], k4[NX], y[NX], dt;
     if (n < 1) n = 1;
     dt = h / n;
