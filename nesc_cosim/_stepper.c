@@ -92,9 +92,9 @@ typedef struct {
     const int64_t *rec_cols; /* their SIG columns */
     double *trace_vars;    /* rows x K x nrec */
     /* the full-rate analysis (nesc_cosim/metrics.py says what each is) */
-    int64_t band, nd, kw, LKN, wpos, L;
-    double *ring, *psum, *avg;  /* L x K x n; K x n */
-    int64_t *rpos;         /* K x n: flat index of u_{k-m} in the ring */
+    int64_t band, nd, kw, L;
+    double *ring, *psum, *avg;  /* each element's ring of its last m values, one after the other; K x n */
+    int64_t *rpos;         /* K x n: flat index of u_{k-m} in the ring (the slot u_k takes) */
     const int64_t *mlen, *Mmax; /* K x n, K */
     const double *f, *inv_p, *ne, *inv_scale, *Q; /* K x n; Q: K x nd x n */
     double tol;
@@ -123,6 +123,7 @@ typedef struct {
     double *sample_avg;    /* samples x K x n: the period averages (avg) at the sampled steps */
     const double *hlim;    /* K x nchk: the square root of the growth bound (relative to the start) */
     int64_t *hstep;        /* K: the first step an output passed it (-1: none) */
+    const int64_t *rbeg, *rend;   /* K x n: each element's ring, [rbeg, rend) */
 } Ctx;
 
 /* The nonlinear part of the fixed-time, newton and tikhonov laws after the linear step: the same
@@ -177,20 +178,21 @@ static void nonlinear_step(const Ctx *x, double t, const double *Z, const double
 /* The analysis update at step k with the state U = u_k: the same operations, in the same order,
  * as metrics.Metrics.step (bit-identical results). */
 static void metrics_step(Ctx *x, int64_t k, const double *restrict U) {
-    const int64_t K = x->K, n = SPEC(N, x->n), KN = K * n, LKN = x->LKN, L = x->L;
+    const int64_t K = x->K, n = SPEC(N, x->n), KN = K * n, L = x->L;
     const int64_t band = SPEC(BAND, x->band), nd = SPEC(ND, x->nd), kw = x->kw;
     /* the analysis' arrays are its own: none aliases another, the state or the Ctx */
     double *const ring = x->ring, *restrict const S = x->psum, *restrict const avg = x->avg;   /* the ring: read and written */
     int64_t *restrict const rpos = x->rpos;
     const int64_t *restrict const mlen = x->mlen;
     const double *restrict const f = x->f, *restrict const inv_p = x->inv_p;
-    double *const wrow = ring + x->wpos * KN;
+    const int64_t *restrict const rbeg = x->rbeg, *restrict const rend = x->rend;
     int64_t i, m, a;
     const int early = k < L;   /* some agent has not had a whole period yet */
     for (i = 0; i < KN; i++) {  /* (member-major, like the state) */
-        const double old = ring[rpos[i]];
+        const int64_t at = rpos[i];
+        const double old = ring[at];
         double v, p;
-        wrow[i] = U[i];
+        ring[at] = U[i];
         v = S[i] + U[i];
         v = v - old;
         S[i] = v;
@@ -199,9 +201,8 @@ static void metrics_step(Ctx *x, int64_t k, const double *restrict U) {
         v = v * inv_p[i];
         if (early && k < mlen[i]) v = U[i];
         avg[i] = v;
-        rpos[i] = rpos[i] + KN >= LKN ? rpos[i] + KN - LKN : rpos[i] + KN;
+        rpos[i] = at + 1 == rend[i] ? rbeg[i] : at + 1;
     }
-    x->wpos = x->wpos + 1 < L ? x->wpos + 1 : 0;
     if (band) {
         const double *const ne = x->ne, *const inv_scale = x->inv_scale, *const Q = x->Q;
         const double tol = x->tol;

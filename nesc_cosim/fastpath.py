@@ -64,7 +64,7 @@ class Ctx(ctypes.Structure):
                 ("eta", c_void_p), ("Yw", c_void_p),
                 ("nchk", c_int64), ("chk", c_void_p), ("nrec", c_int64), ("rec_cols", c_void_p),
                 ("trace_vars", c_void_p),
-                ("band", c_int64), ("nd", c_int64), ("kw", c_int64), ("LKN", c_int64), ("wpos", c_int64),
+                ("band", c_int64), ("nd", c_int64), ("kw", c_int64),
                 ("L", c_int64), ("ring", c_void_p), ("psum", c_void_p), ("avg", c_void_p),
                 ("rpos", c_void_p), ("mlen", c_void_p), ("Mmax", c_void_p), ("f", c_void_p), ("inv_p", c_void_p),
                 ("ne", c_void_p), ("inv_scale", c_void_p), ("Q", c_void_p), ("tol", c_double), ("r", c_void_p),
@@ -77,7 +77,8 @@ class Ctx(ctypes.Structure):
                 ("amin", c_double), ("coefb", c_void_p), ("demod", c_int64), ("dc", c_void_p), ("ds", c_void_p),
                 ("nonlinear", c_int64), ("law", c_void_p), ("nl_q", c_void_p), ("nl_r", c_void_p),
                 ("nl_w", c_void_p), ("nl_c", c_void_p), ("nl_itau", c_void_p), ("anchor", c_void_p),
-                ("H", c_void_p), ("sample_avg", c_void_p), ("hlim", c_void_p), ("hstep", c_void_p)]
+                ("H", c_void_p), ("sample_avg", c_void_p), ("hlim", c_void_p), ("hstep", c_void_p),
+                ("rbeg", c_void_p), ("rend", c_void_p)]
 
 
 def _build(header: str | None = None) -> Path:
@@ -299,9 +300,9 @@ def context(ens, trace, samples) -> tuple[Ctx, list]:
 
 def _metrics(ctx: Ctx, mt) -> None:
     """The full-rate analysis' arrays (metrics.Metrics owns them; the loop updates them in place)."""
-    ctx.band, ctx.nd, ctx.kw, ctx.LKN, ctx.wpos, ctx.L = int(mt.band), mt.d, mt.kw, mt.ring.size, mt.wpos, mt.L
+    ctx.band, ctx.nd, ctx.kw, ctx.L = int(mt.band), mt.d, mt.kw, mt.L
     ctx.tol = mt.tol
-    for name in ("ring", "psum", "avg", "rpos", "mlen", "Mmax", "f", "inv_p", "ne", "inv_scale", "Q", "r", "last_out", "ierr", "dmax", "dlast", "ref", "Ws", "Ws2", "As", "Rs2", "Rmax", "Rmin"):
+    for name in ("ring", "psum", "avg", "rpos", "rbeg", "rend", "mlen", "Mmax", "f", "inv_p", "ne", "inv_scale", "Q", "r", "last_out", "ierr", "dmax", "dlast", "ref", "Ws", "Ws2", "As", "Rs2", "Rmax", "Rmin"):
         setattr(ctx, name, _p(getattr(mt, name)))
 
 
@@ -339,6 +340,5 @@ def run_compiled(plan, st, trace, samples):
     if ctx.cur:                    # keep the current state first, as the plain engine does
         st.X.reverse()
     samples.next, samples.js = ctx.next_sample, ctx.js
-    st.metrics.wpos = ctx.wpos
     del keep
     return k, sc.start_time + k * sc.step, status, message

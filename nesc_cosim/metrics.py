@@ -122,11 +122,16 @@ class Metrics:
         self.inv_p = 1.0 / p
         self.L = int(self.mlen.max()) + 1
         self.Mmax = self.mlen.max(axis=1).astype(np.int64)              # (K,): a whole period of every agent
-        self.ring = np.zeros((self.L, K, n))
-        # where u_{k-m} sits in the ring (flat index; advanced by K n each step, wrapping at L K n)
-        KN = K * n
-        self.rpos = np.ascontiguousarray(((-self.mlen) % self.L) * KN + np.arange(KN).reshape(K, n), dtype=np.int64)
-        self.wpos = 0
+        # each element's own ring of its last m values (m = its period in whole steps), one after the
+        # other: the slot read (u_{k-m}) is the slot written (u_k), and an element's slots are adjacent,
+        # so a step touches one cache line per element (a ring of rows, L x K x n, touched one line per
+        # element and row: a cache miss per element and step once the ring outgrew the cache)
+        m = np.maximum(self.mlen, 1)
+        self.rbeg = np.ascontiguousarray((np.cumsum(m) - m.ravel()).reshape(K, n), dtype=np.int64)
+        self.rend = np.ascontiguousarray(self.rbeg + m, dtype=np.int64)
+        self.ring = np.zeros(int(m.sum()))
+        self.rpos = self.rbeg.copy()        # where u_{k-m} sits, advanced by one each step
+        self.wrap = np.zeros((K, n), dtype=bool)
         self.old = np.zeros((K, n))
         self.psum, self.avg = np.zeros((K, n)), np.zeros((K, n))
         # the band: distance to the NE set, per member
@@ -154,10 +159,9 @@ class Metrics:
     def step(self, k: int, U: np.ndarray) -> None:
         """The update at step k with the state u_k (the plain engine's; _stepper.c does the same)."""
         add, sub, mul = np.add, np.subtract, np.multiply
-        L, ring, rpos, S, avg, tmp, old = self.L, self.ring, self.rpos, self.psum, self.avg, self.tmp, self.old
-        LKN = ring.size
-        np.take(ring.reshape(LKN), rpos, out=old)
-        ring[self.wpos] = U
+        ring, rpos, S, avg, tmp, old = self.ring, self.rpos, self.psum, self.avg, self.tmp, self.old
+        np.take(ring, rpos, out=old)
+        ring[rpos] = U
         add(S, U, out=S)
         sub(S, old, out=S)
         mul(self.f, old, out=tmp)
@@ -166,9 +170,9 @@ class Metrics:
         np.less(k, self.mlen, out=self.early)
         if k < self.L:
             np.copyto(avg, U, where=self.early)
-        rpos += self.K * self.n
-        rpos[rpos >= LKN] -= LKN
-        self.wpos = self.wpos + 1 if self.wpos + 1 < L else 0
+        rpos += 1
+        np.equal(rpos, self.rend, out=self.wrap)
+        np.copyto(rpos, self.rbeg, where=self.wrap)
         if self.band:
             r, x = self.r, self.x
             sub(avg, self.ne, out=r)
