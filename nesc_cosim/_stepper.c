@@ -11,6 +11,9 @@
 #include <string.h>
 #include <time.h>
 
+#define JUMP 10.0   /* master.Ensemble.JUMP */
+#define JUMPS 3     /* master.Ensemble.JUMPS */
+
 #include "numpy/random/bitgen.h" /* numpy's bit generators (plain C; distributions.h needs Python.h) */
 /* numpy's normal sampler, from numpy/random/lib/libnpyrandom.a: Generator.standard_normal's numbers */
 extern double random_standard_normal(bitgen_t *bitgen_state);
@@ -124,6 +127,13 @@ typedef struct {
     const double *hlim;    /* K x nchk: the square root of the growth bound (relative to the start) */
     int64_t *hstep;        /* K: the first step an output passed it (-1: none) */
     const int64_t *rbeg, *rend;   /* K x n: each element's ring, [rbeg, rend) */
+    double *hu;            /* K x n: the applied actions on the step before hstep */
+    const double *mlim;    /* K x n: how far they may move in a step and count as still */
+    double *pu;            /* K x n: the previous step's applied actions (members still watched) */
+    int64_t *jump;         /* K: outputs jumped JUMP-fold on JUMPS steps in a row, the actions still on the first */
+    int64_t *jrun, *jstill;   /* K: the current run of such steps, and whether its first had them still */
+    const double *jlim;    /* K x nchk: JUMP times the start: smaller jumps are not looked at */
+    double *po;            /* K x nchk: the previous step's |outputs| */
 } Ctx;
 
 /* The nonlinear part of the fixed-time, newton and tikhonov laws after the linear step: the same
@@ -451,21 +461,49 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
             }
             if (x->gwatch && x->gstep[m] < 0) {  /* the first output beyond its growth bound, once, and */
                 const double *gl = x->glim + m * nchk, *hl = x->hlim + m * nchk;   /* beyond its root */
-                for (q = 0; q < nchk; q++) {
-                    const double v = fabs(row[chk[q]]);
-                    if (!(v > hl[q])) continue;  /* hlim < glim: below it, below both */
-                    if (x->hstep[m] < 0) x->hstep[m] = k;
-                    if (v > gl[q]) {
-                        int64_t ok = 1;
-                        for (a = 0; a < n; a++)
-                            if (!(fabs(row[a]) <= x->alim[m * n + a])) ok = 0;
-                        x->gstep[m] = k;
-                        x->gcol[m] = chk[q];
-                        x->gval[m] = row[chk[q]];
-                        x->gok[m] = ok;
-                        break;
+                const double *jl = x->jlim + m * nchk;
+                double *po = x->po + m * nchk;
+                int64_t jumped = 0, beyond = 0;
+                for (q = 0; q < nchk; q++) {   /* an output's JUMP-fold step (beyond jlim < hlim < glim) */
+                    const double v = fabs(row[chk[q]]), before = po[q];
+                    po[q] = v;
+                    if (v > jl[q]) {
+                        beyond = 1;
+                        if (v > JUMP * before) jumped = 1;
                     }
                 }
+                if (jumped) {   /* JUMPS such steps in a row, the actions still on the first: its own */
+                    if (x->jrun[m] == 0) {
+                        int64_t still = 1;
+                        for (a = 0; a < n; a++)
+                            if (!(fabs(row[a] - x->pu[m * n + a]) <= x->mlim[m * n + a])) still = 0;
+                        x->jstill[m] = still;
+                    }
+                    x->jrun[m] += 1;
+                    if (x->jrun[m] >= JUMPS && x->jstill[m]) x->jump[m] = 1;
+                } else {
+                    x->jrun[m] = 0;
+                }
+                if (beyond)
+                    for (q = 0; q < nchk; q++) {
+                        const double v = fabs(row[chk[q]]);
+                        if (!(v > hl[q])) continue;
+                        if (x->hstep[m] < 0) {
+                            x->hstep[m] = k;
+                            for (a = 0; a < n; a++) x->hu[m * n + a] = x->pu[m * n + a];
+                        }
+                        if (v > gl[q]) {
+                            int64_t ok = x->jump[m];
+                            for (a = 0; a < n; a++)
+                                if (!(fabs(row[a]) <= x->alim[m * n + a])) ok = 0;
+                            x->gstep[m] = k;
+                            x->gcol[m] = chk[q];
+                            x->gval[m] = row[chk[q]];
+                            x->gok[m] = ok;
+                            break;
+                        }
+                    }
+                for (a = 0; a < n; a++) x->pu[m * n + a] = row[a];   /* for the next step's test */
             }
             if (__builtin_expect(bad != 0, 0)) {   /* the first bad column, for the message */
                 for (q = 0; q < nchk; q++)

@@ -78,7 +78,9 @@ class Ctx(ctypes.Structure):
                 ("nonlinear", c_int64), ("law", c_void_p), ("nl_q", c_void_p), ("nl_r", c_void_p),
                 ("nl_w", c_void_p), ("nl_c", c_void_p), ("nl_itau", c_void_p), ("anchor", c_void_p),
                 ("H", c_void_p), ("sample_avg", c_void_p), ("hlim", c_void_p), ("hstep", c_void_p),
-                ("rbeg", c_void_p), ("rend", c_void_p)]
+                ("rbeg", c_void_p), ("rend", c_void_p), ("hu", c_void_p), ("mlim", c_void_p),
+                ("pu", c_void_p), ("jump", c_void_p), ("jrun", c_void_p), ("jstill", c_void_p),
+                ("jlim", c_void_p), ("po", c_void_p)]
 
 
 def _build(header: str | None = None) -> Path:
@@ -293,7 +295,8 @@ def context(ens, trace, samples) -> tuple[Ctx, list]:
     for name in ("nl_q", "nl_r", "nl_w", "nl_c", "nl_itau"):
         setattr(ctx, name, _p(getattr(pl, name)))
     ctx.gwatch = int(bool((ens.gstep < 0).any()) and len(chk) > 0)
-    for name in ("glim", "alim", "gstep", "gcol", "gok", "gval", "hlim", "hstep"):
+    for name in ("glim", "alim", "gstep", "gcol", "gok", "gval", "hlim", "hstep", "hu", "mlim", "pu", "jump", "jrun",
+                 "jstill", "jlim", "po"):
         setattr(ctx, name, _p(getattr(ens, name)))
     return ctx, keep
 

@@ -273,7 +273,15 @@ class Ensemble:
     # An FMU whose integrator blew up grows geometrically per step (mode 8: x100 a step, three steps
     # there); a cost that follows a diverging controller grows at the controller's pace (NESC at 8x its
     # gain on the market: measured below) and its rise from the one bound to the other is slow.
-    GROWTH, ACTION_RANGE, FAST = 1e9, 1e4, 1.0
+    # And the output must have blown up by itself first: JUMPS steps in a row on which some output
+    # grew JUMP-fold (beyond JUMP times its start), on the first of them no action moving more than
+    # MOVE dither amplitudes plus a tenth of its scale. An FMU that blows up by itself does so
+    # geometrically, before the controller answers (mode 8: J 1.1 -> 100 -> 1e4 -> 1e6, the action
+    # still on the first step, running away two steps later). A cost that explodes behind a diverging
+    # controller follows the actions, which run first (the exponential game's exp(u) at 8 and 16 times
+    # its gain on the 9-point tuning grid: 114 of 9220 members were the FMU's fault before); a cost
+    # that starts at 0 may jump JUMP-fold once, smoothly, as its actions start to move, not three times.
+    GROWTH, ACTION_RANGE, FAST, MOVE, JUMP, JUMPS = 1e9, 1e4, 1.0, 1.0, 10.0, 3   # JUMP(S): _stepper.c's too
 
     def _growth_watch(self, members: list[Scenario]) -> None:
         """Where an FMU output grows without bound: an exchanged output beyond GROWTH times its
@@ -292,8 +300,16 @@ class Ensemble:
                     vals.append(abs(m.nash[j]))
                 scale[k, j] = max([1.0] + vals)
         self.alim = self.ACTION_RANGE * scale
+        amp = np.array([[a.a for a in m.agents] for m in members], dtype=float).reshape(K, plan.n)
+        self.mlim = np.ascontiguousarray(self.MOVE * amp + 0.1 * scale)   # how far they move and are still
+        self.jlim = np.ascontiguousarray(self.JUMP * start)
+        self.po = np.ascontiguousarray(np.abs(self.SIG[:, plan.chk_cols]))   # the previous step's |outputs|
+        self.jump = np.zeros(K, np.int64)          # an output blew up by itself (JUMPS JUMP-fold steps)
+        self.jrun, self.jstill = np.zeros(K, np.int64), np.zeros(K, np.int64)   # the current run of them
         self.gstep = np.full(K, -1, np.int64)
         self.hstep = np.full(K, -1, np.int64)     # the first step beyond hlim (GROWTH^0.5 times the start)
+        self.hu = np.zeros((K, plan.n))           # the applied actions on the step before it
+        self.pu = np.ascontiguousarray(self.X[0][1], dtype=float).copy()   # the previous step's (u0 at first)
         self.gcol, self.gval, self.gok = np.zeros(K, np.int64), np.zeros(K), np.zeros(K, np.int64)
 
     def _growth(self, k: int, over: np.ndarray, half: np.ndarray) -> bool:
@@ -302,12 +318,24 @@ class Ensemble:
         plan, SIG = self.plan, self.SIG
         for m in np.nonzero(half.any(axis=1) & (self.hstep < 0))[0]:
             self.hstep[m] = k
+            self.hu[m] = self.pu[m]
         for m in np.nonzero(over.any(axis=1) & (self.gstep < 0))[0]:
             q = int(np.argmax(over[m]))
             col = int(plan.chk_cols[q])
             self.gstep[m], self.gcol[m], self.gval[m] = k, col, SIG[m, col]
-            self.gok[m] = int(bool((np.abs(SIG[m, : plan.n]) <= self.alim[m]).all()))
+            self.gok[m] = int(bool((np.abs(SIG[m, : plan.n]) <= self.alim[m]).all()) and self.jump[m])
         return bool((self.gstep < 0).any())
+
+    def _jumps(self, absout: np.ndarray, beyond: np.ndarray, applied: np.ndarray) -> None:
+        """The plain engine's record of an output's own blow-up (``beyond``: K x checked, beyond
+        jlim): runs of steps on which some output grew JUMP-fold, and whether every action of the
+        member stood still on a run's first step."""
+        jumped = (beyond & (absout > self.JUMP * self.po)).any(axis=1) & (self.gstep < 0)
+        for m in np.nonzero(jumped & (self.jrun == 0))[0]:
+            self.jstill[m] = int(bool((np.abs(applied[m] - self.pu[m]) <= self.mlim[m]).all()))
+        self.jrun[jumped] += 1
+        self.jrun[~jumped] = 0
+        self.jump[(self.jrun >= self.JUMPS) & (self.jstill == 1)] = 1
 
     def _noise_block(self, block: np.ndarray, steps: int) -> None:
         """The plain engine's noise for the next ``steps`` steps: the draws the compiled engine makes
@@ -482,6 +510,22 @@ class Faults:
                         "nesc-cosim tune, may help",)
             self.fault(m, inst, "", t, "", err=err)
             return
+        with np.errstate(all="ignore"):
+            moved = np.abs(SIG[m, : plan.n] - ens.hu[m]) / ens.mlim[m]
+        if (0 <= ens.gstep[m] < k_fault and not ens.gok[m]) or (ens.gstep[m] == k_fault and not (moved <= 1.0).all()):
+            # an output grew past its bound as the actions ran away, or went to inf at once as they
+            # moved: the controller drove it there (inf at once with the actions still is the FMU's)
+            j = int(np.argmax(np.where(np.isfinite(moved), moved, np.inf)))
+            a = plan.sc.agents[j]
+            who = f"agent '{a.name}'" + ("" if plan.K == 1 else f" of member {m}")
+            gname = plan.col_names[int(ens.gcol[m])]
+            err = FMUError(inst, "fmi2DoStep", t, "")
+            err.args = (f"{who}: its controller diverged (the applied action u + a mu ran from "
+                        f"{float(ens.hu[m, j]):.4g} to {float(SIG[m, j]):.4g} while {gname} grew past 1e9 times its "
+                        f"start) at t = {t:g} s, so {colname} = {value!r}; a smaller gamma or epsilon, or "
+                        "nesc-cosim tune, may help",)
+            self.fault(m, inst, "", t, "", err=err)
+            return
         detail = f"gave a non-finite output {colname} = {value!r}" + self._remedy(inst)
         self.fault(m, inst if plan.K == 1 else f"{inst}[{m}]", self._step_function(inst), t, detail, blamed=True)
 
@@ -582,7 +626,7 @@ def plain_steps(plan: Plan, st: Ensemble, trace: Trace, samples: Samples, pause:
     Yw, dw = np.zeros((K, n)), np.zeros((K, n))
     chk_cols, outs = plan.chk_cols, np.zeros((K, len(plan.chk_cols)))
     absout, over, glim = np.zeros_like(outs), np.zeros(outs.shape, dtype=bool), st.glim
-    half, hlim = np.zeros(outs.shape, dtype=bool), st.hlim
+    half, hlim, jlim = np.zeros(outs.shape, dtype=bool), st.hlim, st.jlim
     watch = bool((st.gstep < 0).any()) and outs.size > 0
     applied = SIG[:, :n]
     Y, tmp = st.Y, np.zeros((K, n))
@@ -670,10 +714,17 @@ def plain_steps(plan: Plan, st: Ensemble, trace: Trace, samples: Samples, pause:
             take(SIG, chk_cols, axis=1, out=outs)
             if watch:
                 np.abs(outs, out=absout)
-                np.greater(absout, hlim, out=half)
-                if half.any():           # (hlim < glim: nothing is beyond glim unless beyond hlim)
-                    np.greater(absout, glim, out=over)
-                    watch = st._growth(k, over, half)
+                np.greater(absout, jlim, out=half)
+                beyond = half.any()      # (jlim < hlim < glim: nothing beyond these unless beyond jlim)
+                if beyond or st.jrun.any():
+                    st._jumps(absout, half, applied)
+                if beyond:
+                    np.greater(absout, hlim, out=half)
+                    if half.any():
+                        np.greater(absout, glim, out=over)
+                        watch = st._growth(k, over, half)
+                np.copyto(st.po, absout)
+                np.copyto(st.pu, applied)    # what the next step's jump is set against
             if not isfinite(outs.sum()):
                 faults.nonfinite(t)
             if faults.dirty:

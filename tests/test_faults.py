@@ -149,6 +149,47 @@ def test_a_slow_rise_behind_a_diverging_controller_is_the_controllers(tmp_path):
         res.cells[0].verdicts
 
 
+def test_a_cost_that_explodes_as_the_actions_run_away_is_the_controllers(tmp_path):
+    """The growth rule's third half, found on the 9-point tuning grid (114 of 9220 members blamed on
+    an FMU, the tuned spec's exit 1): the exponential game's exp(u) passes 1e9 times its start, or
+    inf at once, within a second or a step, while the actions run from ~10 to 1e5 and more. The
+    actions moved (beyond 4 dither amplitudes + a tenth of their scale of where they were before
+    the output passed its first bound): the controller's, on both engines (the bench's compiled
+    one here, the plain one below); FaultInjector mode 8 above, the actions still, stays the FMU's."""
+    from nesc_cosim import bench, sweep
+
+    f = tmp_path / "g16.toml"
+    f.write_text('[bench]\nseeds = 10\nseed = 2021\ndraw = { u0_spread = 0.5, kappa_spread = 0.05, phase = true }\n'
+                 'algorithms = ["frihauf-filtered", "tikhonov"]\ngains = [16.0]\n\n[problems.exp-game]\nN = 2\n')
+    res = bench.run(bench.load(f, out=tmp_path / "out"), sweep.LocalExecutor(2), progress=False)
+    for c in res.cells:
+        assert not c.verdicts.get("failed") and c.verdicts.get("diverged", 0) >= 9, (c.cell.algorithm, c.verdicts)
+
+
+def test_the_plain_engine_blames_a_runaway_controller_too(cli, tmp_path):
+    """Member 0 of that tikhonov cell (its draws written out), run alone on each engine: the
+    same one line, the controller named."""
+    import dataclasses
+
+    from nesc_cosim import bench, sweep
+
+    f = tmp_path / "g16.toml"
+    f.write_text('[bench]\nseeds = 10\nseed = 2021\ndraw = { u0_spread = 0.5, kappa_spread = 0.05, phase = true }\n'
+                 'algorithms = ["tikhonov"]\ngains = [16.0]\n\n[problems.exp-game]\nN = 2\n')
+    spec = bench.load(f, out=tmp_path / "out")
+    sw = dataclasses.replace(bench._sweep_of(spec, bench.cells(spec)[0]), record_members=True)
+    path = tmp_path / "member0.toml"
+    path.write_text(sweep.member_scenarios(sw, (0,))[0].text.replace("stop_time = 1500.0", "stop_time = 5.0"))
+    msgs = []
+    for engine in ("plain", "compiled"):
+        r = cli("run", str(path), "--no-progress", "--engine", engine, "--out", str(tmp_path / f"{engine}.rrd"))
+        err = r.stderr.strip().splitlines()
+        assert r.returncode == 1 and len(err) == 1 and "Traceback" not in r.stderr, r.stdout + r.stderr
+        assert "its controller diverged" in err[0] and "FMU instance" not in err[0], err[0]
+        msgs.append(err[0].replace(f"{engine}.rrd", ""))
+    assert msgs[0] == msgs[1]
+
+
 def test_an_integrator_failing_on_a_diverged_controllers_input_names_the_controller(cli, tmp_path):
     """Found trying newton as a new user would: on a lag generator run as model exchange with CVODE,
     started away from its NE, the Riccati filter diverges and CVODE then fails on an input of
