@@ -275,13 +275,15 @@ class Ensemble:
     # gain on the market: measured below) and its rise from the one bound to the other is slow.
     # And the output must have blown up by itself first: JUMPS steps in a row on which some output
     # grew JUMP-fold (beyond JUMP times its start), on the first of them no action moving more than
-    # MOVE dither amplitudes plus a tenth of its scale. An FMU that blows up by itself does so
+    # MOVE times its dither's move in a step plus 1e-3 of its scale. An FMU that blows up by itself does so
     # geometrically, before the controller answers (mode 8: J 1.1 -> 100 -> 1e4 -> 1e6, the action
     # still on the first step, running away two steps later). A cost that explodes behind a diverging
     # controller follows the actions, which run first (the exponential game's exp(u) at 8 and 16 times
     # its gain on the 9-point tuning grid: 114 of 9220 members were the FMU's fault before); a cost
-    # that starts at 0 may jump JUMP-fold once, smoothly, as its actions start to move, not three times.
-    GROWTH, ACTION_RANGE, FAST, MOVE, JUMP, JUMPS = 1e9, 1e4, 1.0, 1.0, 10.0, 3   # JUMP(S): _stepper.c's too
+    # that starts at 0 may jump JUMP-fold once, smoothly, as its actions start to move, not three times;
+    # a controller exploding threefold a step moves its actions far more than its dither does (newton at
+    # 16x on the congested market, blamed on its FMU while "still" meant a dither amplitude, 20 kW).
+    GROWTH, ACTION_RANGE, FAST, MOVE, JUMP, JUMPS = 1e9, 1e4, 1.0, 2.0, 10.0, 3   # JUMP(S): _stepper.c's too
 
     def _growth_watch(self, members: list[Scenario]) -> None:
         """Where an FMU output grows without bound: an exchanged output beyond GROWTH times its
@@ -300,8 +302,11 @@ class Ensemble:
                     vals.append(abs(m.nash[j]))
                 scale[k, j] = max([1.0] + vals)
         self.alim = self.ACTION_RANGE * scale
-        amp = np.array([[a.a for a in m.agents] for m in members], dtype=float).reshape(K, plan.n)
-        self.mlim = np.ascontiguousarray(self.MOVE * amp + 0.1 * scale)   # how far they move and are still
+        # how far an action moves in a step and counts as still: MOVE times its dither's own move in a
+        # step (a 2 pi kappa h) plus 1e-3 of its scale
+        dstep = np.array([[a.a * 2.0 * math.pi * a.kappa * m.step for a in m.agents] for m in members],
+                         dtype=float).reshape(K, plan.n)
+        self.mlim = np.ascontiguousarray(self.MOVE * dstep + 1e-3 * scale)
         self.jlim = np.ascontiguousarray(self.JUMP * start)
         self.po = np.ascontiguousarray(np.abs(self.SIG[:, plan.chk_cols]))   # the previous step's |outputs|
         self.jump = np.zeros(K, np.int64)          # an output blew up by itself (JUMPS JUMP-fold steps)

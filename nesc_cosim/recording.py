@@ -344,7 +344,7 @@ class Writer:
             if rec is not None:
                 for q, ref in enumerate(self.sc.record.variables):
                     self._series(_fmu_entity(rr, ref), t, rec[:, m, q])
-            self.layout.rows(self.rec, rr, t, data[:, m, :, FIELDS.index("u")])
+            self.layout.rows(self.rec, rr, t, data[:, m])
             self.rows += len(t)
             self.unflushed += len(t)
             # flushed every flush_every seconds, and every FLUSH_ROWS rows: what rerun buffers stays bounded
@@ -510,18 +510,47 @@ def read(path: str | Path) -> dict[str, object]:
     return out
 
 
-def views(path: str | Path) -> list[tuple[str, str, str]]:
-    """The views of a recording's blueprint: (kind, name, origin), e.g. ("TimeSeries", "u", "/u")."""
+def _last_blueprint(path: str | Path) -> list:
+    """The record batches of a recording's last blueprint (the one a viewer shows: a run sends its
+    layout again at the end, with the legends placed)."""
     from rerun.chunk import RrdReader
 
     reader = RrdReader(str(path))
+    best, latest = [], -1
+    for store in reader.blueprints():        # (not in the file's order): the one sent last
+        chunks = list(reader.stream(store=store))
+        t = max((max(c.to_record_batch().column("log_time").cast("int64").to_pylist() or [-1])
+                 for c in chunks if "log_time" in c.to_record_batch().schema.names), default=-1)
+        if t > latest:
+            best, latest = chunks, t
+    return best
+
+
+def views(path: str | Path) -> list[tuple[str, str, str]]:
+    """The views of a recording's blueprint: (kind, name, origin), e.g. ("TimeSeries", "u", "/u")."""
     out = []
-    for store in reader.blueprints():
-        for chunk in reader.stream(store=store):
-            rb = chunk.to_record_batch()
-            if "ViewBlueprint:class_identifier" not in rb.schema.names:
-                continue
-            get = {n: rb.column(n).to_pylist()[0] for n in
-                   ("ViewBlueprint:class_identifier", "ViewBlueprint:display_name", "ViewBlueprint:space_origin")}
-            out.append(tuple((v or [""])[0] for v in get.values()))
+    for chunk in _last_blueprint(path):
+        rb = chunk.to_record_batch()
+        if "ViewBlueprint:class_identifier" not in rb.schema.names:
+            continue
+        get = {n: rb.column(n).to_pylist()[0] for n in
+               ("ViewBlueprint:class_identifier", "ViewBlueprint:display_name", "ViewBlueprint:space_origin")}
+        out.append(tuple((v or [""])[0] for v in get.values()))
     return sorted(out)
+
+
+def legends(path: str | Path) -> dict[str, str]:
+    """Each time-series view's legend corner in a recording's blueprint ("RightTop", ...), by view name."""
+    import rerun.blueprint as rrb
+
+    names, corners = {}, {}
+    for chunk in _last_blueprint(path):
+        rb = chunk.to_record_batch()
+        ent = str(chunk.entity_path)
+        if "ViewBlueprint:display_name" in rb.schema.names:
+            names[ent] = (rb.column("ViewBlueprint:display_name").to_pylist()[0] or [""])[0]
+        if "PlotLegend:corner" in rb.schema.names:
+            value = (rb.column("PlotLegend:corner").to_pylist()[0] or [None])[0]
+            if value is not None:
+                corners[ent.rsplit("/", 1)[0]] = rrb.components.Corner2D(value).name
+    return {names[v]: c for v, c in corners.items() if v in names}

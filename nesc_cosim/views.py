@@ -99,10 +99,20 @@ class Plane:
                                                      labels=["u*"], colors=[(190, 120, 240)]), static=True)
 
 
-def blueprint(sc: Scenario, phase: bool):
+def blueprint(sc: Scenario, phase: bool, legends: dict | None = None):
+    """The layout; ``legends``: a time-series view's name -> the corner its legend takes (the one
+    its lines leave free, known at the end of a run: Occupancy), rerun's own corner otherwise."""
     import rerun.blueprint as rrb
 
     import rerun as rr
+
+    legends = legends or {}
+
+    def TimeSeriesView(**kw):        # noqa: N802 - rrb.TimeSeriesView with the view's legend corner
+        corner = legends.get(kw["name"])
+        if corner is not None:
+            kw["plot_legend"] = rrb.PlotLegend(corner=getattr(rrb.components.Corner2D, corner), visible=True)
+        return rrb.TimeSeriesView(**kw)
 
     # the whole run on the time axis (the viewer's default is a window around the cursor)
     whole = rrb.TimeAxis(view_range=rr.TimeRange(start=rr.TimeRangeBoundary.infinite(),
@@ -112,20 +122,20 @@ def blueprint(sc: Scenario, phase: bool):
     others = [a.name for a in sc.agents if a.kind != "gradient"]
     for f in FIELDS:
         if f == "u" and sc.nash is not None:      # the NE as reference lines beside the actions
-            series.append(rrb.TimeSeriesView(origin="/u", name="u", contents=["/u/**", "/nash/**"], axis_x=whole))
+            series.append(TimeSeriesView(origin="/u", name="u", contents=["/u/**", "/nash/**"], axis_x=whole))
         elif f == "measured" and gradients and others:
             # costs (thousands) and gradients (near zero) on one axis would flatten the gradients
-            series.append(rrb.TimeSeriesView(origin="/measured", name="measured (costs, payoffs)",
+            series.append(TimeSeriesView(origin="/measured", name="measured (costs, payoffs)",
                                              contents=[f"/measured/{a}" for a in others], axis_x=whole))
-            series.append(rrb.TimeSeriesView(origin="/measured", name="measured (gradients)",
+            series.append(TimeSeriesView(origin="/measured", name="measured (gradients)",
                                              contents=[f"/measured/{a}" for a in gradients], axis_x=whole))
         else:
-            series.append(rrb.TimeSeriesView(origin=f"/{f}", name=f, axis_x=whole))
+            series.append(TimeSeriesView(origin=f"/{f}", name=f, axis_x=whole))
     if sc.nash is not None:
-        series.append(rrb.TimeSeriesView(origin="/ne_error", name="NE error", axis_x=whole))
+        series.append(TimeSeriesView(origin="/ne_error", name="NE error", axis_x=whole))
     if sc.record.variables:       # [record] variables: one view per FMU instance
         for inst in dict.fromkeys(r.instance for r in sc.record.variables):
-            series.append(rrb.TimeSeriesView(origin=f"/fmu/{inst}", name=f"{inst} (recorded variables)",
+            series.append(TimeSeriesView(origin=f"/fmu/{inst}", name=f"{inst} (recorded variables)",
                                              axis_x=whole))
     views = list(series)
     if phase:
@@ -136,6 +146,58 @@ def blueprint(sc: Scenario, phase: bool):
     docs = rrb.Tabs(rrb.TextDocumentView(origin="/summary", name="summary"),
                     rrb.TextDocumentView(origin="/scenario", name="scenario"))
     return rrb.Blueprint(rrb.Horizontal(rrb.Grid(*views), docs, column_shares=[3, 1.2]), collapse_panels=True)
+
+
+class Occupancy:
+    """Where each time-series view's lines run, coarsely (about KEEP rows of the run, evenly), so
+    that at the end its legend goes to the corner they leave free: rerun draws a legend inside the
+    plot, over whatever runs there (its default, the top right, covers a converging action that
+    settles high)."""
+
+    KEEP = 2048
+    CORNERS = ("RightTop", "RightBottom", "LeftTop", "LeftBottom")   # the first wins a tie
+
+    def __init__(self, total_rows: int):
+        self.stride = max(1, total_rows // self.KEEP)
+        self.seen = 0
+        self.t: list[np.ndarray] = []
+        self.v: dict[str, list[np.ndarray]] = {}
+
+    def add(self, t: np.ndarray, series: dict) -> None:
+        """A batch of rows: times (r,) and per view its lines' values (r, lines)."""
+        pick = (np.arange(self.seen, self.seen + len(t)) % self.stride) == 0
+        self.seen += len(t)
+        if not pick.any():
+            return
+        self.t.append(t[pick])
+        for name, v in series.items():
+            self.v.setdefault(name, []).append(np.asarray(v, dtype=float).reshape(len(t), -1)[pick])
+
+    def corner(self, view: str, levels=(), entries: int = 1) -> str | None:
+        """The corner of ``view`` its lines (and the constant ``levels``, e.g. the NE) cross least;
+        None before any row."""
+        if not self.t or view not in self.v:
+            return None
+        t = np.concatenate(self.t)
+        v = np.concatenate(self.v[view])
+        pts_t = np.repeat(t, v.shape[1])
+        pts_v = v.reshape(-1)
+        for c in levels:
+            pts_t = np.concatenate([pts_t, t])
+            pts_v = np.concatenate([pts_v, np.full(len(t), c)])
+        ok = np.isfinite(pts_v)
+        if not ok.any():
+            return None
+        pts_t, pts_v = pts_t[ok], pts_v[ok]
+        t0, t1 = float(t.min()), float(t.max())
+        y0, y1 = float(pts_v.min()), float(pts_v.max())
+        x = (pts_t - t0) / ((t1 - t0) or 1.0)
+        pad = 0.05 * ((y1 - y0) or 1.0)                   # the viewer's margin about the data
+        y = (pts_v - (y0 - pad)) / ((y1 - y0) + 2 * pad or 1.0)
+        w, h = 0.25, min(0.9, 0.08 + 0.07 * entries)       # the legend's size, a fraction of the plot
+        boxes = {"RightTop": (x > 1 - w) & (y > 1 - h), "RightBottom": (x > 1 - w) & (y < h),
+                 "LeftTop": (x < w) & (y > 1 - h), "LeftBottom": (x < w) & (y < h)}
+        return min(self.CORNERS, key=lambda c: int(boxes[c].sum()))
 
 
 def fmu_entity(rr, ref) -> str:
@@ -159,9 +221,26 @@ class Layout:
         self.phase = len(sc.agents) == 2
         self.plane = Plane(sc) if self.phase else None
         self.segments, self.last_uv = 0, None
+        from .scenario import n_rows
 
-    def blueprint(self):
-        return blueprint(self.sc, self.phase)
+        self.occupancy = Occupancy(n_rows(sc))
+
+    def blueprint(self, legends: dict | None = None):
+        return blueprint(self.sc, self.phase, legends)
+
+    def legends(self) -> dict:
+        """Each time-series view's legend corner, from where its lines ran (Occupancy)."""
+        sc, occ = self.sc, self.occupancy
+        n = len(sc.agents)
+        out = {}
+        for f in FIELDS:
+            levels = [v for v in (sc.nash or []) if v == v] if f == "u" else []
+            c = occ.corner(f, levels, entries=n + len(levels))
+            if c is not None:
+                out[f] = c
+        if sc.nash is not None and (c := occ.corner("ne_error")) is not None:
+            out["NE error"] = c
+        return out
 
     def static(self, rec, rr) -> None:
         sc = self.sc
@@ -195,11 +274,18 @@ class Layout:
                 rec.send_columns(f"/nash/{a.name}", indexes=[rr.TimeColumn("sim_time", duration=np.array([t]))],
                                  columns=rr.Scalars.columns(scalars=np.array([v])))
 
-    def rows(self, rec, rr, t: np.ndarray, u: np.ndarray) -> None:
-        """What a batch of rows adds besides the series: the NE error and the phase plane's path."""
+    def rows(self, rec, rr, t: np.ndarray, data: np.ndarray) -> None:
+        """What a batch of rows (data: rows x agents x FIELDS) adds besides the series: the NE error
+        and the phase plane's path; and where the series ran, for the legends."""
+        u = data[:, :, FIELDS.index("u")]
+        occ = {f: data[:, :, i] for i, f in enumerate(FIELDS)}
+        err = ne_error(self.sc, u) if self.sc.nash is not None else None
+        if err is not None:
+            occ["ne_error"] = err
+        self.occupancy.add(t, occ)
         if self.sc.nash is not None:
             rec.send_columns("/ne_error", indexes=[rr.TimeColumn("sim_time", duration=t.copy())],
-                             columns=rr.Scalars.columns(scalars=ne_error(self.sc, u).copy()))
+                             columns=rr.Scalars.columns(scalars=err.copy()))
             if len(t):
                 self._nash_points(rec, rr, float(t[-1]))
         if self.plane is not None:
@@ -213,5 +299,9 @@ class Layout:
                              columns=rr.Points2D.columns(positions=uv.copy()))
 
     def finish(self, rec, rr, summary: Summary) -> None:
-        """The NE's reference lines to the end of the run."""
+        """The NE's reference lines to the end of the run, and the layout again with each legend in
+        the corner its view's lines left free (the one sent at the start had rerun's corners)."""
         self._nash_points(rec, rr, max(summary.time, self.sc.start_time))
+        legends = self.legends()
+        if legends:
+            rec.send_blueprint(self.blueprint(legends), make_active=True, make_default=True)

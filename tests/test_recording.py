@@ -62,7 +62,7 @@ def test_recording_has_scenario_summary_blueprint_and_phase_plane(bilinear_run):
     assert labels["/phase/axes/y_labels"][:2] == ["-15", "-10"] and "5" in labels["/phase/axes/x_labels"]
     assert labels["/phase/axes/names"] == ["player1 \u2192", "player2 \u2191"]
     reader = RrdReader(str(out))
-    assert len(reader.blueprints()) == 1
+    assert len(reader.blueprints()) == 2     # at the start (a live viewer's), and at the end with the legends placed
     assert reader.recordings()[0].application_id == "nesc-cosim"
     # the CLI's summary table names the final actions and the NE error
     assert "NE error" in cli_result.stdout and "player2" in cli_result.stdout
@@ -94,6 +94,29 @@ def test_blueprint_views(bilinear_run, tmp_path):
     # producers' costs and the regulator's gradient in views of their own
     names = {name for kind, name, _ in v4 if kind == "TimeSeries"}
     assert {"measured (costs, payoffs)", "measured (gradients)"} <= names and "measured" not in names
+
+
+def test_legends_sit_where_the_lines_are_not(bilinear_run):
+    """rerun draws a legend inside its plot; the run's layout, sent again at its end, puts each
+    time-series view's legend in the corner its lines left free. Checked against the lines read
+    back from the recording: the chosen corner's quarter-width box holds (almost) none of them,
+    and no other corner holds fewer."""
+    out, sc, *_ = bilinear_run
+    corners = recording.legends(out)
+    assert set(corners) >= {"u", "z", "xi", "applied", "measured", "NE error"}, corners
+    rec = recording.read(out)
+    for view, prefix, levels in (("u", "/u/", [2.0, -3.0]), ("xi", "/xi/", []), ("NE error", "/ne_error", [])):
+        series = [rec[e] for e in rec if e.startswith(prefix)]
+        t = np.concatenate([s[0] for s in series] + [series[0][0] for _ in levels])
+        v = np.concatenate([s[1] for s in series] + [np.full(len(series[0][0]), c) for c in levels])
+        x = (t - t.min()) / np.ptp(t)
+        y = (v - v.min()) / np.ptp(v)
+        w, h = 0.2, 0.2
+        share = {"RightTop": np.mean((x > 1 - w) & (y > 1 - h)), "RightBottom": np.mean((x > 1 - w) & (y < h)),
+                 "LeftTop": np.mean((x < w) & (y > 1 - h)), "LeftBottom": np.mean((x < w) & (y < h))}
+        assert share[corners[view]] <= 0.01 and share[corners[view]] == min(share.values()), (view, corners, share)
+    # the layout's views are those of the last blueprint sent, once each
+    assert len(recording.views(out)) == len(set(recording.views(out)))
 
 
 def test_every_recording_gets_its_own_id(tmp_path):
