@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -48,8 +49,9 @@ def shoot(rrd: Path, png: Path, *, chromium: str, width: int, height: int, settl
     rerun = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
     web, grpc = _free_port(), _free_port()
     server = subprocess.Popen([rerun, "--web-viewer", "--bind", "127.0.0.1", "--web-viewer-port", str(web),
-                               "--port", str(grpc), str(rrd)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                              env={**os.environ, "BROWSER": "true"})    # BROWSER=true: no browser of its own
+                               "--port", str(grpc), str(rrd)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                              env={**os.environ, "BROWSER": "true"},    # BROWSER=true: no browser of its own
+                              start_new_session=True)                   # its viewer process with it, below
     try:
         _wait_port(web, 30.0)
         url = f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy"
@@ -59,15 +61,16 @@ def shoot(rrd: Path, png: Path, *, chromium: str, width: int, height: int, settl
             page.goto(url)
             page.wait_for_selector("canvas", timeout=60_000)
             time.sleep(settle)              # the wasm viewer loads, receives the data and lays it out
+            # (with the software rasterizer a long recording takes a while: its latency shows top left)
             png.parent.mkdir(parents=True, exist_ok=True)
             page.screenshot(path=str(png))
             browser.close()
-    finally:
-        server.terminate()
+    finally:      # the rerun command runs the viewer in a child process: the whole group goes
         try:
+            os.killpg(server.pid, signal.SIGTERM)
             server.wait(10)
-        except subprocess.TimeoutExpired:
-            server.kill()
+        except (ProcessLookupError, subprocess.TimeoutExpired):
+            os.killpg(server.pid, signal.SIGKILL)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -806,9 +806,14 @@ def record(res: BenchResult, path: Path) -> None:
     import rerun.blueprint as rrb
 
     probs = list(dict.fromkeys(r.cell.problem for r in res.cells))
-    views = [rrb.BarChartView(origin=f"/converged/{rr.escape_entity_path_part(p)}", name=f"{p}: converged members "
-                                                                                       "per algorithm")
-             for p in probs]
+    views = []
+    for p in probs:      # horizontal bars, one row per algorithm, named at their left, in a 2-D view:
+        n = sum(1 for r in res.cells if r.cell.problem == p)     # rerun 0.41's bar charts have no labels
+        top = max(1, res.spec.seeds)
+        views.append(rrb.Spatial2DView(origin=f"/converged/{rr.escape_entity_path_part(p)}",
+                                       name=f"{p}: converged members per algorithm",
+                                       visual_bounds=rrb.VisualBounds2D(x_range=[-0.75 * top, 1.15 * top],
+                                                                        y_range=[-1.2, n + 0.2])))
     bp = rrb.Blueprint(rrb.Vertical(rrb.Grid(*views), rrb.TextDocumentView(origin="/table", name="bench table"),
                                     row_shares=[2, 2]), collapse_panels=True)
     write_whole(path, lambda tmp: _record_into(res, tmp, probs, bp))
@@ -825,13 +830,27 @@ def _record_into(res: BenchResult, tmp: Path, probs: list, bp) -> None:
         algos = list(dict.fromkeys(r.cell.algorithm for r in res.cells))
         for p in probs:
             cells = [r for r in res.cells if r.cell.problem == p]
-            # a bar per cell, each its own entity named after its algorithm (and gain): the view's
-            # legend names the bars (a bar chart in rerun 0.41 has no labels on its x axis)
+            # a bar per cell, each its own entity named after its algorithm (and gain): a row of its own
+            # (row k at y = k: rerun's 2-D view counts y downwards, so the first is on top), its name
+            # at its left, its count at its end, with lines at 0 and at all seeds
+            top = max(1, res.spec.seeds)
+            base = f"/converged/{rr.escape_entity_path_part(p)}"
+            rec.log(f"{base}/axis", rr.LineStrips2D([[[0.0, -0.6], [0.0, len(cells) - 0.4]],
+                                                     [[top, -0.6], [top, len(cells) - 0.4]]],
+                                                    colors=[(150, 150, 150)], radii=[0.004 * top]), static=True)
+            rec.log(f"{base}/axis/all", rr.Points2D([[top, -0.9]], radii=[0.0], labels=[f"{top} seeds"],
+                                                    colors=[(150, 150, 150)]), static=True)
             for k, r in enumerate(cells):
                 name = r.cell.algorithm + (f" @ gain {r.cell.gain:g}" if len(res.spec.gains) > 1 else "")
-                rec.log(f"/converged/{rr.escape_entity_path_part(p)}/{rr.escape_entity_path_part(name)}",
-                        rr.BarChart(np.array([float(r.verdicts.get("converged", 0))]), abscissa=np.array([float(k)]),
-                                    color=PALETTE[algos.index(r.cell.algorithm) % len(PALETTE)]), static=True)
+                v = float(r.verdicts.get("converged", 0))
+                colour = PALETTE[algos.index(r.cell.algorithm) % len(PALETTE)]
+                ent = f"{base}/{rr.escape_entity_path_part(name)}"
+                rec.log(ent, rr.Boxes2D(mins=[[0.0, k - 0.35]], sizes=[[max(v, 0.01 * top), 0.7]], colors=[colour],
+                                        labels=[f"{name}: {v:g}"], show_labels=False), static=True)
+                rec.log(f"{ent}/name", rr.Points2D([[-0.38 * top, k]], radii=[0.0], labels=[name], colors=[colour]),
+                        static=True)
+                rec.log(f"{ent}/count", rr.Points2D([[v + 0.07 * top, k]], radii=[0.0], labels=[f"{v:g}"],
+                                                    colors=[colour]), static=True)
         legend = "; ".join(f"{p}: " + ", ".join(f"{k}={r.cell.algorithm}" + (f"@{r.cell.gain:g}" if len(res.spec.gains) > 1 else "")
                                                  for k, r in enumerate(x for x in res.cells if x.cell.problem == p))
                            for p in probs)

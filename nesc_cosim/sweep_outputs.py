@@ -68,7 +68,9 @@ def record(result, path: Path) -> None:
     import rerun.blueprint as rrb
 
     q = result.spec.label
-    views = [rrb.BarChartView(origin=histogram_path(p.label), name=f"{q}: {p.label}") for p in result.points]
+    # one histogram per view, named in its title: no legend (it would show the entity's escaped path)
+    views = [rrb.BarChartView(origin=histogram_path(p.label), name=f"{q}: {p.label}",
+                              plot_legend=rrb.PlotLegend(visible=False)) for p in result.points]
     bp = rrb.Blueprint(rrb.Vertical(rrb.Grid(*views), rrb.TextDocumentView(origin="/summary", name="summary"),
                                     row_shares=[4, 1]), collapse_panels=True)
 

@@ -182,8 +182,8 @@ def test_bench_seeds_sample_starts_frequencies_and_phases(tmp_path):
 
 @pytest.mark.slow
 def test_bench_views_name_their_bars_and_tell_empty_cells_apart(tmp_path):
-    """summary.rrd: each bar is an entity named after its algorithm (rerun 0.41's bar charts have
-    no x labels; the view's legend names them). bench.png: a cell without a median time is grey
+    """summary.rrd: each bar is an entity named after its algorithm, a box labelled with its name
+    and count (rerun 0.41's bar charts have no x labels). bench.png: a cell without a median time is grey
     when no seed converged and sand when some did (both were white)."""
     import dataclasses
 
@@ -191,8 +191,12 @@ def test_bench_views_name_their_bars_and_tell_empty_cells_apart(tmp_path):
 
     f = small_spec(tmp_path, "[problems.bilinear]\nN = 2\nstop_time = 600.0\n", ["nesc", "frihauf"], seeds=2)
     res = bench.run(bench.load(f, out=tmp_path / "out"), sweep.LocalExecutor(2), progress=False)
-    paths = {c.entity_path for c in RrdReader(str(tmp_path / "out" / "summary.rrd")).stream()}
-    assert {"/converged/bilinear/nesc", "/converged/bilinear/frihauf"} <= paths
+    labels = {}
+    for c in RrdReader(str(tmp_path / "out" / "summary.rrd")).stream():
+        rb = c.to_record_batch()
+        if "Boxes2D:labels" in rb.schema.names:
+            labels[c.entity_path] = rb.column("Boxes2D:labels")[0].as_py()
+    assert labels["/converged/bilinear/nesc"] == ["nesc: 0"] and labels["/converged/bilinear/frihauf"] == ["frihauf: 0"]
     assert all(not np.isfinite(r.median(r.t_ne)) and not r.verdicts.get("converged") for r in res.cells)
     (ax,) = [a for a in bench.draw(res).axes if a.get_title().startswith("median time")]
     assert {p.get_facecolor()[:3] for p in ax.patches} == {tuple(int(bench.NO_TIME[False][0][k:k + 2], 16) / 255

@@ -51,7 +51,7 @@ COMMANDS = {
     "nesc-cosim run scenarios/fixed_demand.toml --connect 127.0.0.1:9876": None,   # tests/test_live.py
     "nesc-cosim run scenarios/fixed_demand.toml --serve 9877": "",
     "nesc-cosim bench scenarios/bench/matrix.toml": "nesc-cosim bench scenarios/bench/matrix.toml --seeds 1",
-    "nesc-cosim bench scenarios/bench/tuned.toml": None,   # 488 cells: tests/test_bench.py runs a small tuned bench
+    "nesc-cosim bench scenarios/bench/tuned.toml": None,   # 922 cells: tests/test_bench.py runs a small tuned bench
     "nesc-cosim fmus info LagGenerator --fmi 3": "",
     "python examples/python/api_example.py": "",
     "nesc-cosim export runs/fixed_demand.rrd --to runs/fixed_demand.parquet": "",
