@@ -214,8 +214,29 @@ def cells(spec: BenchSpec, grids: dict | None = None) -> list[Cell]:
     return out
 
 
+_LOADED: dict = {}
+
+
+def _load_cell(path: Path):
+    """A cell's scenario, parsed once per content of its file (a tuned bench reads each cell's file
+    in every round and in every aggregate: 56 s of a resumed tuned bench's 284 s)."""
+    st = Path(path).stat()
+    key = (str(path), st.st_mtime_ns, st.st_size)
+    if key not in _LOADED:
+        _LOADED[key] = scn.load(path)
+    return _LOADED[key]
+
+
 def _sweep_of(spec: BenchSpec, cell: Cell) -> sweep.SweepSpec:
-    sc = scn.load(cell.file)
+    st = Path(cell.file).stat()
+    key = ("sweep", str(cell.file), st.st_mtime_ns, st.st_size, spec.seeds, spec.seed, spec.chunk)
+    if key not in _LOADED:
+        _LOADED[key] = _make_sweep(spec, cell)
+    return _LOADED[key]
+
+
+def _make_sweep(spec: BenchSpec, cell: Cell) -> sweep.SweepSpec:
+    sc = _load_cell(cell.file)
     length = sc.stop_time - sc.start_time
     sw = sweep.spec_from(cell.file, runs=spec.seeds, seed=spec.seed, chunk=spec.chunk, window=length)
     # every figure of a cell is its members' full-rate metrics; the samples (the histograms' input
@@ -651,15 +672,34 @@ def _member_curve(sc, d: dict) -> np.ndarray | None:
     return distance_curve(sc, d["avg_samples"])
 
 
+def nan_quartiles(D: np.ndarray) -> np.ndarray:
+    """np.nanquantile(D, [0.25, 0.5, 0.75], axis=0), the same numbers (its linear method and its
+    lerp), vectorised: numpy's runs a 1-d quantile per column once D holds a NaN, 36 ms per cell
+    of 256 points, 125 s of a 284 s resumed call of the tuned spec."""
+    S = np.sort(D, axis=0)                                  # NaNs last
+    n = np.sum(~np.isnan(D), axis=0)
+    cols = np.arange(D.shape[1])
+    out = np.full((3, D.shape[1]), np.nan)
+    top = np.maximum(n - 1, 0)
+    for k, q in enumerate((0.25, 0.5, 0.75)):
+        pos = q * top
+        lo = np.floor(pos).astype(np.int64)
+        t = pos - lo
+        a, b = S[lo, cols], S[np.minimum(lo + 1, top), cols]
+        d = b - a
+        with np.errstate(all="ignore"):
+            v = np.where(t >= 0.5, b - d * (1 - t), a + d * t)
+        out[k] = np.where(n > 0, v, np.nan)
+    return out
+
+
 def _curve(rows: list, cell: Cell, t: np.ndarray, curves: list, spec: BenchSpec) -> None:
     """A cell's dense error curve: at each sampled time t the quartiles over its members' curves
     (_member_curve; failed members left out)."""
     ok = [c for c in curves if c is not None]
     if not ok:
         return
-    D = np.array(ok)                                        # members x times
-    with np.errstate(all="ignore"):
-        q = np.nanquantile(D, [0.25, 0.5, 0.75], axis=0)    # (the median as CellResult.median takes it)
+    q = nan_quartiles(np.array(ok))                         # (members x times; the median as CellResult.median takes it)
     head = [cell.problem, cell.algorithm, f"{cell.gain:g}"] + ([f"{cell.step:g}"] if spec.steps else []) \
         + ([f"{cell.noise:g}"] if spec.noise else [])
     for j in range(len(t)):
@@ -677,9 +717,10 @@ def aggregate(spec: BenchSpec, cs: list[Cell], jobs: list, renderer=None, write:
               + ["time s", "distance median", "distance q1", "distance q3", "members"]]
     for cell, (sw, out) in zip(cs, jobs):
         done = sweep._load_done(Path(out) / "chunks")
-        sc = scn.load(cell.file)
+        sc = _load_cell(cell.file)
         member_curves = [_member_curve(sc, done[i]) for i in range(sw.n_members)]
-        _curve(curves, cell, done[0]["t"], member_curves, spec)
+        if write:       # (a tuning round's aggregate only picks the best cells)
+            _curve(curves, cell, done[0]["t"], member_curves, spec)
         kind = next(k for n, k, _ in spec.problems if n == cell.problem)
         verdicts: dict[str, int] = {}
         cols: dict[str, list] = {c: [] for c in ("t_ne", *COLUMNS)}
@@ -715,7 +756,7 @@ def aggregate(spec: BenchSpec, cs: list[Cell], jobs: list, renderer=None, write:
         write_text(spec.out / "noise.md", _markdown(rows))
     from . import provenance
 
-    provenance.write(spec.out, spec.file, [f.path for c in cs for f in scn.load(c.file).fmus])
+    provenance.write(spec.out, spec.file, [f.path for c in cs for f in _load_cell(c.file).fmus])
     if not draw:
         return res
     shown = res if not spec.steps else BenchResult(spec, [r for r in results if r.cell.step == min(spec.steps)])

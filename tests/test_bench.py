@@ -391,3 +391,20 @@ def test_readmes_tables_come_back_from_a_benchs_files(tmp_path):
     row = f"| quadratic | 1/1, {by['nesc'].median(by['nesc'].t_ne):.0f} s | " \
           f"1/1, {by['pseudogradient'].median(by['pseudogradient'].t_ne):.0f} s |"
     assert r.stdout.splitlines() == ["| problem | nesc | pseudogradient |", "|---|---|---|", row], r.stdout
+
+
+def test_nan_quartiles_are_numpys():
+    """bench.nan_quartiles, the cells' dense curves' quartiles: np.nanquantile's numbers, bit for bit
+    (numpy's own runs a 1-d quantile per column once a NaN is in: 125 s of a resumed tuned bench)."""
+    import warnings
+
+    rng = np.random.default_rng(7)
+    for shape in [(10, 256), (5, 7), (1, 4), (2, 3)]:
+        D = rng.standard_normal(shape) * 10.0 ** rng.integers(-3, 3, shape)
+        D[rng.random(shape) < 0.3] = np.nan
+        D[:, 0] = np.nan                                   # a time no member reached
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            ref = np.nanquantile(D, [0.25, 0.5, 0.75], axis=0)
+        got = bench.nan_quartiles(D)
+        assert np.array_equal(ref, got, equal_nan=True)
