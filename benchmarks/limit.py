@@ -26,14 +26,15 @@ class Limit(ctypes.Structure):
                 ("X", c_void_p), ("Xn", c_void_p), ("T", c_void_p), ("mc", c_void_p), ("ms", c_void_p),
                 ("rc", c_void_p), ("rs", c_void_p), ("amp", c_void_p), ("coef", c_void_p), ("sigma", c_void_p),
                 ("bg", c_void_p), ("buf", c_void_p),
-                ("kw", c_int64), ("LKN", c_int64), ("band", c_int64), ("tol", c_double),
-                ("ring", c_void_p), ("psum", c_void_p), ("avg", c_void_p), ("rpos", c_void_p), ("mlen", c_void_p),
+                ("kw", c_int64), ("band", c_int64), ("tol", c_double),
+                ("ring", c_void_p), ("psum", c_void_p), ("avg", c_void_p), ("rpos", c_void_p),
+                ("rbeg", c_void_p), ("rend", c_void_p), ("mlen", c_void_p),
                 ("Mmax", c_void_p), ("f", c_void_p), ("inv_p", c_void_p), ("ne", c_void_p), ("inv_scale", c_void_p),
                 ("last_out", c_void_p), ("ierr", c_void_p), ("dmax", c_void_p), ("dlast", c_void_p),
                 ("ref", c_void_p), ("Ws", c_void_p), ("Ws2", c_void_p), ("As", c_void_p), ("Rs2", c_void_p),
-                ("Rmax", c_void_p), ("Rmin", c_void_p), ("L", c_int64), ("wpos", c_int64)]
+                ("Rmax", c_void_p), ("Rmin", c_void_p), ("L", c_int64)]
 
-METRIC_ARRAYS = ("ring", "psum", "avg", "rpos", "mlen", "Mmax", "f", "inv_p", "ne", "inv_scale", "last_out", "ierr",
+METRIC_ARRAYS = ("ring", "psum", "avg", "rpos", "rbeg", "rend", "mlen", "Mmax", "f", "inv_p", "ne", "inv_scale", "last_out", "ierr",
                  "dmax", "dlast", "ref", "Ws", "Ws2", "As", "Rs2", "Rmax", "Rmin")
 
 
@@ -90,7 +91,7 @@ def market(members, metrics_out: list | None = None) -> tuple[float, np.ndarray,
         L.buf = buf.ctypes.data
         mt = ens.metrics                   # fresh: the Ensemble was built, not run
         assert mt.d == 0, "the limit knows no NE sets"
-        L.kw, L.LKN, L.band, L.tol, L.L, L.wpos = mt.kw, mt.ring.size, int(mt.band), mt.tol, mt.L, 0
+        L.kw, L.band, L.tol, L.L = mt.kw, int(mt.band), mt.tol, mt.L
         for name in METRIC_ARRAYS:
             setattr(L, name, getattr(mt, name).ctypes.data)
         dt = lib.limit_run(ctypes.byref(L), sc.n_steps)
@@ -98,7 +99,6 @@ def market(members, metrics_out: list | None = None) -> tuple[float, np.ndarray,
             raise RuntimeError(f"the limit loop's FMU call failed at step {int(-dt) - 1}")
         cur = X if L.X == X.ctypes.data else Xn
         if metrics_out is not None:
-            mt.wpos = L.wpos
             metrics_out.append(mt)
         del keep
         return dt, cur[1].copy(), cur[0].copy()

@@ -40,16 +40,17 @@ typedef struct {
     bitgen_t **bg;                /* K, or NULL: no noise */
     double *buf;                  /* K x (N + 2) scratch */
     /* the analysis: arrays of a metrics.Metrics (its names), K x n unless said */
-    int64_t kw, LKN, band;
+    int64_t kw, band;
     double tol;
-    double *ring, *psum, *avg;    /* ring: L x K x n */
+    double *ring, *psum, *avg;    /* ring: each element's last m values, one after the other */
     int64_t *rpos;
+    const int64_t *rbeg, *rend;   /* each element's ring, [rbeg, rend) */
     const int64_t *mlen, *Mmax;   /* Mmax: K */
     const double *f, *inv_p, *ne, *inv_scale;
     int64_t *last_out;            /* K */
     double *ierr, *dmax, *dlast;  /* K */
     double *ref, *Ws, *Ws2, *As, *Rs2, *Rmax, *Rmin;
-    int64_t L, wpos;
+    int64_t L;
 } Limit;
 
 /* Runs `steps` communication steps; returns the seconds spent, or -(1 + step) on an FMI error.
@@ -64,20 +65,19 @@ double limit_run(Limit *L, int64_t steps) {
         const double t = L->t0 + (double)k * L->h;
         double *Z = X, *U = X + KN, *XI = X + 2 * KN, *F = X + 3 * KN;
         {   /* the analysis at t_k */
-            double *wrow = L->ring + L->wpos * KN;
             for (e = 0; e < KN; e++) {
-                const double old = L->ring[L->rpos[e]];
+                const int64_t at = L->rpos[e];
+                const double old = L->ring[at];
                 double v = L->psum[e] + U[e], p;
-                wrow[e] = U[e];
+                L->ring[at] = U[e];
                 v = v - old;
                 L->psum[e] = v;
                 p = L->f[e] * old;
                 v = (v + p) * L->inv_p[e];
                 if (k < L->mlen[e]) v = U[e];
                 L->avg[e] = v;
-                L->rpos[e] = L->rpos[e] + KN >= L->LKN ? L->rpos[e] + KN - L->LKN : L->rpos[e] + KN;
+                L->rpos[e] = at + 1 == L->rend[e] ? L->rbeg[e] : at + 1;
             }
-            L->wpos = L->wpos + 1 < L->L ? L->wpos + 1 : 0;
             if (L->band)
                 for (m = 0; m < K; m++) {
                     double dist = 0.0;

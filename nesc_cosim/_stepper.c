@@ -12,7 +12,7 @@
 #include <time.h>
 
 #define JUMP 10.0   /* master.Ensemble.JUMP */
-#define JUMPS 3     /* master.Ensemble.JUMPS */
+#define JUMPS 2     /* master.Ensemble.JUMPS */
 
 #include "numpy/random/bitgen.h" /* numpy's bit generators (plain C; distributions.h needs Python.h) */
 /* numpy's normal sampler, from numpy/random/lib/libnpyrandom.a: Generator.standard_normal's numbers */

@@ -273,17 +273,20 @@ class Ensemble:
     # An FMU whose integrator blew up grows geometrically per step (mode 8: x100 a step, three steps
     # there); a cost that follows a diverging controller grows at the controller's pace (NESC at 8x its
     # gain on the market: measured below) and its rise from the one bound to the other is slow.
-    # And the output must have blown up by itself first: JUMPS steps in a row on which some output
+    # And the output must have blown up by itself first: JUMPS (2) steps in a row on which some output
     # grew JUMP-fold (beyond JUMP times its start), on the first of them no action moving more than
     # MOVE times its dither's move in a step plus 1e-3 of its scale. An FMU that blows up by itself does so
     # geometrically, before the controller answers (mode 8: J 1.1 -> 100 -> 1e4 -> 1e6, the action
     # still on the first step, running away two steps later). A cost that explodes behind a diverging
     # controller follows the actions, which run first (the exponential game's exp(u) at 8 and 16 times
     # its gain on the 9-point tuning grid: 114 of 9220 members were the FMU's fault before); a cost
-    # that starts at 0 may jump JUMP-fold once, smoothly, as its actions start to move, not three times;
+    # that starts at 0 may jump JUMP-fold once, smoothly, as its actions start to move, not twice;
     # a controller exploding threefold a step moves its actions far more than its dither does (newton at
-    # 16x on the congested market, blamed on its FMU while "still" meant a dither amplitude, 20 kW).
-    GROWTH, ACTION_RANGE, FAST, MOVE, JUMP, JUMPS = 1e9, 1e4, 1.0, 2.0, 10.0, 3   # JUMP(S): _stepper.c's too
+    # 16x on the congested market, blamed on its FMU while "still" meant a dither amplitude, 20 kW). The
+    # stiff mass-damper under RK4 (tests/test_cvode.py) jumps 2e9-fold in one step while its action
+    # moves 0.02 of its scale of 1, then passes both bounds on the next: its FMU's (three steps in a
+    # row came too late there: the bound was passed on the second).
+    GROWTH, ACTION_RANGE, FAST, MOVE, STILL, JUMP, JUMPS = 1e9, 1e4, 1.0, 2.0, 0.05, 10.0, 2   # JUMP(S): _stepper.c's too
 
     def _growth_watch(self, members: list[Scenario]) -> None:
         """Where an FMU output grows without bound: an exchanged output beyond GROWTH times its
@@ -303,10 +306,10 @@ class Ensemble:
                 scale[k, j] = max([1.0] + vals)
         self.alim = self.ACTION_RANGE * scale
         # how far an action moves in a step and counts as still: MOVE times its dither's own move in a
-        # step (a 2 pi kappa h) plus 1e-3 of its scale
+        # step (a 2 pi kappa h) plus STILL of its scale
         dstep = np.array([[a.a * 2.0 * math.pi * a.kappa * m.step for a in m.agents] for m in members],
                          dtype=float).reshape(K, plan.n)
-        self.mlim = np.ascontiguousarray(self.MOVE * dstep + 1e-3 * scale)
+        self.mlim = np.ascontiguousarray(self.MOVE * dstep + self.STILL * scale)
         self.jlim = np.ascontiguousarray(self.JUMP * start)
         self.po = np.ascontiguousarray(np.abs(self.SIG[:, plan.chk_cols]))   # the previous step's |outputs|
         self.jump = np.zeros(K, np.int64)          # an output blew up by itself (JUMPS JUMP-fold steps)
