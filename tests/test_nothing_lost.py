@@ -446,13 +446,15 @@ def test_a_zip_bomb_is_refused_before_extraction(cli, tmp_path):
     text = (SCENARIOS / "quadratic_nesc.toml").read_text()
     scn = tmp_path / "bomb.toml"
     scn.write_text(text.replace('fmu = "QuadraticGame"', f'fmu = "{bomb}"'))
-    before = set(Path(os.environ.get("TMPDIR", "/tmp")).glob("nesc-fmu-*"))
+    # a temporary folder of its own: the parallel suite's other runs extract FMUs into /tmp meanwhile
+    own = tmp_path / "tmp"
+    own.mkdir()
     for cmd in (["check", str(scn)], ["run", str(scn), "--no-progress", "--out", str(tmp_path / "b.rrd")]):
-        r = cli(*cmd)
+        r = cli(*cmd, env={"TMPDIR": str(own)})
         assert r.returncode == 2, r.stderr
         assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
         assert "member resources/zeros.bin unpacks to 20.97 MB" in r.stderr and "NESC_COSIM_MAX_RATIO" in r.stderr
-    assert set(Path(os.environ.get("TMPDIR", "/tmp")).glob("nesc-fmu-*")) <= before
+    assert not list(own.glob("nesc-fmu-*"))
     r = cli("check", str(SCENARIOS / "quadratic_nesc.toml"), env={"NESC_COSIM_MAX_UNPACKED": "1000"})
     assert r.returncode == 2 and "more than 1e-06 GB (NESC_COSIM_MAX_UNPACKED, bytes)" in r.stderr, r.stderr
     from nesc_cosim import ssp
