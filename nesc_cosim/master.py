@@ -275,7 +275,7 @@ class Ensemble:
     # gain on the market: measured below) and its rise from the one bound to the other is slow.
     # And the output must have blown up by itself first: JUMPS (2) steps in a row on which some output
     # grew JUMP-fold (beyond JUMP times its start), on the first of them no action moving more than
-    # MOVE times its dither's move in a step plus 1e-3 of its scale. An FMU that blows up by itself does so
+    # MOVE times its dither's move in a step plus STILL of its scale. An FMU that blows up by itself does so
     # geometrically, before the controller answers (mode 8: J 1.1 -> 100 -> 1e4 -> 1e6, the action
     # still on the first step, running away two steps later). A cost that explodes behind a diverging
     # controller follows the actions, which run first (the exponential game's exp(u) at 8 and 16 times
@@ -466,6 +466,10 @@ class Faults:
         """Whether member m's applied actions are plausible numbers."""
         return self._plausible(self.ens.SIG[m, : self.plan.n])
 
+    def _who(self, m: int, j: int) -> str:
+        """How a controller message names agent j of member m."""
+        return f"agent '{self.plan.sc.agents[j].name}'" + ("" if self.plan.K == 1 else f" of member {m}")
+
     def _diverged(self, m: int, t: float, then: str):
         """The error naming member m's agent whose u is beyond its action range (ACTION_RANGE times
         its scale) or not finite, in either state buffer; None when every u is in range."""
@@ -477,8 +481,7 @@ class Faults:
         if not out.any():
             return None
         j = int(np.argmax(out))
-        a = self.plan.sc.agents[j]
-        who = f"agent '{a.name}'" + ("" if self.plan.K == 1 else f" of member {m}")
+        who = self._who(m, j)
         err = FMUError("", "", t, "")
         err.args = (f"{who}: its controller diverged (u = {float(ens.X[0][1, m, j]):.4g}, beyond 1e4 times its "
                     f"scale) by t = {t:g} s, {then}; a smaller gamma or epsilon, or nesc-cosim tune, may help",)
@@ -510,8 +513,7 @@ class Faults:
             return
         if not applied_ok:      # the cause is a controller, not the FMU: name the agent and its state
             j = int(np.argmax(~np.isfinite(SIG[m, : plan.n])))
-            a = plan.sc.agents[j]
-            who = f"agent '{a.name}'" + ("" if plan.K == 1 else f" of member {m}")
+            who = self._who(m, j)
             err = FMUError(inst, "fmi2DoStep", t, "")
             err.args = (f"{who}: its controller diverged (the applied action u + a mu = {float(SIG[m, j]):.4g}) "
                         f"at t = {t:g} s, so {colname} = {value!r}; a smaller gamma or epsilon, or "
@@ -524,8 +526,7 @@ class Faults:
             # an output grew past its bound as the actions ran away, or went to inf at once as they
             # moved: the controller drove it there (inf at once with the actions still is the FMU's)
             j = int(np.argmax(np.where(np.isfinite(moved), moved, np.inf)))
-            a = plan.sc.agents[j]
-            who = f"agent '{a.name}'" + ("" if plan.K == 1 else f" of member {m}")
+            who = self._who(m, j)
             gname = plan.col_names[int(ens.gcol[m])]
             err = FMUError(inst, "fmi2DoStep", t, "")
             err.args = (f"{who}: its controller diverged (the applied action u + a mu ran from "
