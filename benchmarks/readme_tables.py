@@ -3,7 +3,8 @@
 OUT is the folder of ``nesc-cosim bench SPEC`` (bench/matrix/ or bench/tuned/). From bench.csv it
 prints the matrix table (per problem and algorithm "converged/members, median time to the NE",
 with the diverged and failed seeds), from tuned.csv the tuned one ("median @ best gain", "+" / "-" where
-the best is still at the grid's upper / lower edge), each as README shows it; nothing is rerun, so the tables
+the best is still at the grid's upper / lower edge, and ", ε×2" where the best multiplier of the
+algorithm's own parameter is not 1), each as README shows it; nothing is rerun, so the tables
 of README's "A benchmark matrix" section come back from a bench's files in one command.
 """
 
@@ -37,7 +38,12 @@ def tuned_cell(r: dict) -> str:
     if not r["best gain"]:
         return "—"
     edge = {"high": "+", "low": "-"}.get(r["at the grid's edge"], "")
-    return f"{float(r['time to NE median s']):.0f} s @ {r['best gain']}{edge}"
+    text = f"{float(r['time to NE median s']):.0f} s @ {r['best gain']}{edge}"
+    own = r.get("best own x", "")
+    if own and own != "1":      # tune.own: its own parameter's multiplier where it is not the template's
+        sym = {"epsilon": "ε", "washout": "washout", "reg": "reg"}.get(r["own parameter"], r["own parameter"])
+        text += f", {sym}×{own}" + {"high": "+", "low": "-"}.get(r.get("at the own grid's edge", ""), "")
+    return text
 
 
 def tables(out: Path) -> str:

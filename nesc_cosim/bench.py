@@ -55,10 +55,17 @@ class Cell:
     file: Path
     step: float = 0.0           # the communication step h of a step study (0: the template's)
     noise: float | None = None  # a noise study: the multiplier of the template's measurement noise sigma
+    own: float = 1.0            # the multiplier of the algorithm's own parameter (problems.OWN; a tuned bench)
+
+    @property
+    def point(self) -> tuple:
+        """(gain, own): where the cell sits on its algorithm's tuning grid."""
+        return (self.gain, self.own)
 
     @property
     def label(self) -> str:
         return f"{self.problem} / {self.algorithm}" + (f" / gain {self.gain:g}" if self.gain != 1.0 else "") \
+            + (f" / {pb.OWN[self.algorithm]} x{self.own:g}" if self.own != 1.0 else "") \
             + (f" / h {self.step:g}" if self.step else "") + (f" / noise x{self.noise:g}" if self.noise is not None
                                                              else "")
 
@@ -75,7 +82,7 @@ class BenchSpec:
     algorithms: tuple
     gains: tuple
     draw: tuple = ()            # what each seed draws besides its noise ([sweep.draw] of every cell)
-    tune: tuple = ()            # (gains grid, widen, ripple budget): each algorithm tuned per problem
+    tune: tuple = ()            # (gains grid, widen, (ripple, bias) budget, horizon, own grid): see _read_tune
     steps: tuple = ()           # a step study: every cell at each communication step h (finest last)
     noise: tuple = ()           # a noise study: every cell at each multiple of its template's sigma (increasing)
 
@@ -158,12 +165,16 @@ def load(path: str | Path, out: str | Path | None = None, seeds: int | None = No
 
 
 def _read_tune(b, gains_given: bool) -> tuple:
-    """[bench] tune = { gains = [...], widen = 2, ripple = 0.05, bias = 0.01, horizon = 3 }: every
-    algorithm's gain searched per problem on the same grid, widened by factors of 2 (at most
-    ``widen`` times per side) while the best is at an edge; ``ripple`` and ``bias`` (relative
-    medians, optional) are the common budget a cell must keep to count (the dither amplitude is the
-    template's, the same for all); ``horizon`` (optional): each problem is run once more, every
-    algorithm at its best gain, over ``horizon`` times the slowest best median time to the NE."""
+    """[bench] tune = { gains = [...], widen = 2, ripple = 0.05, bias = 0.01, horizon = 3,
+    own = [0.5, 1, 2] }: every algorithm's gain searched per problem on the same grid, widened by
+    factors of 2 (at most ``widen`` times per side) while the best is at an edge; ``ripple`` and
+    ``bias`` (relative medians, optional) are the common budget a cell must keep to count (the
+    dither amplitude is the template's, the same for all); ``own`` (optional, multipliers with 1
+    among them): then each algorithm's own parameter (problems.OWN: epsilon, a washout corner,
+    tikhonov's weight) searched at its best gain on that grid, widened the same way (a coordinate
+    search: gain first, then its own parameter); ``horizon`` (optional): each problem is run once
+    more, every algorithm at its best point, over ``horizon`` times the slowest best median time
+    to the NE."""
     if gains_given:
         raise b.err("gains", "is the tuning grid's job when tune is given: put it in tune.gains")
     t = b.table("tune")
@@ -178,22 +189,28 @@ def _read_tune(b, gains_given: bool) -> tuple:
     horizon = t.number("horizon", 0.0, nonneg=True)
     if horizon and horizon < 1.0:
         raise t.err("horizon", f"is a multiple of the slowest tuned time to the NE: at least 1, got {horizon:g}")
+    own = t.raw("own", [])
+    if not isinstance(own, list) or (own and (len(own) < 3 or len(set(own)) != len(own) or 1 not in own or not all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and x > 0 for x in own))):
+        raise t.err("own", "must be a list of at least 3 distinct positive multipliers of each algorithm's own "
+                           "parameter, 1 among them (the gain search's point)")
     t.done()
-    return (tuple(sorted(float(g) for g in gains)), widen, (ripple, bias), horizon)
+    return (tuple(sorted(float(g) for g in gains)), widen, (ripple, bias), horizon, tuple(sorted(float(x) for x in own)))
 
 
 def cells(spec: BenchSpec, grids: dict | None = None) -> list[Cell]:
     """The cells, each written as a scenario file (rewritten only when its text changes); with
-    ``grids``, (problem, algorithm) -> its own gains (a tuning round)."""
+    ``grids``, (problem, algorithm) -> its own points (gain, own) (a tuning round)."""
     folder = spec.out / "scenarios"
     folder.mkdir(parents=True, exist_ok=True)
     out = []
     named = grids is not None or len(spec.gains) > 1
     for name, kind, params in spec.problems:
         for algo in spec.algorithms:
-            for gain, h, x in ((g, h, x) for g in (grids[(name, algo)] if grids is not None else spec.gains)
-                               for h in (spec.steps or (0.0,)) for x in (spec.noise or (None,))):
-                raw = pb.scenario_dict(kind, algo, dict(params), gain, spec.tolerance)
+            points = grids[(name, algo)] if grids is not None else [(g, 1.0) for g in spec.gains]
+            for (gain, own), h, x in ((pt, h, x) for pt in points
+                                      for h in (spec.steps or (0.0,)) for x in (spec.noise or (None,))):
+                raw = pb.scenario_dict(kind, algo, dict(params), gain, spec.tolerance, own)
                 if h:
                     raw["run"]["step"] = h
                 if x is not None and "noise" in raw:      # the template's sigma, scaled (x 0: no noise)
@@ -206,11 +223,11 @@ def cells(spec: BenchSpec, grids: dict | None = None) -> list[Cell]:
                     raw["sweep"] = {"draw": dict(spec.draw)}
                 text = ("# written by nesc-cosim bench from " + spec.file.name + "; run it with nesc-cosim run\n"
                         + scn._dump_toml(raw))
-                f = folder / (f"{name}__{algo}" + (f"__g{gain:g}" if named else "") + (f"__h{h:g}" if h else "")
-                              + (f"__n{x:g}" if x is not None else "") + ".toml")
+                f = folder / (f"{name}__{algo}" + (f"__g{gain:g}" if named else "") + (f"__o{own:g}" if own != 1.0 else "")
+                              + (f"__h{h:g}" if h else "") + (f"__n{x:g}" if x is not None else "") + ".toml")
                 if not f.is_file() or f.read_text() != text:
                     f.write_text(text)
-                out.append(Cell(name, params, algo, gain, f, h, x))
+                out.append(Cell(name, params, algo, gain, f, h, x, own))
     return out
 
 
@@ -271,43 +288,67 @@ def run(spec: BenchSpec, executor, *, progress: bool = True, fresh: bool = False
 def _run_tuned(spec: BenchSpec, executor, *, progress: bool, fresh: bool) -> "BenchResult":
     """Rounds of cells: every (problem, algorithm) on the tuning grid; where its best gain is at
     the grid's edge, the grid grows by a factor of 2 on that side (at most ``widen`` times), and
-    the new cells run; cells already run are resumed, never run twice."""
+    the new cells run; then (tune.own) each algorithm's own parameter on its grid at the best
+    gain, widened the same way. Cells already run are resumed, never run twice."""
     from .sweep_outputs import Renderer
 
-    base, widen, budget, horizon = spec.tune
-    grids = {(name, algo): list(base) for name, _, _ in spec.problems for algo in spec.algorithms}
-    grown = {k: [0, 0] for k in grids}
+    base, widen, budget, horizon, own_grid = spec.tune
+    gains = {(name, algo): list(base) for name, _, _ in spec.problems for algo in spec.algorithms}
+    owns: dict = {}         # (problem, algorithm) -> (its best gain, its own grid) once the gain search settled
+    grown = {k: [0, 0] for k in gains}
     renderer = Renderer({"nesc_cosim.bench:figure": "matplotlib", "nesc_cosim.bench:record": "rerun"}, start=False)
     resumed, ran = 0, set()
+
+    def points(key):
+        pts = [(g, 1.0) for g in gains[key]]
+        if key in owns:
+            g0, ms = owns[key]
+            pts += [(g0, m) for m in ms if m != 1.0]
+        return pts
+
+    def widened(grid: list, best: float, key) -> bool:
+        if best == grid[0] and grown[key][0] < widen:
+            grid.insert(0, best / 2.0)
+            grown[key][0] += 1
+            return True
+        if best == grid[-1] and grown[key][1] < widen:
+            grid.append(best * 2.0)
+            grown[key][1] += 1
+            return True
+        return False
+
     try:
         with scn.shared_fmus():
             while True:
+                grids = {k: points(k) for k in gains}
                 cs = cells(spec, grids)
                 jobs = [(_sweep_of(spec, c), spec.out / "cells" / c.file.stem) for c in cs]
                 new = [j for c, j in zip(cs, jobs) if c.file not in ran]
                 got = sweep.run_many(new, executor, progress=progress, fresh=fresh and not ran,
-                                     desc=f"bench {spec.file.stem} (tuning)", on_tail=renderer.start)
+                                     desc=f"bench {spec.file.stem} (" + ("own parameters" if owns else "tuning") + ")",
+                                     on_tail=renderer.start)
                 resumed += got
                 ran |= {c.file for c in cs}
                 res = aggregate(spec, cs, jobs, write=False)
                 grew = False
-                for key, gains in grids.items():
-                    best = best_cell(res, key, budget)
-                    if best is None:
-                        continue
-                    g = best.cell.gain
-                    if g == gains[0] and grown[key][0] < widen:
-                        gains.insert(0, g / 2.0)
-                        grown[key][0] += 1
-                        grew = True
-                    elif g == gains[-1] and grown[key][1] < widen:
-                        gains.append(g * 2.0)
-                        grown[key][1] += 1
-                        grew = True
+                for key in gains:
+                    if key in owns:          # its own parameter, at its best gain
+                        best = best_cell(res, key, budget, gain=owns[key][0])
+                        grew |= best is not None and widened(owns[key][1], best.cell.own, key)
+                    elif not owns:
+                        best = best_cell(res, key, budget)
+                        grew |= best is not None and widened(gains[key], best.cell.gain, key)
+                if not grew and own_grid and not owns:      # the gain search has settled: the own round
+                    for key in gains:
+                        best = best_cell(res, key, budget)
+                        if key[1] in pb.OWN and best is not None:
+                            owns[key] = (best.cell.gain, list(own_grid))
+                            grown[key] = [0, 0]
+                            grew = True
                 if not grew:
                     break
             res = aggregate(spec, cs, jobs, renderer=None, write=True, draw=False)
-            res.tuned = tuned_rows(res, grids, budget)
+            res.tuned = tuned_rows(res, gains, owns, budget)
             best = BenchResult(spec, [r.best for r in res.tuned if r.best is not None], tuned=res.tuned)
             write_text(spec.out / "tuned.csv", _csv(best.tuned_table_rows()))
             write_text(spec.out / "tuned.md", best.tuned_markdown())
@@ -336,12 +377,15 @@ def _csv(rows: list[list[str]]) -> str:
     return buf.getvalue()
 
 
-def best_cell(res: "BenchResult", key: tuple, budget: tuple = (0.0, 0.0)) -> "CellResult | None":
-    """The cell of (problem, algorithm) with the shortest median time to the NE among those where
-    at least half the seeds converged and the median ripple and bias stay within the budget (0:
-    none)."""
-    ok = [r for r in res.cells if (r.cell.problem, r.cell.algorithm) == key and not _why_not(r, budget)]
-    return min(ok, key=lambda r: (r.median(r.t_ne), r.cell.gain)) if ok else None
+def best_cell(res: "BenchResult", key: tuple, budget: tuple = (0.0, 0.0), gain: float | None = None) \
+        -> "CellResult | None":
+    """The cell of (problem, algorithm) (at ``gain``, if given) with the shortest median time to
+    the NE among those where at least half the seeds converged and the median ripple and bias
+    stay within the budget (0: none); ties go to the lower gain, then to the own parameter
+    nearest the template's."""
+    ok = [r for r in res.cells if (r.cell.problem, r.cell.algorithm) == key and (gain is None or r.cell.gain == gain)
+          and not _why_not(r, budget)]
+    return min(ok, key=lambda r: (r.median(r.t_ne), r.cell.gain, abs(math.log(r.cell.own)))) if ok else None
 
 
 def _why_not(r: "CellResult", budget: tuple) -> str:
@@ -384,8 +428,8 @@ def _rehorizon(spec: BenchSpec, tuned: list, factor: float, executor, progress: 
                          + (("stop_time", horizons[name]),)))
         for t in tuned:
             if t.problem == name and t.best is not None:
-                grids[(new, t.algorithm)] = [t.best.cell.gain]
-    head = ["problem", "horizon s", "algorithm", "gain", "converged", "members", "time to NE q1 s",
+                grids[(new, t.algorithm)] = [t.best.cell.point]
+    head = ["problem", "horizon s", "algorithm", "gain"] + (["own x"] if spec.tune[4] else []) + ["converged", "members", "time to NE q1 s",
             "time to NE median s", "time to NE q3 s", "censored", "final distance median"]
     if not problems:
         return [head], 0
@@ -398,7 +442,8 @@ def _rehorizon(spec: BenchSpec, tuned: list, factor: float, executor, progress: 
     for r in res.cells:
         q1, med, q3 = r.quartiles(r.t_ne)
         p = names[r.cell.problem]
-        rows.append([p, f"{horizons[p]:g}", r.cell.algorithm, f"{r.cell.gain:g}", str(r.verdicts.get("converged", 0)),
+        rows.append([p, f"{horizons[p]:g}", r.cell.algorithm, f"{r.cell.gain:g}"]
+                    + ([f"{r.cell.own:g}"] if spec.tune[4] else []) + [str(r.verdicts.get("converged", 0)),
                      str(r.members), _fmt_t(q1), _fmt_t(med), _fmt_t(q3), str(sum(1 for t in r.t_ne if t == math.inf)),
                      _fmt(r.median(r.final_error))])
     return rows, got
@@ -417,29 +462,46 @@ class Tuned:
     higher_ok: bool = True      # (a faster one that does not count is said so)
     lower_why: str = ""
     higher_why: str = ""
+    owns: tuple = ()            # its own parameter's grid (multipliers), searched at its best gain; () none
+    own_edge: str = ""          # as edge, on that grid
+    own_lower: float = math.nan     # as lower / higher, at the neighbouring multipliers
+    own_higher: float = math.nan
+    own_lower_why: str = ""
+    own_higher_why: str = ""
 
 
-def tuned_rows(res: "BenchResult", grids: dict, budget: tuple) -> list[Tuned]:
+def tuned_rows(res: "BenchResult", gains: dict, owns: dict, budget: tuple) -> list[Tuned]:
+    """One Tuned per (problem, algorithm): its best cell and its sensitivity, the times at the
+    neighbouring gains (at the template's own parameter, where the gain was searched) and at the
+    neighbouring multipliers of its own parameter (at the best gain) over the best's."""
     out = []
-    by = {(r.cell.problem, r.cell.algorithm, r.cell.gain): r for r in res.cells}
-    for (p, a), gains in grids.items():
+    by = {(r.cell.problem, r.cell.algorithm, r.cell.gain, r.cell.own): r for r in res.cells}
+    for (p, a), grid in gains.items():
         best = best_cell(res, (p, a), budget)
+        own_grid = tuple(owns[(p, a)][1]) if (p, a) in owns else ()
         if best is None:
-            out.append(Tuned(p, a, tuple(gains), None, "", math.nan, math.nan))
+            out.append(Tuned(p, a, tuple(grid), None, "", math.nan, math.nan, owns=own_grid))
             continue
-        i = gains.index(best.cell.gain)
         t = best.median(best.t_ne)
 
-        def ratio(j: int) -> tuple[float, bool, str]:
-            if not 0 <= j < len(gains):
+        def ratio(cell) -> tuple[float, bool, str]:
+            if cell is None:
                 return math.nan, True, ""
-            other = by[(p, a, gains[j])]
-            why = _why_not(other, budget)
-            return (other.median(other.t_ne) / t if t > 0 else math.nan), not why, why
+            why = _why_not(cell, budget)
+            return (cell.median(cell.t_ne) / t if t > 0 else math.nan), not why, why
 
-        edge = "low" if i == 0 else "high" if i == len(gains) - 1 else ""
-        (lo, lo_ok, lo_why), (hi, hi_ok, hi_why) = ratio(i - 1), ratio(i + 1)
-        out.append(Tuned(p, a, tuple(gains), best, edge, lo, hi, lo_ok, hi_ok, lo_why, hi_why))
+        g0 = owns[(p, a)][0] if (p, a) in owns else best.cell.gain
+        i = grid.index(g0)
+        edge = "low" if i == 0 else "high" if i == len(grid) - 1 else ""
+        (lo, lo_ok, lo_why), (hi, hi_ok, hi_why) = (
+            ratio(by.get((p, a, grid[j], 1.0)) if 0 <= j < len(grid) else None) for j in (i - 1, i + 1))
+        row = Tuned(p, a, tuple(grid), best, edge, lo, hi, lo_ok, hi_ok, lo_why, hi_why, owns=own_grid)
+        if own_grid:
+            k = own_grid.index(best.cell.own)
+            row.own_edge = "low" if k == 0 else "high" if k == len(own_grid) - 1 else ""
+            (row.own_lower, _, row.own_lower_why), (row.own_higher, _, row.own_higher_why) = (
+                ratio(by.get((p, a, g0, own_grid[j])) if 0 <= j < len(own_grid) else None) for j in (k - 1, k + 1))
+        out.append(row)
     return out
 
 
@@ -513,20 +575,26 @@ class BenchResult:
     TUNED_HEAD = ("problem", "algorithm", "best gain", "at the grid's edge", "gains searched", "converged",
                   "members", "time to NE q1 s", "time to NE median s", "time to NE q3 s", "ripple median",
                   "bias median", "time at the lower gain / best", "time at the higher gain / best")
+    OWN_HEAD = ("own parameter", "best own x", "at the own grid's edge", "own x searched",
+                "time at the lower own / best", "time at the higher own / best")
 
     def tuned_table_rows(self) -> list[list[str]]:
-        out = [list(self.TUNED_HEAD)]
+        owned = bool(self.spec.tune and self.spec.tune[4])      # tune.own: the own parameter's columns
+        out = [list(self.TUNED_HEAD) + (list(self.OWN_HEAD) if owned else [])]
         for t in self.tuned or []:
             b = t.best
+            own = ([pb.OWN.get(t.algorithm, ""), "" if b is None or not t.owns else f"{b.cell.own:g}", t.own_edge,
+                    " ".join(f"{m:g}" for m in t.owns), _fmt_ratio(t.own_lower, t.own_lower_why),
+                    _fmt_ratio(t.own_higher, t.own_higher_why)] if owned else [])
             if b is None:
                 out.append([t.problem, t.algorithm, "", "", " ".join(f"{g:g}" for g in t.gains), "0", "", "", "", "",
-                            "", "", "", ""])
+                            "", "", "", ""] + own)
                 continue
             q1, med, q3 = b.quartiles(b.t_ne)
             out.append([t.problem, t.algorithm, f"{b.cell.gain:g}", t.edge, " ".join(f"{g:g}" for g in t.gains),
                         str(b.verdicts.get("converged", 0)), str(b.members), _fmt_t(q1), _fmt_t(med), _fmt_t(q3),
                         _fmt(b.median(b.ripple)), _fmt(b.median(b.bias)), _fmt_ratio(t.lower, t.lower_why),
-                        _fmt_ratio(t.higher, t.higher_why)])
+                        _fmt_ratio(t.higher, t.higher_why)] + own)
         return out
 
     def tuned_markdown(self) -> str:
@@ -544,12 +612,14 @@ class BenchResult:
 
         studied = bool(self.spec.steps)        # a step study: the step h after the gain
         noisy = bool(self.spec.noise)          # a noise study: the multiplier of sigma after the gain
-        out = [list(self.HEAD[:3]) + (["step s"] if studied else []) + (["noise x"] if noisy else [])
-               + list(self.HEAD[3:])]
+        owned = _owned(self.spec)              # a tuned bench with tune.own: the own parameter's multiplier
+        out = [list(self.HEAD[:3]) + (["own x"] if owned else []) + (["step s"] if studied else [])
+               + (["noise x"] if noisy else []) + list(self.HEAD[3:])]
         for r in self.cells:
             v = r.verdicts
             q1, med, q3 = r.quartiles(r.t_ne)
-            out.append([r.cell.problem, r.cell.algorithm, f"{r.cell.gain:g}"] + ([f"{r.cell.step:g}"] if studied else [])
+            out.append([r.cell.problem, r.cell.algorithm, f"{r.cell.gain:g}"] + ([f"{r.cell.own:g}"] if owned else [])
+                       + ([f"{r.cell.step:g}"] if studied else [])
                        + ([f"{r.cell.noise:g}"] if noisy else [])
                        + [str(r.members),
                         str(v.get(CONVERGED, 0)), str(v.get(NOT_CONVERGED, 0)), str(v.get(NO_NE, 0)),
@@ -700,10 +770,16 @@ def _curve(rows: list, cell: Cell, t: np.ndarray, curves: list, spec: BenchSpec)
     if not ok:
         return
     q = nan_quartiles(np.array(ok))                         # (members x times; the median as CellResult.median takes it)
-    head = [cell.problem, cell.algorithm, f"{cell.gain:g}"] + ([f"{cell.step:g}"] if spec.steps else []) \
+    head = [cell.problem, cell.algorithm, f"{cell.gain:g}"] + ([f"{cell.own:g}"] if _owned(spec) else []) \
+        + ([f"{cell.step:g}"] if spec.steps else []) \
         + ([f"{cell.noise:g}"] if spec.noise else [])
     for j in range(len(t)):
         rows.append(head + [f"{t[j]:g}", _fmt(q[1, j]), _fmt(q[0, j]), _fmt(q[2, j]), str(len(ok))])
+
+
+def _owned(spec: BenchSpec) -> bool:
+    """The spec tunes each algorithm's own parameter (tune.own): the tables carry its multiplier."""
+    return bool(spec.tune and spec.tune[4])
 
 
 def aggregate(spec: BenchSpec, cs: list[Cell], jobs: list, renderer=None, write: bool = True,
@@ -711,9 +787,11 @@ def aggregate(spec: BenchSpec, cs: list[Cell], jobs: list, renderer=None, write:
     results = []
     members_buf = io.StringIO()
     mw = csv.writer(members_buf, lineterminator="\n")
-    mw.writerow(["problem", "algorithm", "gain", "index", "seed", "status", "verdict", "time_to_ne", "censored",
-                 *COLUMNS])
-    curves = [["problem", "algorithm", "gain"] + (["step s"] if spec.steps else []) + (["noise x"] if spec.noise else [])
+    owned = _owned(spec)
+    mw.writerow(["problem", "algorithm", "gain"] + (["own x"] if owned else []) + ["index", "seed", "status", "verdict",
+                                                                                 "time_to_ne", "censored", *COLUMNS])
+    curves = [["problem", "algorithm", "gain"] + (["own x"] if owned else []) + (["step s"] if spec.steps else [])
+              + (["noise x"] if spec.noise else [])
               + ["time s", "distance median", "distance q1", "distance q3", "members"]]
     for cell, (sw, out) in zip(cs, jobs):
         done = sweep._load_done(Path(out) / "chunks")
@@ -733,7 +811,8 @@ def aggregate(spec: BenchSpec, cs: list[Cell], jobs: list, renderer=None, write:
             verdicts[m["verdict"]] = verdicts.get(m["verdict"], 0) + 1
             for c in cols:
                 cols[c].append(m[c])
-            mw.writerow([cell.problem, cell.algorithm, f"{cell.gain:g}", i, int(d["seed"]), status, m["verdict"],
+            mw.writerow([cell.problem, cell.algorithm, f"{cell.gain:g}"] + ([f"{cell.own:g}"] if owned else [])
+                        + [i, int(d["seed"]), status, m["verdict"],
                          "" if m["t_ne"] == math.inf else repr(m["t_ne"]), int(m["t_ne"] == math.inf),
                          *["" if m[c] != m[c] else repr(m[c]) for c in COLUMNS]])
         results.append(CellResult(cell, sw.n_members, verdicts, cols["t_ne"], cols["final_error"],
@@ -823,7 +902,8 @@ def draw(res: BenchResult):
                     ax.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, facecolor=NO_TIME[conv > 0][0], edgecolor="none",
                                            label=NO_TIME[conv > 0][1], zorder=1))
                 txt = (f"{med:.0f} s" if math.isfinite(med) else "not\nreached") + f"\n{conv}/{r.members}" \
-                    + (f"\ngain {r.cell.gain:g}" if tuned else "")
+                    + (f"\ngain {r.cell.gain:g}" if tuned else "") \
+                    + (f"\n{pb.OWN[a]} x{r.cell.own:g}" if tuned and r.cell.own != 1.0 else "")
                 ax.text(j, i, txt, ha="center", va="center", fontsize=7,    # dark text on the light (short) end
                         color="white" if math.isfinite(med) and med > mid else "black")
         ax.set_xticks(range(len(algos)), algos, rotation=30, ha="right", fontsize=8)

@@ -35,6 +35,13 @@ Algorithms (the equations are in nesc_cosim/controllers.py; interpretations here
   CDC 2019): Frihauf's update plus delta(t) (u - u0), delta = reg / sqrt(1 + t / reg_time), at the
   declaration's defaults (reg 0.1, reg_time 100 s).
 Their deviations from the papers are in nesc_cosim/controllers.py.
+
+Besides its gain (gamma), each algorithm but two has one parameter of its own that a tuned bench
+searches (OWN): epsilon, the rate of u over the filter's corner, where a law has a filter (nesc,
+nesc-full, frihauf-filtered, krstic-wang, fixed-time, newton); the washout corner of
+frihauf-washout (Hz, kappa / 5 in the template); tikhonov's regularisation weight reg. frihauf and
+pseudogradient have none: their laws take gamma and epsilon only as the product gamma eps, which
+the gain already scales.
 """
 
 from __future__ import annotations
@@ -49,6 +56,9 @@ ALGORITHMS = ESC + FULL
 RENAMED = {"stankovic": "frihauf-washout (Frihauf's update on a washed-out cost; Stankovic et al.'s scheme is a "
                         "discrete-time stochastic one with decreasing steps, not implemented)",
            "gradient": "nesc-full (NESC on the exact gradient); pseudogradient is plain pseudogradient play"}
+# each algorithm's own parameter besides its gain (the agent field a tuned bench scales; see above)
+OWN = {"nesc": "epsilon", "nesc-full": "epsilon", "frihauf-filtered": "epsilon", "krstic-wang": "epsilon",
+       "fixed-time": "epsilon", "newton": "epsilon", "frihauf-washout": "washout", "tikhonov": "reg"}
 SOURCES = {
     "nesc": "Krilasevic & Grammatico, An extremum seeking algorithm for monotone Nash equilibrium problems",
     "frihauf": "Frihauf, Krstic & Basar, Nash equilibrium seeking in noncooperative games, IEEE TAC 2012",
@@ -406,10 +416,14 @@ def ne_gap(problem: str, params: dict, u) -> float:
     return max(abs(ui - max(pr.lower, ui - fi)) for ui, fi in zip(u, F))
 
 
-def scenario_dict(problem: str, algorithm: str, params: dict, gain: float = 1.0, tolerance: float = 0.01) -> dict:
+def scenario_dict(problem: str, algorithm: str, params: dict, gain: float = 1.0, tolerance: float = 0.01,
+                  own: float = 1.0) -> dict:
     """The scenario of one cell: the problem's template with its ESC agents turned into
-    ``algorithm`` and their gamma scaled by ``gain``; the NE from the formula as [nash] (with the
-    directions of the NE set where it is one), judged at ``tolerance``."""
+    ``algorithm``, their gamma scaled by ``gain`` and the algorithm's own parameter (OWN) by
+    ``own``; the NE from the formula as [nash] (with the directions of the NE set where it is
+    one), judged at ``tolerance``."""
+    if own != 1.0 and algorithm not in OWN:
+        raise ValueError(f"{algorithm} has no parameter of its own besides its gain")
     pr = PROBLEMS[problem]
     p = {**pr.defaults, **params}
     N = int(p.pop("N"))
@@ -423,6 +437,9 @@ def scenario_dict(problem: str, algorithm: str, params: dict, gain: float = 1.0,
         if a["algorithm"] != "gradient" or grad is not None:        # the regulator is not a player here
             a = apply_algorithm(a, algorithm, grad)
             a["gamma"] = round(a["gamma"] * gain, 12)
+            if own != 1.0:
+                field = OWN[algorithm]
+                a[field] = round(a.get(field, _AGENT_DEFAULTS[field]) * own, 12)
             if algorithm == "krstic-wang" and (p.get("lag") or p.get("delay")):   # the plant's phase lag
                 w = 2.0 * math.pi * a["kappa"]
                 a["demod_phase"] = round(math.atan(w * float(p["lag"])) if p.get("lag") else
@@ -434,5 +451,16 @@ def scenario_dict(problem: str, algorithm: str, params: dict, gain: float = 1.0,
     raw["nash"] = dict(zip(agents, ne))
     if dirs:
         raw["analysis"]["nash_directions"] = [{a: v for a, v in zip(agents, d) if v} for d in dirs]
-    raw["title"] += f", {algorithm}" + (f", gain {gain:g}" if gain != 1.0 else "")
+    raw["title"] += f", {algorithm}" + (f", gain {gain:g}" if gain != 1.0 else "") \
+        + (f", {OWN[algorithm]} x{own:g}" if own != 1.0 else "")
     return raw
+
+
+def _agent_defaults() -> dict:
+    import dataclasses
+
+    from .scenario import Agent
+    return {f.name: f.default for f in dataclasses.fields(Agent)}
+
+
+_AGENT_DEFAULTS = _agent_defaults()

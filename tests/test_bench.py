@@ -259,6 +259,58 @@ def test_each_algorithm_is_tuned_on_the_same_grid_until_its_best_is_interior(tmp
         bench.load(f, out=tmp_path / "o2")
 
 
+def test_each_algorithms_own_parameter_is_tuned_at_its_best_gain(tmp_path):
+    """tune.own: after the gain search, each algorithm's own parameter (problems.OWN: NESC's
+    epsilon) is searched at its best gain on the multipliers given, widened like the gains; an
+    algorithm without one (Frihauf's law takes gamma eps as one product) keeps its gain search
+    only. The best is the fastest of all the cells searched, and its neighbours on both grids are
+    reported; no cell runs twice."""
+    import csv
+
+    f = tmp_path / "spec.toml"
+    f.write_text('[bench]\nseeds = 2\nseed = 5\nalgorithms = ["nesc", "frihauf"]\n'
+                 'tune = { gains = [0.5, 1.0, 2.0], widen = 1, ripple = 0.05, own = [0.5, 1, 2] }\n'
+                 '[problems.quadratic]\nq = 1.0\nstop_time = 600.0\n')
+    res = bench.run(bench.load(f, out=tmp_path / "out"), sweep.LocalExecutor(2), progress=False)
+    rows = {r.algorithm: r for r in res.tuned}
+    nesc, fri = rows["nesc"], rows["frihauf"]
+    assert fri.owns == () and nesc.best is not None and len(nesc.owns) >= 3
+    mine = [r for r in res.cells if r.cell.algorithm == "nesc"]
+    owned = [r for r in mine if r.cell.own != 1.0]
+    assert owned and {r.cell.gain for r in owned} == {nesc.best.cell.gain}   # at its best gain
+    assert {r.cell.own for r in owned} | {1.0} == set(nesc.owns)
+    for r in owned:      # the scaled parameter is in the cell's own scenario
+        sc = scenario.load(r.cell.file)
+        assert all(a.epsilon == pytest.approx(0.2 * r.cell.own) for a in sc.agents)
+    ok = [r for r in mine if not bench._why_not(r, res.spec.tune[2])]
+    assert nesc.best.median(nesc.best.t_ne) == min(r.median(r.t_ne) for r in ok)
+    assert all(x >= 1.0 for x in (nesc.own_lower, nesc.own_higher) if x == x)
+    table = list(csv.DictReader(open(tmp_path / "out" / "tuned.csv")))
+    by = {r["algorithm"]: r for r in table}
+    assert by["nesc"]["own parameter"] == "epsilon" and by["nesc"]["best own x"] == f"{nesc.best.cell.own:g}"
+    assert by["frihauf"]["own parameter"] == "" and by["frihauf"]["own x searched"] == ""
+    members = list(csv.DictReader(open(tmp_path / "out" / "members.csv")))
+    assert {m["own x"] for m in members if m["algorithm"] == "nesc"} == {f"{m:g}" for m in nesc.owns}
+    files = [p.name for p in (tmp_path / "out" / "cells").iterdir()]
+    assert len(files) == len(set(files)) == len(nesc.gains) + len(nesc.owns) - 1 + len(fri.gains)
+    with pytest.raises(scenario.ScenarioError, match="1 among them"):
+        f.write_text(f.read_text().replace("own = [0.5, 1, 2]", "own = [0.5, 2, 4]"))
+        bench.load(f, out=tmp_path / "o2")
+
+
+def test_the_own_parameters_are_the_laws_own():
+    """problems.OWN scales the field each law has besides gamma: frihauf-washout's corner, tikhonov's
+    weight; Frihauf's law has none (gamma eps is one product)."""
+    base = problems.scenario_dict("quadratic", "frihauf-washout", {"q": 1.0})
+    twice = problems.scenario_dict("quadratic", "frihauf-washout", {"q": 1.0}, own=2.0)
+    for a, b in zip(base["agents"].values(), twice["agents"].values()):
+        assert b["washout"] == pytest.approx(2.0 * a["washout"]) and b["epsilon"] == a["epsilon"]
+    tik = problems.scenario_dict("quadratic", "tikhonov", {"q": 1.0}, own=0.5)
+    assert all(a["reg"] == pytest.approx(0.05) for a in tik["agents"].values())    # the declaration's 0.1, halved
+    with pytest.raises(ValueError, match="no parameter of its own"):
+        problems.scenario_dict("quadratic", "frihauf", {"q": 1.0}, own=2.0)
+
+
 def test_a_non_quadratic_cost_shows_the_dithers_predicted_bias(tmp_path):
     """The exponential-cost game: the third derivative exp(e) does not vanish, so a dither of
     amplitude a leads the averaged dynamics to the root of exp(e_i) 2 I1(a)/a - 1 + k (S e)_i = 0,
