@@ -200,6 +200,26 @@ class Occupancy:
         return min(self.CORNERS, key=lambda c: int(boxes[c].sum()))
 
 
+def field_unit(agent, field: str) -> str:
+    """The unit of an agent's signal, from the FMUs' model descriptions (rerun's time-series views
+    have no axis titles: the legend entries carry it). u, z and the applied action are in the
+    driven variable's unit, the measurement in the measured one's, xi (a gradient estimate) in
+    their ratio ("" where a unit is unknown)."""
+    du = agent.drives[0].unit if agent.drives else ""
+    mu = agent.measures.unit if agent.measures is not None else ""
+    if field in ("u", "z", "applied"):
+        return du
+    if field == "measured":
+        return mu
+    if field == "xi":
+        return mu if agent.kind == "gradient" else f"{mu}/{du}" if mu and du else ""
+    return ""
+
+
+def with_unit(name: str, unit: str) -> str:
+    return f"{name} [{unit}]" if unit else name
+
+
 def fmu_entity(rr, ref) -> str:
     """Where a recorded FMU variable goes: /fmu/<instance>/<variable> (names escaped: 'der(x)', 'a[1]')."""
     return f"/fmu/{rr.escape_entity_path_part(ref.instance)}/{rr.escape_entity_path_part(ref.name)}"
@@ -249,11 +269,12 @@ class Layout:
                 # the applied action carries the dither and the measurement its echo: where many rows
                 # share a pixel the viewer draws their min-max band (its default average hides it)
                 agg = rr.components.AggregationPolicy.MinMax if f in ("applied", "measured") else None
-                rec.log(f"/{f}/{a.name}", rr.SeriesLines(colors=[PALETTE[j % len(PALETTE)]], names=[a.name],
+                rec.log(f"/{f}/{a.name}", rr.SeriesLines(colors=[PALETTE[j % len(PALETTE)]],
+                                                         names=[with_unit(a.name, field_unit(a, f))],
                                                          aggregation_policy=agg), static=True)
         for q, ref in enumerate(sc.record.variables):
-            rec.log(fmu_entity(rr, ref), rr.SeriesLines(colors=[PALETTE[q % len(PALETTE)]], names=[str(ref)]),
-                    static=True)
+            rec.log(fmu_entity(rr, ref), rr.SeriesLines(colors=[PALETTE[q % len(PALETTE)]],
+                                                        names=[with_unit(str(ref), ref.unit)]), static=True)
         rec.log("/scenario", rr.TextDocument(scenario_document(sc), media_type=rr.MediaType.MARKDOWN), static=True)
         if self.plane is not None:
             self.plane.draw_static(rec, rr)
@@ -270,7 +291,8 @@ class Layout:
             if v == v:
                 if style:
                     rec.log(f"/nash/{a.name}", rr.SeriesLines(colors=[PALETTE[j % len(PALETTE)]],
-                                                              names=[f"{a.name}*"], widths=[0.5]), static=True)
+                                                              names=[with_unit(f"{a.name}*", field_unit(a, "u"))],
+                                                              widths=[0.5]), static=True)
                 rec.send_columns(f"/nash/{a.name}", indexes=[rr.TimeColumn("sim_time", duration=np.array([t]))],
                                  columns=rr.Scalars.columns(scalars=np.array([v])))
 

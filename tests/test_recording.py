@@ -159,6 +159,25 @@ def test_applied_and_measured_are_drawn_as_min_max_bands(bilinear_run):
     assert policy.get("/u/player1") in (None, [])
 
 
+def test_legend_entries_carry_the_fmus_units(tmp_path):
+    """rerun's time-series views have no axis titles: each series' legend entry carries its unit
+    from the FMUs' model descriptions (the market's actions in kW, the regulator's measured excess
+    supply in kW, the price none), the NE lines too."""
+    out = tmp_path / "fd.rrd"
+    from conftest import run_cli
+
+    r = run_cli("run", str(SCENARIOS / "fixed_demand.toml"), "--stop-time", "2", "--no-progress", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    names = {}
+    for chunk in RrdReader(str(out)).stream():
+        rb = chunk.to_record_batch()
+        if "SeriesLines:names" in rb.schema.names:
+            names[chunk.entity_path] = rb.column("SeriesLines:names")[0].as_py()
+    assert names["/u/producer1"] == ["producer1 [kW]"] and names["/nash/producer2"] == ["producer2* [kW]"]
+    assert names["/measured/regulator"] == ["regulator [kW]"] and names["/xi/regulator"] == ["regulator [kW]"]
+    assert names["/u/regulator"] == ["regulator"] and names["/measured/producer1"] == ["producer1"]
+
+
 def test_a_streamed_file_holds_few_large_chunks_and_every_row(tmp_path):
     """A supervised run hands rows on in many small drains. Each send to rerun is a chunk per entity,
     and a file's footer keeps every chunk's metadata in memory to the end (~0.8 KB each): a writer
