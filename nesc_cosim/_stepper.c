@@ -134,6 +134,9 @@ typedef struct {
     int64_t *jrun, *jstill;   /* K: the current run of such steps, and whether its first had them still */
     const double *jlim;    /* K x nchk: JUMP times the start: smaller jumps are not looked at */
     double *po;            /* K x nchk: the previous step's |outputs| */
+    int64_t delayed, DL;   /* measurement delays: the ring's length, the longest delay + 1 steps */
+    const int64_t *dsteps; /* K x n: each element's delay in steps */
+    double *dbuf;          /* DL x K x n: slot k % DL holds step k's measurement */
 } Ctx;
 
 /* The nonlinear part of the fixed-time, newton and tikhonov laws after the linear step: the same
@@ -526,6 +529,17 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
                 }
             } else {
                 for (a = 0; a < n; a++) Ym[a] = row[meas_idx[a]];
+            }
+            if (x->delayed) {   /* store this step's y, feed the one d steps older: slot (k - d) mod DL, as
+                                 * the plain engine (the slots start with the first measurement, at t_0) */
+                const int64_t DL = x->DL, e0 = m * n, now = (k % DL) * KN + e0;
+                const int64_t *dm = x->dsteps + e0;
+                for (a = 0; a < n; a++) {
+                    int64_t kk = k - dm[a];
+                    x->dbuf[now + a] = Ym[a];
+                    kk = kk < 0 ? kk + DL : kk % DL;
+                    Ym[a] = x->dbuf[kk * KN + e0 + a];
+                }
             }
             if (!washed)
                 for (a = 0; a < n; a++) {

@@ -56,6 +56,7 @@ class Cell:
     step: float = 0.0           # the communication step h of a step study (0: the template's)
     noise: float | None = None  # a noise study: the multiplier of the template's measurement noise sigma
     own: float = 1.0            # the multiplier of the algorithm's own parameter (problems.OWN; a tuned bench)
+    delay: float | None = None  # a delay study: the players' measurement delay, s
 
     @property
     def point(self) -> tuple:
@@ -67,7 +68,8 @@ class Cell:
         return f"{self.problem} / {self.algorithm}" + (f" / gain {self.gain:g}" if self.gain != 1.0 else "") \
             + (f" / {pb.OWN[self.algorithm]} x{self.own:g}" if self.own != 1.0 else "") \
             + (f" / h {self.step:g}" if self.step else "") + (f" / noise x{self.noise:g}" if self.noise is not None
-                                                             else "")
+                                                             else "") \
+            + (f" / delay {self.delay:g} s" if self.delay is not None else "")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,6 +87,7 @@ class BenchSpec:
     tune: tuple = ()            # (gains grid, widen, (ripple, bias) budget, horizon, own grid): see _read_tune
     steps: tuple = ()           # a step study: every cell at each communication step h (finest last)
     noise: tuple = ()           # a noise study: every cell at each multiple of its template's sigma (increasing)
+    delays: tuple = ()          # a delay study: every cell at each measurement delay of its players, s (increasing)
 
 
 MAX_SEEDS = 10_000   # members per cell
@@ -131,6 +134,14 @@ def load(path: str | Path, out: str | Path | None = None, seeds: int | None = No
                              "measurement noise sigma")
     if noise and (tune or len(gains) > 1 or steps):
         raise b.err("noise", "a noise study runs one gain at one step: leave tune, steps and several gains out")
+    delays = b.raw("delay", [])
+    if not isinstance(delays, list) or (delays and (len(delays) < 2 or len(set(delays)) != len(delays) or not all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and 0 <= x <= 1e4 for x in delays))):
+        raise b.err("delay", "must be a list of at least 2 distinct measurement delays (>= 0 s; each a whole number "
+                             "of the cells' communication steps)")
+    if delays and (tune or len(gains) > 1 or steps or noise):
+        raise b.err("delay", "a delay study runs one gain at one step and noise level: leave tune, steps, noise and "
+                             "several gains out")
     b.done()
     pt = top.table("problems", {})
     probs = []
@@ -161,7 +172,7 @@ def load(path: str | Path, out: str | Path | None = None, seeds: int | None = No
     return BenchSpec(file=path, out=out_dir, seeds=n_seeds, seed=seed, chunk=chunk, tolerance=tol,
                      problems=tuple(probs), algorithms=tuple(algos), gains=tuple(float(g) for g in gains),
                      draw=draw, tune=tune, steps=tuple(sorted((float(h) for h in steps), reverse=True)),
-                     noise=tuple(sorted(float(x) for x in noise)))
+                     noise=tuple(sorted(float(x) for x in noise)), delays=tuple(sorted(float(x) for x in delays)))
 
 
 def _read_tune(b, gains_given: bool) -> tuple:
@@ -208,9 +219,9 @@ def cells(spec: BenchSpec, grids: dict | None = None) -> list[Cell]:
     for name, kind, params in spec.problems:
         for algo in spec.algorithms:
             points = grids[(name, algo)] if grids is not None else [(g, 1.0) for g in spec.gains]
-            for (gain, own), h, x in ((pt, h, x) for pt in points
-                                      for h in (spec.steps or (0.0,)) for x in (spec.noise or (None,))):
-                raw = pb.scenario_dict(kind, algo, dict(params), gain, spec.tolerance, own)
+            for (gain, own), h, x, dl in ((pt, h, x, dl) for pt in points for h in (spec.steps or (0.0,))
+                                          for x in (spec.noise or (None,)) for dl in (spec.delays or (None,))):
+                raw = pb.scenario_dict(kind, algo, dict(params), gain, spec.tolerance, own, dl or 0.0)
                 if h:
                     raw["run"]["step"] = h
                 if x is not None and "noise" in raw:      # the template's sigma, scaled (x 0: no noise)
@@ -224,10 +235,11 @@ def cells(spec: BenchSpec, grids: dict | None = None) -> list[Cell]:
                 text = ("# written by nesc-cosim bench from " + spec.file.name + "; run it with nesc-cosim run\n"
                         + scn._dump_toml(raw))
                 f = folder / (f"{name}__{algo}" + (f"__g{gain:g}" if named else "") + (f"__o{own:g}" if own != 1.0 else "")
-                              + (f"__h{h:g}" if h else "") + (f"__n{x:g}" if x is not None else "") + ".toml")
+                              + (f"__h{h:g}" if h else "") + (f"__n{x:g}" if x is not None else "")
+                              + (f"__d{dl:g}" if dl is not None else "") + ".toml")
                 if not f.is_file() or f.read_text() != text:
                     f.write_text(text)
-                out.append(Cell(name, params, algo, gain, f, h, x, own))
+                out.append(Cell(name, params, algo, gain, f, h, x, own, dl))
     return out
 
 
@@ -610,17 +622,11 @@ class BenchResult:
         that half the seeds or more did not reach: the censored column counts those)."""
         from .summary import CANNOT_JUDGE, CONVERGED, NO_NE, NOT_CONVERGED
 
-        studied = bool(self.spec.steps)        # a step study: the step h after the gain
-        noisy = bool(self.spec.noise)          # a noise study: the multiplier of sigma after the gain
-        owned = _owned(self.spec)              # a tuned bench with tune.own: the own parameter's multiplier
-        out = [list(self.HEAD[:3]) + (["own x"] if owned else []) + (["step s"] if studied else [])
-               + (["noise x"] if noisy else []) + list(self.HEAD[3:])]
+        out = [key_head(self.spec) + list(self.HEAD[3:])]      # (the cell's key: see key_head)
         for r in self.cells:
             v = r.verdicts
             q1, med, q3 = r.quartiles(r.t_ne)
-            out.append([r.cell.problem, r.cell.algorithm, f"{r.cell.gain:g}"] + ([f"{r.cell.own:g}"] if owned else [])
-                       + ([f"{r.cell.step:g}"] if studied else [])
-                       + ([f"{r.cell.noise:g}"] if noisy else [])
+            out.append(key_values(self.spec, r.cell)
                        + [str(r.members),
                         str(v.get(CONVERGED, 0)), str(v.get(NOT_CONVERGED, 0)), str(v.get(NO_NE, 0)),
                         str(v.get(CANNOT_JUDGE, 0)), str(v.get("failed", 0)), str(v.get(DIVERGED, 0)), _fmt_t(q1), _fmt_t(med), _fmt_t(q3),
@@ -650,13 +656,20 @@ class BenchResult:
         """A noise study: per (problem, algorithm, gain) the converged seeds, the median time to the
         NE (with its quartiles) and the median final distance at each multiple of the template's
         sigma, and the largest multiple up to which most seeds converge at every level."""
-        xs = list(self.spec.noise)
-        out = [["problem", "algorithm", "gain"] + [f"converged at x{x:g}" for x in xs]
-               + [f"time to NE s at x{x:g} (median [q1, q3])" for x in xs]
-               + [f"final distance median at x{x:g}" for x in xs] + ["converges up to"]]
+        return self._level_rows("noise", self.spec.noise, lambda x: f"x{x:g}")
+
+    def delay_rows(self) -> list[list[str]]:
+        """A delay study: as noise_rows, at each measurement delay."""
+        return self._level_rows("delay", self.spec.delays, lambda x: f"{x:g} s")
+
+    def _level_rows(self, attr: str, levels: tuple, name) -> list[list[str]]:
+        xs = list(levels)
+        out = [["problem", "algorithm", "gain"] + [f"converged at {name(x)}" for x in xs]
+               + [f"time to NE s at {name(x)} (median [q1, q3])" for x in xs]
+               + [f"final distance median at {name(x)}" for x in xs] + ["converges up to"]]
         by: dict = {}
         for r in self.cells:
-            by.setdefault((r.cell.problem, r.cell.algorithm, r.cell.gain), {})[r.cell.noise] = r
+            by.setdefault((r.cell.problem, r.cell.algorithm, r.cell.gain), {})[getattr(r.cell, attr)] = r
         for (p, a, g), per in by.items():
             conv = [per[x].verdicts.get("converged", 0) for x in xs]
             times = []
@@ -668,7 +681,7 @@ class BenchResult:
             for x, c in zip(xs, conv):
                 if 2 * c <= per[x].members:
                     break
-                upto = f"x{x:g}"
+                upto = name(x)
             out.append([p, a, f"{g:g}"] + [f"{c}/{per[x].members}" for x, c in zip(xs, conv)] + times
                        + [_fmt(per[x].median(per[x].final_error)) for x in xs]
                        + [upto or "not at the lowest level"])
@@ -770,9 +783,7 @@ def _curve(rows: list, cell: Cell, t: np.ndarray, curves: list, spec: BenchSpec)
     if not ok:
         return
     q = nan_quartiles(np.array(ok))                         # (members x times; the median as CellResult.median takes it)
-    head = [cell.problem, cell.algorithm, f"{cell.gain:g}"] + ([f"{cell.own:g}"] if _owned(spec) else []) \
-        + ([f"{cell.step:g}"] if spec.steps else []) \
-        + ([f"{cell.noise:g}"] if spec.noise else [])
+    head = key_values(spec, cell)
     for j in range(len(t)):
         rows.append(head + [f"{t[j]:g}", _fmt(q[1, j]), _fmt(q[0, j]), _fmt(q[2, j]), str(len(ok))])
 
@@ -782,17 +793,27 @@ def _owned(spec: BenchSpec) -> bool:
     return bool(spec.tune and spec.tune[4])
 
 
+def key_head(spec: BenchSpec) -> list[str]:
+    """The columns that name a cell in bench.csv, members.csv and curves.csv: problem, algorithm,
+    gain, and what the spec varies besides (the own parameter's multiplier, the step, the noise
+    level, the measurement delay)."""
+    return (["problem", "algorithm", "gain"] + (["own x"] if _owned(spec) else []) + (["step s"] if spec.steps else [])
+            + (["noise x"] if spec.noise else []) + (["delay s"] if spec.delays else []))
+
+
+def key_values(spec: BenchSpec, cell: Cell) -> list[str]:
+    return ([cell.problem, cell.algorithm, f"{cell.gain:g}"] + ([f"{cell.own:g}"] if _owned(spec) else [])
+            + ([f"{cell.step:g}"] if spec.steps else []) + ([f"{cell.noise:g}"] if spec.noise else [])
+            + ([f"{cell.delay:g}"] if spec.delays else []))
+
+
 def aggregate(spec: BenchSpec, cs: list[Cell], jobs: list, renderer=None, write: bool = True,
               draw: bool = True) -> BenchResult:
     results = []
     members_buf = io.StringIO()
     mw = csv.writer(members_buf, lineterminator="\n")
-    owned = _owned(spec)
-    mw.writerow(["problem", "algorithm", "gain"] + (["own x"] if owned else []) + ["index", "seed", "status", "verdict",
-                                                                                 "time_to_ne", "censored", *COLUMNS])
-    curves = [["problem", "algorithm", "gain"] + (["own x"] if owned else []) + (["step s"] if spec.steps else [])
-              + (["noise x"] if spec.noise else [])
-              + ["time s", "distance median", "distance q1", "distance q3", "members"]]
+    mw.writerow(key_head(spec) + ["index", "seed", "status", "verdict", "time_to_ne", "censored", *COLUMNS])
+    curves = [key_head(spec) + ["time s", "distance median", "distance q1", "distance q3", "members"]]
     for cell, (sw, out) in zip(cs, jobs):
         done = sweep._load_done(Path(out) / "chunks")
         sc = _load_cell(cell.file)
@@ -811,8 +832,7 @@ def aggregate(spec: BenchSpec, cs: list[Cell], jobs: list, renderer=None, write:
             verdicts[m["verdict"]] = verdicts.get(m["verdict"], 0) + 1
             for c in cols:
                 cols[c].append(m[c])
-            mw.writerow([cell.problem, cell.algorithm, f"{cell.gain:g}"] + ([f"{cell.own:g}"] if owned else [])
-                        + [i, int(d["seed"]), status, m["verdict"],
+            mw.writerow(key_values(spec, cell) + [i, int(d["seed"]), status, m["verdict"],
                          "" if m["t_ne"] == math.inf else repr(m["t_ne"]), int(m["t_ne"] == math.inf),
                          *["" if m[c] != m[c] else repr(m[c]) for c in COLUMNS]])
         results.append(CellResult(cell, sw.n_members, verdicts, cols["t_ne"], cols["final_error"],
@@ -829,10 +849,11 @@ def aggregate(spec: BenchSpec, cs: list[Cell], jobs: list, renderer=None, write:
         rows = res.step_rows()
         write_text(spec.out / "steps.csv", _csv(rows))
         write_text(spec.out / "steps.md", _markdown(rows))
-    if spec.noise:
-        rows = res.noise_rows()
-        write_text(spec.out / "noise.csv", _csv(rows))
-        write_text(spec.out / "noise.md", _markdown(rows))
+    for study, rows_of in (("noise", res.noise_rows), ("delay", res.delay_rows)):
+        if getattr(spec, "delays" if study == "delay" else study):
+            rows = rows_of()
+            write_text(spec.out / f"{study}.csv", _csv(rows))
+            write_text(spec.out / f"{study}.md", _markdown(rows))
     from . import provenance
 
     provenance.write(spec.out, spec.file, [f.path for c in cs for f in _load_cell(c.file).fmus])
@@ -842,6 +863,8 @@ def aggregate(spec: BenchSpec, cs: list[Cell], jobs: list, renderer=None, write:
     if spec.noise:                       # (a noise study draws its template's level, or its lowest)
         level = 1.0 if 1.0 in spec.noise else spec.noise[0]
         shown = BenchResult(spec, [r for r in results if r.cell.noise == level])
+    if spec.delays:                      # (a delay study draws its shortest delay)
+        shown = BenchResult(spec, [r for r in results if r.cell.delay == spec.delays[0]])
     if renderer is not None:             # (a step study draws its finest step)
         renderer.finish(shown, spec.out / "bench.png", spec.out / "summary.rrd")
     else:

@@ -441,7 +441,8 @@ def cmd_bench(args) -> int:
     n = sum(r.members for r in result.cells)
     print(f"{len(result.cells)} cells, {n} members ({result.resumed} resumed) on {executor.name} in "
           f"{time.monotonic() - t0:.1f} s; results in {spec.out}/ (" + ("tuned.csv, tuned.md, " + ("horizon.csv, horizon.md, " if spec.tune[3] else "") if spec.tune else "steps.csv, steps.md, " if spec.steps
-                                                     else "noise.csv, noise.md, " if spec.noise else "")
+                                                     else "noise.csv, noise.md, " if spec.noise
+                                                     else "delay.csv, delay.md, " if spec.delays else "")
           + "bench.csv, bench.md, members.csv, curves.csv, bench.png, summary.rrd, provenance.json, scenarios/)")
     return EXIT_FAILED if any(r.verdicts.get("failed") for r in result.cells) else 0
 

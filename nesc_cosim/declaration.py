@@ -202,6 +202,9 @@ AGENT = Table("agents.NAME", "one extremum-seeking controller", (
     F("noise_sigma", "number", "this agent's measurement noise", COMPUTED, nonneg=True,
       default_doc="from [noise]"),
     F("washout", "number", "corner frequency (Hz) of a high-pass filter on the measurement", 0.0, nonneg=True),
+    F("delay", "number", "a measurement delay, s: the controller is fed the measurement taken delay seconds before "
+                         "(noise included), demodulated against its dither now; the first measurement until "
+                         "start_time + delay. A whole number of communication steps", 0.0, nonneg=True),
     F("reg", "number", "tikhonov: the regularisation weight delta0 of delta(t) = delta0 / sqrt(1 + t / reg_time), "
                        "in the units of F per unit of u", 0.1, positive=True),
     F("reg_time", "number", "tikhonov: the time constant of delta(t)'s decay, s", 100.0, positive=True),

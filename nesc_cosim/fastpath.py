@@ -80,7 +80,8 @@ class Ctx(ctypes.Structure):
                 ("H", c_void_p), ("sample_avg", c_void_p), ("hlim", c_void_p), ("hstep", c_void_p),
                 ("rbeg", c_void_p), ("rend", c_void_p), ("hu", c_void_p), ("mlim", c_void_p),
                 ("pu", c_void_p), ("jump", c_void_p), ("jrun", c_void_p), ("jstill", c_void_p),
-                ("jlim", c_void_p), ("po", c_void_p)]
+                ("jlim", c_void_p), ("po", c_void_p), ("delayed", c_int64), ("DL", c_int64), ("dsteps", c_void_p),
+                ("dbuf", c_void_p)]
 
 
 def _build(header: str | None = None) -> Path:
@@ -294,6 +295,7 @@ def context(ens, trace, samples) -> tuple[Ctx, list]:
     ctx.nonlinear, ctx.law, ctx.anchor, ctx.H = int(pl.nonlinear), _p(pl.law), _p(pl.anchor), _p(ens.H)
     for name in ("nl_q", "nl_r", "nl_w", "nl_c", "nl_itau"):
         setattr(ctx, name, _p(getattr(pl, name)))
+    ctx.delayed, ctx.DL, ctx.dsteps, ctx.dbuf = int(pl.delayed), pl.DL, _p(pl.dsteps), _p(ens.dbuf)
     ctx.gwatch = int(bool((ens.gstep < 0).any()) and len(chk) > 0)
     for name in ("glim", "alim", "gstep", "gcol", "gok", "gval", "hlim", "hstep", "hu", "mlim", "pu", "jump", "jrun",
                  "jstill", "jlim", "po"):

@@ -215,6 +215,11 @@ class Ensemble:
         # the measurement of the last step (the outputs after initialisation before the first): what a
         # row at t_k records as measured, a value at t_k like every FMU output read at the end of a step
         self.Y = np.ascontiguousarray(self.SIG[:, plan.meas_idx])
+        # the measurement delay's ring: step k's measurement (at t_(k+1)) goes to slot k % DL, and the one
+        # d steps older is fed; every slot starts with the first measurement (at t_0), what is fed until
+        # t_0 + d h
+        self.dbuf = np.empty((plan.DL if plan.delayed else 1, K, n))
+        self.dbuf[:] = self.Y
         self.metrics = Metrics(members)
         self.rngs = [np.random.default_rng(m.seed) for m in members]
         self._growth_watch(members)
@@ -632,6 +637,9 @@ def plain_steps(plan: Plan, st: Ensemble, trace: Trace, samples: Samples, pause:
     bounded, lo, hi, clip = plan.bounded, plan.lo, plan.hi, np.clip
     washed, wc, eta = plan.washed, plan.wc, st.eta
     on = wc > 0.0
+    delayed, DL, dsteps, dflat = plan.delayed, plan.DL, plan.dsteps, st.dbuf.reshape(-1)
+    didx = np.zeros((K, n), dtype=np.intp)
+    dbase = np.arange(K * n, dtype=np.intp).reshape(K, n)
     Yw, dw = np.zeros((K, n)), np.zeros((K, n))
     chk_cols, outs = plan.chk_cols, np.zeros((K, len(plan.chk_cols)))
     absout, over, glim = np.zeros_like(outs), np.zeros(outs.shape, dtype=bool), st.glim
@@ -745,6 +753,13 @@ def plain_steps(plan: Plan, st: Ensemble, trace: Trace, samples: Samples, pause:
                     st._noise_block(block, min(NOISE_BLOCK, N - k))
                 mul(sigma, block[j], out=tmp)
                 add(Y, tmp, out=Y)
+            if delayed:                 # store this step's y, feed the one d steps older (slot (k - d) mod DL)
+                st.dbuf[k % DL] = Y
+                np.subtract(k, dsteps, out=didx)
+                np.remainder(didx, DL, out=didx)
+                np.multiply(didx, K * n, out=didx)
+                add(didx, dbase, out=didx)
+                take(dflat, didx, out=Y)
             if washed:
                 if k == 0:
                     np.copyto(eta, Y, where=on)

@@ -65,6 +65,9 @@ class Plan:
     nl_itau: np.ndarray
     anchor: np.ndarray            # K x n: u0, tikhonov's anchor
     nonlinear: bool               # some agent has a nonlinear part (fixed-time, newton, tikhonov)
+    dsteps: np.ndarray            # K x n: each agent's measurement delay in steps (0: none)
+    delayed: bool                 # some agent's measurement is delayed
+    DL: int                       # the delay ring's length: the longest delay + 1 steps
 
     @property
     def R(self) -> int:
@@ -169,6 +172,8 @@ def _controllers(members: list[Scenario]) -> dict:
     # washout (high-pass) on the measurement: eta += wc (y - eta), the agent demodulates y - eta
     wc = np.array([[-math.expm1(-2.0 * math.pi * a.washout * h) if a.washout else 0.0 for a in m.agents]
                    for m in members])
+    # a measurement delay: each element's measurement goes through a ring of DL = longest delay + 1 steps
+    dsteps = np.array([[int(round(a.delay / h)) for a in m.agents] for m in members], dtype=np.int64).reshape(K, -1)
     dphi = np.array([[a.demod_phase for a in m.agents] for m in members], dtype=float).reshape(K, -1)
     law = np.array([[controllers.law(a) for a in m.agents] for m in members], dtype=np.int64).reshape(K, -1)
     nl = np.array([[controllers.nonlinear_constants(a, h) for a in m.agents] for m in members],
@@ -183,7 +188,8 @@ def _controllers(members: list[Scenario]) -> dict:
                 coef0=_frozen(np.array([[controllers.demodulation_gain(a) for a in m.agents] for m in members])),
                 sigma=_frozen(sigma), noise_slot=_frozen(slot), n_slots=len(owners), draw=_frozen(draw),
                 lo=_frozen(lo), hi=_frozen(hi), wc=_frozen(wc), noisy=bool(sigma.any()),
-                bounded=bool(np.isfinite(lo).any() or np.isfinite(hi).any()), washed=bool(wc.any()))
+                bounded=bool(np.isfinite(lo).any() or np.isfinite(hi).any()), washed=bool(wc.any()),
+                dsteps=_frozen(dsteps), delayed=bool(dsteps.any()), DL=int(dsteps.max(initial=0)) + 1)
 
 
 def build(members: list[Scenario]) -> Plan:

@@ -417,11 +417,13 @@ def ne_gap(problem: str, params: dict, u) -> float:
 
 
 def scenario_dict(problem: str, algorithm: str, params: dict, gain: float = 1.0, tolerance: float = 0.01,
-                  own: float = 1.0) -> dict:
+                  own: float = 1.0, delay: float = 0.0) -> dict:
     """The scenario of one cell: the problem's template with its ESC agents turned into
     ``algorithm``, their gamma scaled by ``gain`` and the algorithm's own parameter (OWN) by
-    ``own``; the NE from the formula as [nash] (with the directions of the NE set where it is
-    one), judged at ``tolerance``."""
+    ``own``, their measurements delayed by ``delay`` seconds (Krstic-Wang's demodulation phase
+    takes the delay's lag omega D as its design rule says: the phase between dither and response);
+    the NE from the formula as [nash] (with the directions of the NE set where it is one), judged
+    at ``tolerance``."""
     if own != 1.0 and algorithm not in OWN:
         raise ValueError(f"{algorithm} has no parameter of its own besides its gain")
     pr = PROBLEMS[problem]
@@ -444,6 +446,10 @@ def scenario_dict(problem: str, algorithm: str, params: dict, gain: float = 1.0,
                 w = 2.0 * math.pi * a["kappa"]
                 a["demod_phase"] = round(math.atan(w * float(p["lag"])) if p.get("lag") else
                                          4.0 * math.atan(w * float(p["delay"]) / 4.0), 12)   # four lags of D/4
+            if delay:
+                a["delay"] = delay
+                if algorithm == "krstic-wang":          # the measurement's own lag, omega D, on top
+                    a["demod_phase"] = round(a.get("demod_phase", 0.0) + 2.0 * math.pi * a["kappa"] * delay, 12)
         agents[name] = a
     raw["agents"] = agents
     if algorithm in FULL:
@@ -452,7 +458,7 @@ def scenario_dict(problem: str, algorithm: str, params: dict, gain: float = 1.0,
     if dirs:
         raw["analysis"]["nash_directions"] = [{a: v for a, v in zip(agents, d) if v} for d in dirs]
     raw["title"] += f", {algorithm}" + (f", gain {gain:g}" if gain != 1.0 else "") \
-        + (f", {OWN[algorithm]} x{own:g}" if own != 1.0 else "")
+        + (f", {OWN[algorithm]} x{own:g}" if own != 1.0 else "") + (f", measured {delay:g} s late" if delay else "")
     return raw
 
 

@@ -115,6 +115,7 @@ class Agent:
     u_min: float = -math.inf   # bounds on the action: the applied action and u are kept inside them
     u_max: float = math.inf
     washout: float = 0.0       # corner frequency (Hz) of a high-pass filter on the measurement; 0: none
+    delay: float = 0.0         # a measurement delay (s, a whole number of steps): y(t - delay) is fed back at t
     phase: float = 0.0         # the dither's phase at the start time (rad): u + a cos(2 pi kappa t + phase)
     demod_phase: float = 0.0   # demodulation with cos(2 pi kappa t + phase - demod_phase) (rad)
     reg: float = 0.1           # tikhonov: delta(t) = reg / sqrt(1 + t / reg_time)
@@ -422,6 +423,7 @@ def _model_description(path: Path, file: Path, field: str):
 
 
 MAX_BUILD_PARAMETER = 10_000
+MAX_DELAY_STEPS = 100_000   # a measurement delay, in steps (a ring of that many per member and agent)
 MAX_STEPS = 10 ** 11      # communication steps of one run: about a day of the compiled engine
 
 
@@ -645,6 +647,15 @@ def from_dict(raw: dict, file: Path, text: str = "") -> Scenario:
             key = f"agents.{a.group}.actions[{a.component}].kappa" if a.group else f"agents.{a.name}.kappa"
             raise ScenarioError(file, key, f"is {a.kappa:g} Hz, at or above the Nyquist rate 1 / (2 h) = "
                                            f"{0.5 / run['step']:g} Hz of the step h = {run['step']:g} s")
+    for a in agents:            # a measurement delay is a whole number of steps, held in a ring of that length
+        d = a.delay / run["step"]
+        key = f"agents.{a.group or a.name}.delay"
+        if abs(d - round(d)) > 1e-9 * max(1.0, d):
+            raise ScenarioError(file, key, f"is {a.delay:g} s, not a whole number of communication steps "
+                                           f"(h = {run['step']:g} s): e.g. {round(d) * run['step']:g} s")
+        if round(d) > MAX_DELAY_STEPS:
+            raise ScenarioError(file, key, f"is {round(d)} steps; a measurement delay is at most {MAX_DELAY_STEPS} "
+                                           "steps (its ring holds that many measurements per member)")
     nash = _read_nash(_Table(file, "nash", top["nash"]), agents) if top["nash"] is not None else None
     scale, directions = _analysis_agents(file, analysis["scale"], analysis["nash_directions"], agents)
     order, connections = stepping_order(ctx.instances, connections, run["scheme"], ctx.feedthrough, file)
@@ -894,7 +905,8 @@ def _agent(ctx: "_Plants", t: _Table, name: str, noise_sigma: float, noise_agent
         if t.has(key) and algorithm != "tikhonov":
             raise t.err(key, f"only the tikhonov algorithm is regularised (this agent's is {algorithm})")
     common = dict(algorithm=algorithm, kind=kind, measures=measures, gamma=g["gamma"], epsilon=g["epsilon"],
-                  gain=g["gain"], noise_sigma=sigma, washout=g["washout"], reg=g["reg"], reg_time=g["reg_time"])
+                  gain=g["gain"], noise_sigma=sigma, washout=g["washout"], reg=g["reg"], reg_time=g["reg_time"],
+                  delay=g["delay"])
     out = []
     if g["actions"] is not None:   # a vector agent: several actions, each with its own dither, one J
         for key in ("drives", "kappa", "phase", "demod_phase", "u0", "z0", "xi0", "u_min", "u_max"):

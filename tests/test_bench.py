@@ -377,6 +377,31 @@ def test_a_noise_study_scales_each_problems_sigma_and_the_error_follows_it(tmp_p
         bench.load(f, out=tmp_path / "out2")
 
 
+def test_a_delay_study_delays_the_players_measurements_and_krstic_wang_compensates(tmp_path):
+    """[bench] delay = seconds: every cell with its players' measurements delayed. 0.4 s is about a
+    quarter of the first dither period and more than that of the second (omega D = 1.53 and 2.08
+    rad): NESC's demodulated estimate loses its sign and it no longer converges, where Krstic-Wang,
+    whose demodulation phase takes omega D by its design rule, still does."""
+    f = small_spec(tmp_path, "[problems.quadratic]\nq = 1.0\nstop_time = 1000.0\n", ["nesc", "krstic-wang"], seeds=2)
+    f.write_text(f.read_text().replace("[bench]\n", "[bench]\ndelay = [0, 0.4]\n"))
+    res = bench.run(bench.load(f, out=tmp_path / "out"), sweep.LocalExecutor(2), progress=False)
+    by = {(r.cell.algorithm, r.cell.delay): r for r in res.cells}
+    sc = scenario.load(next((tmp_path / "out" / "scenarios").glob("*krstic-wang__d0.4.toml")))
+    assert all(a.delay == 0.4 and a.demod_phase == pytest.approx(2 * math.pi * a.kappa * 0.4) for a in sc.agents)
+    assert by[("nesc", 0.0)].verdicts == {"converged": 2} and by[("krstic-wang", 0.0)].verdicts == {"converged": 2}
+    assert by[("nesc", 0.4)].verdicts.get("converged", 0) == 0
+    assert by[("krstic-wang", 0.4)].verdicts == {"converged": 2}
+    rows = (tmp_path / "out" / "delay.md").read_text()
+    assert "converged at 0.4 s" in rows.splitlines()[0]
+    assert "| quadratic | nesc | 1 | 2/2 | 0/2 |" in rows and "| 0 s |" in rows and "| 0.4 s |" in rows
+    import csv
+
+    assert list(csv.DictReader((tmp_path / "out" / "bench.csv").open()))[0]["delay s"] in ("0", "0.4")
+    with pytest.raises(scenario.ScenarioError, match="a delay study runs one gain"):
+        f.write_text(f.read_text().replace("delay = [0, 0.4]", "delay = [0, 0.4]\nnoise = [0, 1]"))
+        bench.load(f, out=tmp_path / "out2")
+
+
 def test_each_cell_stores_its_dense_error_curve(tmp_path):
     """curves.csv: per cell, the quartiles over its seeds of the period average's distance to the
     NE at 256 times over the run (the engines sample the exact period averages); its last point is

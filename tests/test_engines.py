@@ -32,6 +32,10 @@ def both(sc, **kw):
                            ("agents.producer1.algorithm", "newton"), ("agents.producer1.washout", 0.002),
                            ("agents.producer2.algorithm", "fixed-time"), ("agents.producer2.u_max", 80.0),
                            ("agents.producer3.algorithm", "tikhonov"), ("agents.producer3.reg_time", 30.0)]),
+    # measurement delays (each its own), with noise and a washout behind them
+    ("fixed_demand.toml", [("noise.sigma", 500.0), ("agents.producer1.delay", 0.5),
+                           ("agents.producer2.delay", 0.01), ("agents.producer2.washout", 0.002),
+                           ("agents.regulator.delay", 1.0)]),
 ])
 def test_compiled_trajectories_equal_the_plain_path(name, sets):
     # 10 000 steps (the plain engine takes ~0.1 ms a step): bit-identity does not need the scenarios'
