@@ -21,7 +21,7 @@ import numpy as np
 from .master import FIELDS, Trace
 from .scenario import Scenario
 from .summary import Summary
-from .views import PALETTE, fmu_entity as _fmu_entity, scenario_document, unescape  # noqa: F401 - part of the API
+from .views import PALETTE, fmu_entity as _fmu_entity, scenario_document, time_index, unescape  # noqa: F401 - part of the API
 from . import views as _views
 
 APP_ID = "nesc-cosim"
@@ -361,7 +361,7 @@ class Writer:
         ok = ~np.isnan(col)
         if ok.any():
             rr = self.rr
-            self.rec.send_columns(entity, indexes=[rr.TimeColumn("sim_time", duration=t[ok].copy())],
+            self.rec.send_columns(entity, indexes=time_index(rr, t[ok]),
                                   columns=rr.Scalars.columns(scalars=col[ok].copy()))
 
     def _rows_that_fit(self, rows: int) -> int:
@@ -537,6 +537,30 @@ def views(path: str | Path) -> list[tuple[str, str, str]]:
                ("ViewBlueprint:class_identifier", "ViewBlueprint:display_name", "ViewBlueprint:space_origin")}
         out.append(tuple((v or [""])[0] for v in get.values()))
     return sorted(out)
+
+
+def visual_bounds(path: str | Path) -> dict[str, tuple]:
+    """Each 2-D view's visual bounds in a recording's blueprint, by view name: (x_range, y_range)."""
+    names, bounds = {}, {}
+    for chunk in _last_blueprint(path):
+        rb = chunk.to_record_batch()
+        ent = str(chunk.entity_path)
+        if "ViewBlueprint:display_name" in rb.schema.names:
+            names[ent] = (rb.column("ViewBlueprint:display_name").to_pylist()[0] or [""])[0]
+        if "VisualBounds2D:range" in rb.schema.names:
+            v = (rb.column("VisualBounds2D:range").to_pylist()[0] or [None])[0]
+            if v is not None:
+                bounds[ent.rsplit("/", 1)[0]] = (tuple(v["x_range"]), tuple(v["y_range"]))
+    return {names[v]: b for v, b in bounds.items() if v in names}
+
+
+def timeline(path: str | Path) -> str:
+    """The timeline a recording's layout shows (views.timeline: ``seconds`` for long runs)."""
+    for chunk in _last_blueprint(path):
+        rb = chunk.to_record_batch()
+        if "TimePanelBlueprint:timeline" in rb.schema.names:
+            return (rb.column("TimePanelBlueprint:timeline").to_pylist()[0] or [""])[0]
+    return ""
 
 
 def legends(path: str | Path) -> dict[str, str]:

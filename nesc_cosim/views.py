@@ -23,6 +23,28 @@ PALETTE = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 1
            (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
 
 
+# Every row is on two timelines: ``sim_time``, the exact time (a duration: what the exports and the
+# readers use), and ``seconds``, its whole seconds as a sequence. rerun (0.41; 0.47 is no different)
+# labels a duration axis of a long run in minutes and hours (+10m, +1h: a 4000 s run gets two ticks)
+# and has no setting for it, while a sequence's ticks are plain numbers (500, 1 000, ...): the layout
+# shows runs of SECONDS_FROM s and longer on ``seconds`` (a second is then under 1 % of the axis; the
+# rows within one second share its tick), shorter ones on ``sim_time``, whose axis reads seconds there.
+SECONDS = "seconds"
+SECONDS_FROM = 120.0
+
+
+def time_index(rr, t) -> list:
+    """The index columns of rows at the times t (s): both timelines."""
+    t = np.asarray(t, dtype=float)
+    return [rr.TimeColumn("sim_time", duration=t.copy()),
+            rr.TimeColumn(SECONDS, sequence=np.floor(t + 1e-9).astype(np.int64))]
+
+
+def timeline(sc: Scenario) -> str:
+    """The timeline a run's layout shows (see SECONDS)."""
+    return SECONDS if sc.stop_time - sc.start_time >= SECONDS_FROM else "sim_time"
+
+
 def scenario_document(sc: Scenario) -> str:
     """The text a recording holds at /scenario (figures.py compares it to reuse a recording)."""
     return f"```toml\n{sc.text}\n```"
@@ -39,22 +61,25 @@ def _nice_step(span: float) -> float:
 
 class Plane:
     """The phase plane in rerun's 2-D view, whose y axis points down: everything is drawn at
-    (u1, -u2), with axes, ticks and labels of its own, so that u2 reads upwards. The box holds
-    u(0) and u* with a margin of twice their distance (the trajectories of the shipped games
-    stay inside it)."""
+    (u1, -u2), with axes, ticks and labels of its own, so that u2 reads upwards. While a run
+    streams the box holds u(0) and u* with a margin of twice their distance (the trajectory is not
+    known yet); at its end (``extent``: the trajectory's corners) it is fitted to the trajectory,
+    u(0) and u* with a margin of a tenth of their span."""
 
-    def __init__(self, sc: Scenario):
+    def __init__(self, sc: Scenario, extent: tuple | None = None):
         a, b = sc.agents[0], sc.agents[1]
         self.names = (a.name, b.name)
         self.u0 = (a.u0, b.u0)
         self.ne = tuple(sc.nash[:2]) if sc.nash is not None and not any(np.isnan(sc.nash[:2])) else None
-        pts = np.array([self.u0] + ([self.ne] if self.ne else []), dtype=float)
+        pts = np.array([self.u0] + ([self.ne] if self.ne else []) + (list(extent) if extent else []), dtype=float)
+        pts = pts[np.isfinite(pts).all(axis=1)]
         lo, hi = pts.min(axis=0), pts.max(axis=0)
-        r = max(2.0 * float(np.linalg.norm(hi - lo)), 1.0)
+        r = max((0.1 * float(max(hi - lo))) if extent else 2.0 * float(np.linalg.norm(hi - lo)), 0.5 if extent else 1.0)
         self.lo, self.hi = lo - r, hi + r
         self.step = _nice_step(float(max(self.hi - self.lo)))
-        self.lo = np.floor(self.lo / self.step) * self.step
-        self.hi = np.ceil(self.hi / self.step) * self.step
+        if not extent:          # (a fitted box keeps its edges: rounded out to the ticks it would grow by two)
+            self.lo = np.floor(self.lo / self.step) * self.step
+            self.hi = np.ceil(self.hi / self.step) * self.step
         self.size = float(max(self.hi - self.lo))
 
     @staticmethod
@@ -77,8 +102,10 @@ class Plane:
         f = self.flip
         rec.log("/phase/axes/lines", rr.LineStrips2D([f([[x0, y0], [x1, y0]]), f([[x0, y0], [x0, y1]])],
                                                      colors=[grey]), static=True)
-        xs = np.arange(x0, x1 + self.step / 2, self.step)
-        ys = np.arange(y0, y1 + self.step / 2, self.step)
+        s = self.step       # ticks at the multiples of the step within the box
+        xs = np.arange(np.ceil(x0 / s - 1e-9) * s, x1 + s * 1e-9, s)
+        ys = np.arange(np.ceil(y0 / s - 1e-9) * s, y1 + s * 1e-9, s)
+        xs, ys = np.round(xs / s) * s + 0.0, np.round(ys / s) * s + 0.0     # (no -0 or 1.9999999 in the labels)
         rec.log("/phase/axes/ticks", rr.LineStrips2D([f([[x, y0], [x, y0 - tick]]) for x in xs]
                                                      + [f([[x0, y], [x0 - tick, y]]) for y in ys], colors=[grey]),
                 static=True)
@@ -86,9 +113,11 @@ class Plane:
                                                     labels=[f"{x:g}" for x in xs], colors=[grey]), static=True)
         rec.log("/phase/axes/y_labels", rr.Points2D(f([[x0 - 4 * tick, y] for y in ys]), radii=[0.0],
                                                     labels=[f"{y:g}" for y in ys], colors=[grey]), static=True)
-        rec.log("/phase/axes/names", rr.Points2D(f([[x1, y0 + 2 * tick], [x0 + 2 * tick, y1]]), radii=[0.0],
-                                                 labels=[f"{self.names[0]} \u2192", f"{self.names[1]} \u2191"],
-                                                 colors=[(200, 200, 200)]), static=True)
+        # the axes' names in dark boxes (rerun writes a label in white on its point's colour), clear of the ticks
+        rec.log("/phase/axes/names", rr.Points2D(f([[x1 - 2 * tick, y0 + 3 * tick], [x0 + 6 * tick, y1 - tick]]),
+                                                 radii=[0.0], labels=[f"{self.names[0]} \u2192",
+                                                                      f"{self.names[1]} \u2191"],
+                                                 colors=[(70, 70, 70)]), static=True)
         rad = 0.012 * self.size
         rec.log("/phase/start", rr.Points2D(f([self.u0]), colors=[(230, 230, 230)], radii=[rad]), static=True)
         rec.log("/phase/start_label", rr.Points2D(f([[self.u0[0] + 2 * rad, self.u0[1] + 2 * rad]]), radii=[0.0],
@@ -99,7 +128,7 @@ class Plane:
                                                      labels=["u*"], colors=[(190, 120, 240)]), static=True)
 
 
-def blueprint(sc: Scenario, phase: bool, legends: dict | None = None):
+def blueprint(sc: Scenario, phase: bool, legends: dict | None = None, plane: "Plane | None" = None):
     """The layout; ``legends``: a time-series view's name -> the corner its legend takes (the one
     its lines leave free, known at the end of a run: Occupancy), rerun's own corner otherwise."""
     import rerun.blueprint as rrb
@@ -141,11 +170,12 @@ def blueprint(sc: Scenario, phase: bool, legends: dict | None = None):
     if phase:
         views.insert(0, rrb.Spatial2DView(origin="/phase", name=f"phase plane ({sc.agents[0].name}, "
                                                              f"{sc.agents[1].name})",
-                                          visual_bounds=Plane(sc).bounds()))
+                                          visual_bounds=(plane or Plane(sc)).bounds()))
     # (a fault is in the summary's status line, and at /fault: no tab that reads "(empty)" on a run that ran)
     docs = rrb.Tabs(rrb.TextDocumentView(origin="/summary", name="summary"),
                     rrb.TextDocumentView(origin="/scenario", name="scenario"))
-    return rrb.Blueprint(rrb.Horizontal(rrb.Grid(*views), docs, column_shares=[3, 1.2]), collapse_panels=True)
+    return rrb.Blueprint(rrb.Horizontal(rrb.Grid(*views), docs, column_shares=[3, 1.2]),
+                         rrb.TimePanel(timeline=timeline(sc)), collapse_panels=True)
 
 
 class Occupancy:
@@ -241,12 +271,13 @@ class Layout:
         self.phase = len(sc.agents) == 2
         self.plane = Plane(sc) if self.phase else None
         self.segments, self.last_uv = 0, None
+        self.uv_lo, self.uv_hi = np.full(2, np.inf), np.full(2, -np.inf)     # the trajectory's corners
         from .scenario import n_rows
 
         self.occupancy = Occupancy(n_rows(sc))
 
     def blueprint(self, legends: dict | None = None):
-        return blueprint(self.sc, self.phase, legends)
+        return blueprint(self.sc, self.phase, legends, self.plane)
 
     def legends(self) -> dict:
         """Each time-series view's legend corner, from where its lines ran (Occupancy)."""
@@ -293,7 +324,7 @@ class Layout:
                     rec.log(f"/nash/{a.name}", rr.SeriesLines(colors=[PALETTE[j % len(PALETTE)]],
                                                               names=[with_unit(f"{a.name}*", field_unit(a, "u"))],
                                                               widths=[0.5]), static=True)
-                rec.send_columns(f"/nash/{a.name}", indexes=[rr.TimeColumn("sim_time", duration=np.array([t]))],
+                rec.send_columns(f"/nash/{a.name}", indexes=time_index(rr, [t]),
                                  columns=rr.Scalars.columns(scalars=np.array([v])))
 
     def rows(self, rec, rr, t: np.ndarray, data: np.ndarray) -> None:
@@ -306,7 +337,7 @@ class Layout:
             occ["ne_error"] = err
         self.occupancy.add(t, occ)
         if self.sc.nash is not None:
-            rec.send_columns("/ne_error", indexes=[rr.TimeColumn("sim_time", duration=t.copy())],
+            rec.send_columns("/ne_error", indexes=time_index(rr, t),
                              columns=rr.Scalars.columns(scalars=err.copy()))
             if len(t):
                 self._nash_points(rec, rr, float(t[-1]))
@@ -317,13 +348,22 @@ class Layout:
                     static=True)
             self.segments += 1
             self.last_uv = uv[-1:].copy()
-            rec.send_columns("/phase/now", indexes=[rr.TimeColumn("sim_time", duration=t.copy())],
+            rec.send_columns("/phase/now", indexes=time_index(rr, t),
                              columns=rr.Points2D.columns(positions=uv.copy()))
+            with np.errstate(invalid="ignore"):
+                ok = u[:, :2][np.isfinite(u[:, :2]).all(axis=1)]
+            if len(ok):
+                np.minimum(self.uv_lo, ok.min(axis=0), out=self.uv_lo)
+                np.maximum(self.uv_hi, ok.max(axis=0), out=self.uv_hi)
 
     def finish(self, rec, rr, summary: Summary) -> None:
         """The NE's reference lines to the end of the run, and the layout again with each legend in
         the corner its view's lines left free (the one sent at the start had rerun's corners)."""
         self._nash_points(rec, rr, max(summary.time, self.sc.start_time))
         legends = self.legends()
-        if legends:
+        refit = self.plane is not None and bool(np.isfinite(self.uv_lo).all())
+        if refit:         # the phase plane's box fitted to the trajectory (its axes drawn again, static)
+            self.plane = Plane(self.sc, (tuple(self.uv_lo), tuple(self.uv_hi)))
+            self.plane.draw_static(rec, rr)
+        if legends or refit:
             rec.send_blueprint(self.blueprint(legends), make_active=True, make_default=True)

@@ -159,6 +159,42 @@ def test_applied_and_measured_are_drawn_as_min_max_bands(bilinear_run):
     assert policy.get("/u/player1") in (None, [])
 
 
+def test_the_phase_plane_is_fitted_to_the_trajectory_at_the_end(bilinear_run):
+    """While a run streams, the phase plane's box is u(0) and u* with a wide margin (the path is not
+    known yet); the layout sent at the end fits it to the path (and u(0), u*) with a tenth's margin
+    and its ticks: the whole path inside, and it fills most of the box (before: a 25 x 25 box for
+    a path of 5 x 6 on the bilinear game)."""
+    out, sc, result, trace, _ = bilinear_run
+    ((x0, x1), (y0, y1)), = [b for name, b in recording.visual_bounds(out).items() if name.startswith("phase plane")]
+    u1 = trace.data[: trace.rows, 0, 0, FIELDS.index("u")]
+    u2 = trace.data[: trace.rows, 0, 1, FIELDS.index("u")]
+    assert x0 < u1.min() and u1.max() < x1 and y0 < -u2.max() and -u2.min() < y1     # drawn at (u1, -u2)
+    span = max(u1.max() - u1.min(), u2.max() - u2.min(), 5.0)        # u(0) = (0, 0) and u* = (2, -3) inside too
+    assert max(x1 - x0, y1 - y0) < 2.2 * span, ((x0, x1), (y0, y1), span)
+
+
+def test_long_runs_are_shown_on_a_timeline_of_seconds(tmp_path):
+    """rerun labels a long duration axis in minutes and hours (+10m, +1h); every row is also on
+    ``seconds`` (its whole seconds, a sequence, whose ticks are plain numbers), and the layout of a
+    run of 120 s or more shows that one; a shorter run keeps sim_time, which reads seconds there."""
+    from conftest import run_cli
+
+    for stop, shown in ((130.0, "seconds"), (20.0, "sim_time")):
+        out = tmp_path / f"q{stop:g}.rrd"
+        r = run_cli("run", str(SCENARIOS / "quadratic_nesc.toml"), "--stop-time", str(stop), "--no-progress",
+                    "--out", str(out))
+        assert r.returncode == 0, r.stderr
+        assert recording.timeline(out) == shown
+    pairs = []
+    for chunk in RrdReader(str(out)).stream():
+        rb = chunk.to_record_batch()
+        if chunk.entity_path == "/u/player1" and "Scalars:scalars" in rb.schema.names:
+            pairs.append((rb.column("sim_time").cast("int64").to_numpy() / 1e9, rb.column("seconds").to_numpy()))
+    t = np.concatenate([p[0] for p in pairs])
+    s = np.concatenate([p[1] for p in pairs])
+    assert len(t) == 2001 and np.array_equal(s, np.floor(t + 1e-9).astype(np.int64)) and s[-1] == 20
+
+
 def test_legend_entries_carry_the_fmus_units(tmp_path):
     """rerun's time-series views have no axis titles: each series' legend entry carries its unit
     from the FMUs' model descriptions (the market's actions in kW, the regulator's measured excess
