@@ -1,4 +1,4 @@
-"""``python -m benchmarks [--quick] [--only single,startup,study,growth,kinds,memory,matrix]``
+"""``python -m benchmarks [--quick] [--only single,startup,study,growth,kinds,memory,matrix,tuned]``
 
 Speed as ratios against baselines and a limit measured in the same run (never a timed test).
 Every figure is the median, min and max of >= 3 repeats, with process CPU beside wall.
@@ -19,7 +19,10 @@ Every figure is the median, min and max of >= 3 repeats, with process CPU beside
    (benchmarks/me_loop.c);
 6. memory and streaming: peak RSS of a run 100x longer than another, and the cost of streaming
    rows to a recording (and live to a rerun receiver beside it);
-7. matrix: the shipped benchmark matrix on 2 local workers against 1.
+7. matrix: the shipped benchmark matrix on 2 local workers against 1;
+8. tuned: the shipped tuned spec (scenarios/bench/tuned.toml: the gain search, the own
+   parameters' round and the horizon round) from scratch on 2 local workers against 1, once each
+   (about 10 and 20 minutes here; --quick: 1 seed per cell). Not in the default list: ask for it.
 """
 
 from __future__ import annotations
@@ -449,6 +452,28 @@ def matrix(quick: bool) -> str:
             "(target: 2 workers >= 1.8x faster than 1)\n" + table(rows))
 
 
+def tuned(quick: bool) -> str:
+    """The shipped tuned bench from scratch on 2 local workers and on 1: the wall of the whole
+    command (every round)."""
+    from nesc_cosim import bench, sweep
+
+    seeds = 1 if quick else None
+    rows = [("local workers", "cells", "members", "wall s", "CPU s (this process)", "speed-up over 1 worker")]
+    walls = {}
+    for workers in (2, 1):
+        with tempfile.TemporaryDirectory() as tmp:
+            spec = bench.load(SCENARIOS / "bench" / "tuned.toml", out=tmp, seeds=seeds)
+            w, c, res = timed(lambda: bench.run(spec, sweep.LocalExecutor(workers), progress=False))
+            walls[workers] = w
+            cells = len(res.cells) + len(res.horizon_rows) - 1
+            members = sum(r.members for r in res.cells) + sum(int(r[res.horizon_rows[0].index("members")])
+                                                               for r in res.horizon_rows[1:])
+            rows.append([workers, cells, members, f"{w:.1f}", f"{c:.1f}", ""])
+    rows[1][5], rows[2][5] = f"{walls[1] / walls[2]:.2f}", "1.00"
+    return (f"8. the tuned bench (scenarios/bench/tuned.toml{', 1 seed' if quick else ''}), from scratch, once each "
+            "(target: 2 workers >= 1.8x faster than 1)\n" + table(rows))
+
+
 def _peak_rss(args: list[str]) -> float:
     """MB: the peak resident set of the largest process of a CLI run (measured in a fresh process)."""
     import json
@@ -541,7 +566,7 @@ def main() -> None:
           f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', '(unset)')} in this process "
           "(the CLI's processes start with 1 unless it is set)\n", flush=True)
     sections = {"single": single, "startup": startup, "study": study, "growth": growth, "kinds": kinds,
-                "memory": memory, "matrix": matrix}
+                "memory": memory, "matrix": matrix, "tuned": tuned}
     for name in args.only.split(","):
         print(sections[name](args.quick), flush=True)
         print(flush=True)
