@@ -694,8 +694,12 @@ class BenchResult:
         from .summary import format_table
 
         if self.tuned is not None:     # the best-tuned cells (every cell is in bench.csv)
+            rows = self.tuned_table_rows()
             keep = [0, 1, 2, 3, 5, 8, 10, 12, 13]
-            text = format_table([tuple((r[i] or "—") for i in keep) for r in self.tuned_table_rows()])
+            if _owned(self.spec):      # the own parameter, its best multiplier and its neighbours
+                keep[3:3] = [rows[0].index(c) for c in ("own parameter", "best own x")]
+                keep += [rows[0].index(c) for c in ("time at the lower own / best", "time at the higher own / best")]
+            text = format_table([tuple((r[i] or "—") for i in keep) for r in rows])
             if len(self.horizon_rows) > 1:   # and each at its best gain over the re-chosen horizon
                 text += ("\n\nat each problem's horizon re-chosen from the tuned times (horizon.md):\n"
                          + format_table([tuple(c or "—" for c in r) for r in self.horizon_rows]))
@@ -704,6 +708,8 @@ class BenchResult:
             return format_table([tuple(c or "—" for c in r) for r in self.step_rows()])
         if self.spec.noise:            # a noise study: its curves over sigma
             return format_table([tuple(c or "—" for c in r) for r in self.noise_rows()])
+        if self.spec.delays:           # a delay study: its curves over the delay
+            return format_table([tuple(c or "—" for c in r) for r in self.delay_rows()])
         keep = [0, 1, 2, 3, 4, 5, 8, 9, 11, 13, 14, 15]
         return format_table([tuple((r[i] or "—") for i in keep) for r in self.rows()])
 

@@ -1,7 +1,8 @@
 """rerun recordings of runs, and reading them back: what is written (the Writer: batching, the
 room on the disk, flushes, the atomic rename). What a recording looks like (its entities, styles,
 blueprint and phase plane) is nesc_cosim/views.py, which the Writer asks for all but the rows'
-series. Timeline ``sim_time``; ``/summary_data`` holds the summary as JSON with the time grid,
+series. Timelines ``sim_time`` (exact) and ``seconds`` (whole seconds, what long runs are shown
+on: views.SECONDS); ``/summary_data`` holds the summary as JSON with the time grid,
 the NE and the units (what ``read`` and the exports use).
 
 Every array handed to ``send_columns`` is a fresh copy: rerun does not copy
