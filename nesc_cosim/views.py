@@ -246,6 +246,25 @@ def field_unit(agent, field: str) -> str:
     return ""
 
 
+def variable_colours(sc: Scenario) -> list:
+    """A colour per recorded FMU variable: an agent's own (the variable it measures or drives) where
+    it is one of those, so that an agent has one colour in every view; the others take the
+    palette's colours after the agents' (then around again)."""
+    mine = {}
+    for j, a in enumerate(sc.agents):
+        for r in (a.measures, *a.drives):
+            if r is not None:
+                mine.setdefault(str(r), PALETTE[j % len(PALETTE)])
+    out, q = [], len(sc.agents)
+    for ref in sc.record.variables:
+        if str(ref) in mine:
+            out.append(mine[str(ref)])
+        else:
+            out.append(PALETTE[q % len(PALETTE)])
+            q += 1
+    return out
+
+
 def with_unit(name: str, unit: str) -> str:
     return f"{name} [{unit}]" if unit else name
 
@@ -303,9 +322,9 @@ class Layout:
                 rec.log(f"/{f}/{a.name}", rr.SeriesLines(colors=[PALETTE[j % len(PALETTE)]],
                                                          names=[with_unit(a.name, field_unit(a, f))],
                                                          aggregation_policy=agg), static=True)
-        for q, ref in enumerate(sc.record.variables):
-            rec.log(fmu_entity(rr, ref), rr.SeriesLines(colors=[PALETTE[q % len(PALETTE)]],
-                                                        names=[with_unit(str(ref), ref.unit)]), static=True)
+        for ref, colour in zip(sc.record.variables, variable_colours(sc)):
+            rec.log(fmu_entity(rr, ref), rr.SeriesLines(colors=[colour], names=[with_unit(str(ref), ref.unit)]),
+                    static=True)
         rec.log("/scenario", rr.TextDocument(scenario_document(sc), media_type=rr.MediaType.MARKDOWN), static=True)
         if self.plane is not None:
             self.plane.draw_static(rec, rr)

@@ -195,6 +195,28 @@ def test_long_runs_are_shown_on_a_timeline_of_seconds(tmp_path):
     assert len(t) == 2001 and np.array_equal(s, np.floor(t + 1e-9).astype(np.int64)) and s[-1] == 20
 
 
+def test_an_agent_has_one_colour_in_every_view_recorded_variables_too(tmp_path):
+    """A recorded FMU variable that an agent measures or drives is drawn in that agent's colour;
+    the others take colours no agent has (the palette after the agents')."""
+    from conftest import run_cli
+    from nesc_cosim.views import PALETTE
+
+    out = tmp_path / "fd.rrd"
+    r = run_cli("run", str(SCENARIOS / "fixed_demand.toml"), "--stop-time", "1", "--no-progress", "--out", str(out),
+                "--set", 'record.variables=["producer1.J", "market.lambda", "market.U_d"]')
+    assert r.returncode == 0, r.stderr
+    colours = {}
+    for chunk in RrdReader(str(out)).stream():
+        rb = chunk.to_record_batch()
+        if "SeriesLines:colors" in rb.schema.names:
+            c = rb.column("SeriesLines:colors")[0].as_py()[0]
+            colours[chunk.entity_path] = ((c >> 24) & 255, (c >> 16) & 255, (c >> 8) & 255)
+    agents = ["producer1", "producer2", "producer3", "regulator"]
+    assert colours["/fmu/producer1/J"] == colours["/u/producer1"] == PALETTE[0]
+    assert colours["/fmu/market/lambda"] == colours["/u/regulator"] == PALETTE[3]      # the regulator drives it
+    assert colours["/fmu/market/U_d"] == PALETTE[4] and PALETTE[4] not in [colours[f"/u/{a}"] for a in agents]
+
+
 def test_legend_entries_carry_the_fmus_units(tmp_path):
     """rerun's time-series views have no axis titles: each series' legend entry carries its unit
     from the FMUs' model descriptions (the market's actions in kW, the regulator's measured excess
