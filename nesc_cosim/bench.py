@@ -568,12 +568,15 @@ class CellResult:
         return float(np.median(xs)) if xs else math.nan
 
     def quartiles(self, xs: list) -> tuple[float, float, float]:
-        """Lower quartile, median, upper quartile (inf where censored members push them there)."""
+        """Lower quartile, median, upper quartile (inf where censored members push them there).
+        The median is ``median``'s, the one the tuning ranks by and the horizons are chosen from
+        (for an even count the mean of the middle two; the tables showed the lower of the two
+        before, so a table's median and the horizon chosen from it disagreed)."""
         if not xs:
             return math.nan, math.nan, math.nan
         with np.errstate(all="ignore"):
-            q = np.quantile(np.asarray(xs, dtype=float), [0.25, 0.5, 0.75], method="lower")
-        return float(q[0]), float(q[1]), float(q[2])
+            q = np.quantile(np.asarray(xs, dtype=float), [0.25, 0.75], method="lower")
+        return float(q[0]), self.median(xs), float(q[1])
 
 
 @dataclasses.dataclass

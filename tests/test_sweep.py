@@ -8,6 +8,7 @@ import os
 import signal
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -392,3 +393,28 @@ def test_seeds_draw_initial_actions_frequencies_and_phases(tmp_path):
     for k, m in enumerate(members[:3]):
         for j, a in enumerate(m.agents):
             assert applied[k, j] == pytest.approx(a.u0 + a.a * np.cos(a.phase), abs=1e-12)
+
+
+@pytest.mark.parametrize("module,counts", [("plan.py", True), ("master.py", True), ("views.py", False)])
+def test_stored_results_are_keyed_on_the_code_that_computes_them(tmp_path, module, counts):
+    """A sweep's chunks are reused only while the code that computes a member's numbers is the
+    same: a change to the plan (split off the master, once left out of the key) or the master
+    changes the engine digest; one to how a recording looks does not."""
+    import shutil
+    import subprocess
+    import sys
+
+    src = Path(sweep.__file__).parent
+    digests = []
+    for name, edit in (("a", False), ("b", True)):
+        pkg = tmp_path / name / "nesc_cosim"
+        shutil.copytree(src, pkg, ignore=shutil.ignore_patterns("__pycache__", "*.so"))
+        if edit:
+            with open(pkg / module, "a") as f:
+                f.write("\n# an edit\n")
+        r = subprocess.run([sys.executable, "-c", "from nesc_cosim import sweep; print(sweep._engine_digest().hex())"],
+                           capture_output=True, text=True, cwd=tmp_path / name,
+                           env={**os.environ, "PYTHONPATH": str(tmp_path / name)})
+        assert r.returncode == 0, r.stderr
+        digests.append(r.stdout.strip())
+    assert (digests[0] != digests[1]) == counts
