@@ -26,7 +26,7 @@ PALETTE = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 1
 # Every row is on two timelines: ``sim_time``, the exact time (a duration: what the exports and the
 # readers use), and ``seconds``, its whole seconds as a sequence. rerun (0.41; 0.47 is no different)
 # labels a duration axis of a long run in minutes and hours (+10m, +1h: a 4000 s run gets two ticks)
-# and has no setting for it, while a sequence's ticks are plain numbers (500, 1 000, ...): the layout
+# and has no setting for it, while a sequence's ticks are plain numbers (#1 000, #2 000): the layout
 # shows runs of SECONDS_FROM s and longer on ``seconds`` (a second is then under 1 % of the axis; the
 # rows within one second share its tick), shorter ones on ``sim_time``, whose axis reads seconds there.
 SECONDS = "seconds"
@@ -121,7 +121,7 @@ class Plane:
         rad = 0.012 * self.size
         rec.log("/phase/start", rr.Points2D(f([self.u0]), colors=[(230, 230, 230)], radii=[rad]), static=True)
         rec.log("/phase/start_label", rr.Points2D(f([[self.u0[0] + 2 * rad, self.u0[1] + 2 * rad]]), radii=[0.0],
-                                                  labels=["u(0)"], colors=[(230, 230, 230)]), static=True)
+                                                  labels=["u(0)"], colors=[(70, 70, 70)]), static=True)
         if self.ne is not None:
             rec.log("/phase/nash", rr.Points2D(f([self.ne]), colors=[(150, 60, 200)], radii=[1.3 * rad]), static=True)
             rec.log("/phase/nash_label", rr.Points2D(f([[self.ne[0] + 2 * rad, self.ne[1] - 2 * rad]]), radii=[0.0],
@@ -175,7 +175,7 @@ def blueprint(sc: Scenario, phase: bool, legends: dict | None = None, plane: "Pl
     docs = rrb.Tabs(rrb.TextDocumentView(origin="/summary", name="summary"),
                     rrb.TextDocumentView(origin="/scenario", name="scenario"))
     return rrb.Blueprint(rrb.Horizontal(rrb.Grid(*views), docs, column_shares=[3, 1.2]),
-                         rrb.TimePanel(timeline=timeline(sc)), collapse_panels=True)
+                         rrb.TimePanel(timeline=timeline(sc), state="collapsed"), collapse_panels=True)
 
 
 class Occupancy:
