@@ -332,6 +332,7 @@ def test_a_non_quadratic_cost_shows_the_dithers_predicted_bias(tmp_path):
     np.testing.assert_allclose(means["nesc-full"], [1.0, -1.0], atol=1e-6)
 
 
+@pytest.mark.slow          # (a study: 4 steps x 2 algorithms x the bilinear horizon)
 def test_a_step_study_says_which_results_settle_as_h_shrinks(tmp_path):
     """[bench] steps: every cell at each communication step. NESC's bilinear result settles as
     h -> 0; Frihauf's final distance on the bilinear game grows as h shrinks (0.23, 0.34, 0.49,

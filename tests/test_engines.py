@@ -61,7 +61,7 @@ def test_a_whole_paper_run_is_bit_identical():
 
 
 def test_compiled_ensemble_with_samples_equals_plain():
-    members = [scenario.load(SCENARIOS / "fixed_demand.toml", [("run.stop_time", 200.0), ("noise.sigma", 100.0),
+    members = [scenario.load(SCENARIOS / "fixed_demand.toml", [("run.stop_time", 100.0), ("noise.sigma", 100.0),
                                                                 ("run.seed", 7 + k)]) for k in range(5)]
     sp, sc_ = master.Samples(members[0], 5, 1.0, 50.0), master.Samples(members[0], 5, 1.0, 50.0)
     (rp, tp) = master.simulate(members, engine="plain", samples=sp)

@@ -84,7 +84,7 @@ def test_solver_restarts_where_a_kink_of_the_plant_stalls_it():
     assert np.allclose(sol.u, problems._market_ne(3), rtol=1e-8, atol=1e-8)
 
 
-@pytest.mark.parametrize("kind", ["cs", "me"])
+@pytest.mark.parametrize("kind", ["cs", pytest.param("me", marks=pytest.mark.slow)])    # (ME: 6 s)
 def test_a_dynamic_plant_started_at_its_steady_state_is_solved(tmp_path, kind):
     """A generator with a 2 s lag, started at rest at u0 = P(0) = 0: at u0 it looks static, so the
     solver probes a step in each action to learn that it has dynamics (and takes its differences

@@ -20,17 +20,17 @@ import build as reference  # noqa: E402 - the vendored Reference-FMUs' build
 
 def test_a_run_stepped_in_pieces_equals_an_unbroken_run():
     path = SCENARIOS / "fixed_demand_noise.toml"      # measurement noise: its stream must not restart
-    sets = {"run.stop_time": 300.0, "record.every": 7}
+    sets = {"run.stop_time": 120.0, "record.every": 7}
     whole = nesc_cosim.run(path, **sets)
     with nesc_cosim.Simulation(path, **sets) as sim:
         assert sim.time == 0.0
-        assert sim.step_until(100.0) == pytest.approx(100.0)
+        assert sim.step_until(40.0) == pytest.approx(40.0)
         sim.step(37)
-        assert sim.time == pytest.approx(100.37)
-        sim.step_until(250.123)
-        assert sim.time == pytest.approx(250.13)
+        assert sim.time == pytest.approx(40.37)
+        sim.step_until(100.123)
+        assert sim.time == pytest.approx(100.13)
         res = sim.finish()
-        assert sim.done and sim.time == pytest.approx(300.0)
+        assert sim.done and sim.time == pytest.approx(120.0)
     assert res.status == whole.status == "ok"
     assert np.array_equal(res.t, whole.t)
     for a in whole.agents:

@@ -44,7 +44,7 @@ def q_star(c, alpha=100.0):
 
 # ---------------------------------------------------------------- the solver --
 
-@pytest.mark.parametrize("extra", ["", 'kind = "me"'])
+@pytest.mark.parametrize("extra", ["", pytest.param('kind = "me"', marks=pytest.mark.slow)])   # (ME: 9 s)
 def test_solver_finds_the_steady_state_ne_of_a_lag_plant(tmp_path, extra):
     """u* = Pref + lambda / 2 for a generator whose output lags its set-point (tau = 2 s)."""
     text = (SCENARIOS / "lag_generator_me.toml").read_text()
