@@ -465,9 +465,7 @@ def tuned(quick: bool) -> str:
             spec = bench.load(SCENARIOS / "bench" / "tuned.toml", out=tmp, seeds=seeds)
             w, c, res = timed(lambda: bench.run(spec, sweep.LocalExecutor(workers), progress=False))
             walls[workers] = w
-            cells = len(res.cells) + len(res.horizon_rows) - 1
-            members = sum(r.members for r in res.cells) + sum(int(r[res.horizon_rows[0].index("members")])
-                                                               for r in res.horizon_rows[1:])
+            cells, members = res.totals()
             rows.append([workers, cells, members, f"{w:.1f}", f"{c:.1f}", ""])
     rows[1][5], rows[2][5] = f"{walls[1] / walls[2]:.2f}", "1.00"
     return (f"8. the tuned bench (scenarios/bench/tuned.toml{', 1 seed' if quick else ''}), from scratch, once each "

@@ -441,8 +441,10 @@ def _rehorizon(spec: BenchSpec, tuned: list, factor: float, executor, progress: 
         for t in tuned:
             if t.problem == name and t.best is not None:
                 grids[(new, t.algorithm)] = [t.best.cell.point]
-    head = ["problem", "horizon s", "algorithm", "gain"] + (["own x"] if spec.tune[4] else []) + ["converged", "members", "time to NE q1 s",
-            "time to NE median s", "time to NE q3 s", "censored", "final distance median"]
+    owned = _owned(spec)
+    head = ["problem", "horizon s", "algorithm", "gain"] + (["own x"] if owned else []) + [
+        "converged", "members", "time to NE q1 s", "time to NE median s", "time to NE q3 s", "censored",
+        "final distance median"]
     if not problems:
         return [head], 0
     hs = dataclasses.replace(spec, problems=tuple(problems), algorithms=tuple(dict.fromkeys(a for _, a in grids)))
@@ -455,7 +457,7 @@ def _rehorizon(spec: BenchSpec, tuned: list, factor: float, executor, progress: 
         q1, med, q3 = r.quartiles(r.t_ne)
         p = names[r.cell.problem]
         rows.append([p, f"{horizons[p]:g}", r.cell.algorithm, f"{r.cell.gain:g}"]
-                    + ([f"{r.cell.own:g}"] if spec.tune[4] else []) + [str(r.verdicts.get("converged", 0)),
+                    + ([f"{r.cell.own:g}"] if owned else []) + [str(r.verdicts.get("converged", 0)),
                      str(r.members), _fmt_t(q1), _fmt_t(med), _fmt_t(q3), str(sum(1 for t in r.t_ne if t == math.inf)),
                      _fmt(r.median(r.final_error))])
     return rows, got
@@ -496,23 +498,24 @@ def tuned_rows(res: "BenchResult", gains: dict, owns: dict, budget: tuple) -> li
             continue
         t = best.median(best.t_ne)
 
-        def ratio(cell) -> tuple[float, bool, str]:
-            if cell is None:
-                return math.nan, True, ""
-            why = _why_not(cell, budget)
-            return (cell.median(cell.t_ne) / t if t > 0 else math.nan), not why, why
+        def around(points, x, at) -> tuple:
+            """x's edge on its grid ("low", "high" or "") and the (ratio, counts, why) of the cells at
+            its neighbours (at: a grid point -> its cell) against the best's time."""
+            i = points.index(x)
+            ratios = []
+            for j in (i - 1, i + 1):
+                cell = at(points[j]) if 0 <= j < len(points) else None
+                why = _why_not(cell, budget) if cell is not None else ""
+                ratios.append((math.nan, True, "") if cell is None else
+                              ((cell.median(cell.t_ne) / t if t > 0 else math.nan), not why, why))
+            return ("low" if i == 0 else "high" if i == len(points) - 1 else "", *ratios)
 
         g0 = owns[(p, a)][0] if (p, a) in owns else best.cell.gain
-        i = grid.index(g0)
-        edge = "low" if i == 0 else "high" if i == len(grid) - 1 else ""
-        (lo, lo_ok, lo_why), (hi, hi_ok, hi_why) = (
-            ratio(by.get((p, a, grid[j], 1.0)) if 0 <= j < len(grid) else None) for j in (i - 1, i + 1))
+        edge, (lo, lo_ok, lo_why), (hi, hi_ok, hi_why) = around(grid, g0, lambda g: by.get((p, a, g, 1.0)))
         row = Tuned(p, a, tuple(grid), best, edge, lo, hi, lo_ok, hi_ok, lo_why, hi_why, owns=own_grid)
         if own_grid:
-            k = own_grid.index(best.cell.own)
-            row.own_edge = "low" if k == 0 else "high" if k == len(own_grid) - 1 else ""
-            (row.own_lower, _, row.own_lower_why), (row.own_higher, _, row.own_higher_why) = (
-                ratio(by.get((p, a, g0, own_grid[j])) if 0 <= j < len(own_grid) else None) for j in (k - 1, k + 1))
+            row.own_edge, (row.own_lower, _, row.own_lower_why), (row.own_higher, _, row.own_higher_why) = around(
+                own_grid, best.cell.own, lambda m: by.get((p, a, g0, m)))
         out.append(row)
     return out
 
@@ -594,7 +597,7 @@ class BenchResult:
                 "time at the lower own / best", "time at the higher own / best")
 
     def tuned_table_rows(self) -> list[list[str]]:
-        owned = bool(self.spec.tune and self.spec.tune[4])      # tune.own: the own parameter's columns
+        owned = _owned(self.spec)      # tune.own: the own parameter's columns
         out = [list(self.TUNED_HEAD) + (list(self.OWN_HEAD) if owned else [])]
         for t in self.tuned or []:
             b = t.best
@@ -611,6 +614,15 @@ class BenchResult:
                         _fmt(b.median(b.ripple)), _fmt(b.median(b.bias)), _fmt_ratio(t.lower, t.lower_why),
                         _fmt_ratio(t.higher, t.higher_why)] + own)
         return out
+
+    def totals(self) -> tuple[int, int]:
+        """(cells, members) the bench ran: its cells, and a tuned bench's horizon round besides."""
+        cells, members = len(self.cells), sum(r.members for r in self.cells)
+        if len(self.horizon_rows) > 1:
+            head = self.horizon_rows[0]
+            cells += len(self.horizon_rows) - 1
+            members += sum(int(r[head.index("members")]) for r in self.horizon_rows[1:])
+        return cells, members
 
     def tuned_markdown(self) -> str:
         return _markdown(self.tuned_table_rows())
@@ -858,8 +870,8 @@ def aggregate(spec: BenchSpec, cs: list[Cell], jobs: list, renderer=None, write:
         rows = res.step_rows()
         write_text(spec.out / "steps.csv", _csv(rows))
         write_text(spec.out / "steps.md", _markdown(rows))
-    for study, rows_of in (("noise", res.noise_rows), ("delay", res.delay_rows)):
-        if getattr(spec, "delays" if study == "delay" else study):
+    for study, levels, rows_of in (("noise", spec.noise, res.noise_rows), ("delay", spec.delays, res.delay_rows)):
+        if levels:
             rows = rows_of()
             write_text(spec.out / f"{study}.csv", _csv(rows))
             write_text(spec.out / f"{study}.md", _markdown(rows))

@@ -438,11 +438,7 @@ def cmd_bench(args) -> int:
     finally:
         _close(executor)
     print(result.table())
-    cells, n = len(result.cells), sum(r.members for r in result.cells)
-    if len(result.horizon_rows) > 1:     # (a tuned bench's horizon round: cells of their own)
-        head = result.horizon_rows[0]
-        cells += len(result.horizon_rows) - 1
-        n += sum(int(r[head.index("members")]) for r in result.horizon_rows[1:])
+    cells, n = result.totals()
     print(f"{cells} cells, {n} members ({result.resumed} resumed) on {executor.name} in "
           f"{time.monotonic() - t0:.1f} s; results in {spec.out}/ (" + ("tuned.csv, tuned.md, " + ("horizon.csv, horizon.md, " if spec.tune[3] else "") if spec.tune else "steps.csv, steps.md, " if spec.steps
                                                      else "noise.csv, noise.md, " if spec.noise

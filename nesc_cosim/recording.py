@@ -540,19 +540,26 @@ def views(path: str | Path) -> list[tuple[str, str, str]]:
     return sorted(out)
 
 
-def visual_bounds(path: str | Path) -> dict[str, tuple]:
-    """Each 2-D view's visual bounds in a recording's blueprint, by view name: (x_range, y_range)."""
-    names, bounds = {}, {}
+def _per_view(path: str | Path, column: str) -> dict:
+    """A component of the views in a recording's blueprint (sent last), by view name: the first
+    value of ``column`` in a chunk below each view's entity (e.g. its PlotLegend or VisualBounds2D)."""
+    names, values = {}, {}
     for chunk in _last_blueprint(path):
         rb = chunk.to_record_batch()
         ent = str(chunk.entity_path)
         if "ViewBlueprint:display_name" in rb.schema.names:
             names[ent] = (rb.column("ViewBlueprint:display_name").to_pylist()[0] or [""])[0]
-        if "VisualBounds2D:range" in rb.schema.names:
-            v = (rb.column("VisualBounds2D:range").to_pylist()[0] or [None])[0]
+        if column in rb.schema.names:
+            v = (rb.column(column).to_pylist()[0] or [None])[0]
             if v is not None:
-                bounds[ent.rsplit("/", 1)[0]] = (tuple(v["x_range"]), tuple(v["y_range"]))
-    return {names[v]: b for v, b in bounds.items() if v in names}
+                values[ent.rsplit("/", 1)[0]] = v
+    return {names[v]: x for v, x in values.items() if v in names}
+
+
+def visual_bounds(path: str | Path) -> dict[str, tuple]:
+    """Each 2-D view's visual bounds in a recording's blueprint, by view name: (x_range, y_range)."""
+    return {name: (tuple(v["x_range"]), tuple(v["y_range"])) for name, v in
+            _per_view(path, "VisualBounds2D:range").items()}
 
 
 def timeline(path: str | Path) -> str:
@@ -568,14 +575,4 @@ def legends(path: str | Path) -> dict[str, str]:
     """Each time-series view's legend corner in a recording's blueprint ("RightTop", ...), by view name."""
     import rerun.blueprint as rrb
 
-    names, corners = {}, {}
-    for chunk in _last_blueprint(path):
-        rb = chunk.to_record_batch()
-        ent = str(chunk.entity_path)
-        if "ViewBlueprint:display_name" in rb.schema.names:
-            names[ent] = (rb.column("ViewBlueprint:display_name").to_pylist()[0] or [""])[0]
-        if "PlotLegend:corner" in rb.schema.names:
-            value = (rb.column("PlotLegend:corner").to_pylist()[0] or [None])[0]
-            if value is not None:
-                corners[ent.rsplit("/", 1)[0]] = rrb.components.Corner2D(value).name
-    return {names[v]: c for v, c in corners.items() if v in names}
+    return {name: rrb.components.Corner2D(v).name for name, v in _per_view(path, "PlotLegend:corner").items()}

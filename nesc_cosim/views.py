@@ -74,7 +74,10 @@ class Plane:
         pts = np.array([self.u0] + ([self.ne] if self.ne else []) + (list(extent) if extent else []), dtype=float)
         pts = pts[np.isfinite(pts).all(axis=1)]
         lo, hi = pts.min(axis=0), pts.max(axis=0)
-        r = max((0.1 * float(max(hi - lo))) if extent else 2.0 * float(np.linalg.norm(hi - lo)), 0.5 if extent else 1.0)
+        if extent:        # fitted: a tenth of the span (at least 0.5)
+            r = max(0.1 * float(max(hi - lo)), 0.5)
+        else:             # streaming: twice the distance from u(0) to u* (at least 1)
+            r = max(2.0 * float(np.linalg.norm(hi - lo)), 1.0)
         self.lo, self.hi = lo - r, hi + r
         self.step = _nice_step(float(max(self.hi - self.lo)))
         if not extent:          # (a fitted box keeps its edges: rounded out to the ticks it would grow by two)
@@ -369,8 +372,7 @@ class Layout:
             self.last_uv = uv[-1:].copy()
             rec.send_columns("/phase/now", indexes=time_index(rr, t),
                              columns=rr.Points2D.columns(positions=uv.copy()))
-            with np.errstate(invalid="ignore"):
-                ok = u[:, :2][np.isfinite(u[:, :2]).all(axis=1)]
+            ok = u[:, :2][np.isfinite(u[:, :2]).all(axis=1)]
             if len(ok):
                 np.minimum(self.uv_lo, ok.min(axis=0), out=self.uv_lo)
                 np.maximum(self.uv_hi, ok.max(axis=0), out=self.uv_hi)

@@ -24,6 +24,16 @@ def bilinear_run(tmp_path_factory):
     return out, sc, result, trace, r
 
 
+def first_values(path, column: str) -> dict:
+    """Each entity's first value of a component column in a recording (e.g. its static style)."""
+    out = {}
+    for chunk in RrdReader(str(path)).stream():
+        rb = chunk.to_record_batch()
+        if column in rb.schema.names:
+            out[chunk.entity_path] = rb.column(column)[0].as_py()
+    return out
+
+
 def test_recording_holds_the_runs_trace(bilinear_run):
     out, sc, result, trace, _ = bilinear_run
     rec = recording.read(out)
@@ -53,11 +63,7 @@ def test_recording_has_scenario_summary_blueprint_and_phase_plane(bilinear_run):
     _, u2 = rec["/u/player2"]
     np.testing.assert_allclose(now[:, 0], u1, rtol=1e-6, atol=1e-6)       # rerun keeps positions as float32
     np.testing.assert_allclose(now[:, 1], -u2, rtol=1e-6, atol=1e-6)
-    labels = {}
-    for chunk in RrdReader(str(out)).stream():
-        rb = chunk.to_record_batch()
-        if "Points2D:labels" in rb.schema.names:
-            labels[chunk.entity_path] = rb.column("Points2D:labels")[0].as_py()
+    labels = first_values(out, "Points2D:labels")
     assert labels["/phase/start_label"] == ["u(0)"] and labels["/phase/nash_label"] == ["u*"]
     assert labels["/phase/axes/y_labels"][:2] == ["-15", "-10"] and "5" in labels["/phase/axes/x_labels"]
     assert labels["/phase/axes/names"] == ["player1 \u2192", "player2 \u2191"]
@@ -147,11 +153,7 @@ def test_applied_and_measured_are_drawn_as_min_max_bands(bilinear_run):
     """The viewer averages rows that share a pixel, which hides the +-a dither in 'applied' (and its
     echo in 'measured'); the recording asks for the min-max band there, and for nothing on u."""
     out = bilinear_run[0]
-    policy = {}
-    for chunk in RrdReader(str(out)).stream():
-        rb = chunk.to_record_batch()
-        if "SeriesLines:aggregation_policy" in rb.schema.names:
-            policy[chunk.entity_path] = rb.column("SeriesLines:aggregation_policy")[0].as_py()
+    policy = first_values(out, "SeriesLines:aggregation_policy")
     import rerun as rr
 
     minmax = int(rr.components.AggregationPolicy.MinMax.value)
@@ -205,12 +207,8 @@ def test_an_agent_has_one_colour_in_every_view_recorded_variables_too(tmp_path):
     r = run_cli("run", str(SCENARIOS / "fixed_demand.toml"), "--stop-time", "1", "--no-progress", "--out", str(out),
                 "--set", 'record.variables=["producer1.J", "market.lambda", "market.U_d"]')
     assert r.returncode == 0, r.stderr
-    colours = {}
-    for chunk in RrdReader(str(out)).stream():
-        rb = chunk.to_record_batch()
-        if "SeriesLines:colors" in rb.schema.names:
-            c = rb.column("SeriesLines:colors")[0].as_py()[0]
-            colours[chunk.entity_path] = ((c >> 24) & 255, (c >> 16) & 255, (c >> 8) & 255)
+    colours = {e: ((c[0] >> 24) & 255, (c[0] >> 16) & 255, (c[0] >> 8) & 255)
+               for e, c in first_values(out, "SeriesLines:colors").items()}
     agents = ["producer1", "producer2", "producer3", "regulator"]
     assert colours["/fmu/producer1/J"] == colours["/u/producer1"] == PALETTE[0]
     assert colours["/fmu/market/lambda"] == colours["/u/regulator"] == PALETTE[3]      # the regulator drives it
@@ -226,11 +224,7 @@ def test_legend_entries_carry_the_fmus_units(tmp_path):
 
     r = run_cli("run", str(SCENARIOS / "fixed_demand.toml"), "--stop-time", "2", "--no-progress", "--out", str(out))
     assert r.returncode == 0, r.stderr
-    names = {}
-    for chunk in RrdReader(str(out)).stream():
-        rb = chunk.to_record_batch()
-        if "SeriesLines:names" in rb.schema.names:
-            names[chunk.entity_path] = rb.column("SeriesLines:names")[0].as_py()
+    names = first_values(out, "SeriesLines:names")
     assert names["/u/producer1"] == ["producer1 [kW]"] and names["/nash/producer2"] == ["producer2* [kW]"]
     assert names["/measured/regulator"] == ["regulator [kW]"] and names["/xi/regulator"] == ["regulator [kW]"]
     assert names["/u/regulator"] == ["regulator"] and names["/measured/producer1"] == ["producer1"]
