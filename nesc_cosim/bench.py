@@ -579,7 +579,9 @@ class CellResult:
             return math.nan, math.nan, math.nan
         with np.errstate(all="ignore"):
             q = np.quantile(np.asarray(xs, dtype=float), [0.25, 0.75], method="lower")
-        return float(q[0]), self.median(xs), float(q[1])
+        med = self.median(xs)
+        # (the lower upper quartile of 2 seeds is the smaller one, below their mean: kept at the median)
+        return min(float(q[0]), med), med, max(float(q[1]), med)
 
 
 @dataclasses.dataclass
