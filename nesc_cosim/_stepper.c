@@ -137,6 +137,9 @@ typedef struct {
     int64_t delayed, DL;   /* measurement delays: the ring's length, the longest delay + 1 steps */
     const int64_t *dsteps; /* K x n: each element's delay in steps */
     double *dbuf;          /* DL x K x n: slot k % DL holds step k's measurement */
+    int64_t costed;        /* some agent has a cost: its regret's integral is summed */
+    const int64_t *cost_idx; /* per agent: the SIG column of its cost */
+    double *csum;          /* K x n: the sums of the costs after each step (noise-free) */
 } Ctx;
 
 /* The nonlinear part of the fixed-time, newton and tikhonov laws after the linear step: the same
@@ -518,6 +521,10 @@ int64_t nesc_run(Ctx *x, int64_t k0, int64_t k1) {
                     }
                 if (strict) { done = k - k0; goto out; }
                 quiet(x, m);   /* its row is zeros now: it measures zero, as a dropped member does */
+            }
+            if (x->costed) {   /* the costs after the step, noise-free: the regrets' integrals */
+                double *cs = x->csum + m * n;
+                for (a = 0; a < n; a++) cs[a] += row[x->cost_idx[a]];
             }
             if (noisy) {   /* the stream of Generator.standard_normal, member by member, step by step */
                 double *zm = zs + m * S;

@@ -540,18 +540,22 @@ def member_metrics(sc, mm: dict | None, status: str, problem: str = "", params: 
     if mm is None or status != "ok":
         why = (DIVERGED if "its controller diverged" in message else "failed") if status != "ok" else v
         return {"verdict": why, "t_ne": math.inf, "final_error": math.nan,
-                "ripple": math.nan, "bias": math.nan, "integrated_error": math.nan, "gap": math.nan}
+                "ripple": math.nan, "bias": math.nan, "integrated_error": math.nan, "gap": math.nan,
+                "regret": math.inf if why == DIVERGED else math.nan}   # a diverged controller's costs run away
     t = time_to_ne(sc, mm)
     with np.errstate(all="ignore"):
         scale = np.asarray(mm["scale"], dtype=float)
         ripple = float(np.max(np.asarray(mm["ripple_pp"]) / 2.0 / scale))
         bias = float(np.nanmax(np.abs(np.asarray(mm["bias"])) / scale))
     gap = pb.ne_gap(problem, params or {}, [float(x) for x in mm["mean"]]) if problem else math.nan
+    regret = np.asarray(mm.get("regret", [math.nan]), dtype=float)    # the worst agent's
+    regret = float(np.max(regret[~np.isnan(regret)])) if (~np.isnan(regret)).any() else math.nan
     return {"verdict": v, "t_ne": math.inf if t is None else float(t), "final_error": float(mm["dist_final"]),
-            "ripple": ripple, "bias": bias, "integrated_error": float(mm["dist_integral"]), "gap": gap}
+            "ripple": ripple, "bias": bias, "integrated_error": float(mm["dist_integral"]), "gap": gap,
+            "regret": regret}
 
 
-COLUMNS = ("final_error", "ripple", "bias", "integrated_error", "gap", "rate")
+COLUMNS = ("final_error", "ripple", "bias", "integrated_error", "gap", "rate", "regret")
 
 
 @dataclasses.dataclass
@@ -566,6 +570,7 @@ class CellResult:
     bias: list = dataclasses.field(default_factory=list)
     gap: list = dataclasses.field(default_factory=list)
     rate: list = dataclasses.field(default_factory=list)    # exponential rates of the period averages' distance
+    regret: list = dataclasses.field(default_factory=list)  # the worst agent's regret (cost x s)
 
     def median(self, xs: list) -> float:
         return float(np.median(xs)) if xs else math.nan
@@ -594,7 +599,8 @@ class BenchResult:
 
     TUNED_HEAD = ("problem", "algorithm", "best gain", "at the grid's edge", "gains searched", "converged",
                   "members", "time to NE q1 s", "time to NE median s", "time to NE q3 s", "ripple median",
-                  "bias median", "time at the lower gain / best", "time at the higher gain / best")
+                  "bias median", "time at the lower gain / best", "time at the higher gain / best",
+                  "regret median (worst agent) cost s")
     OWN_HEAD = ("own parameter", "best own x", "at the own grid's edge", "own x searched",
                 "time at the lower own / best", "time at the higher own / best")
 
@@ -608,13 +614,13 @@ class BenchResult:
                     _fmt_ratio(t.own_higher, t.own_higher_why)] if owned else [])
             if b is None:
                 out.append([t.problem, t.algorithm, "", "", " ".join(f"{g:g}" for g in t.gains), "0", "", "", "", "",
-                            "", "", "", ""] + own)
+                            "", "", "", "", ""] + own)
                 continue
             q1, med, q3 = b.quartiles(b.t_ne)
             out.append([t.problem, t.algorithm, f"{b.cell.gain:g}", t.edge, " ".join(f"{g:g}" for g in t.gains),
                         str(b.verdicts.get("converged", 0)), str(b.members), _fmt_t(q1), _fmt_t(med), _fmt_t(q3),
                         _fmt(b.median(b.ripple)), _fmt(b.median(b.bias)), _fmt_ratio(t.lower, t.lower_why),
-                        _fmt_ratio(t.higher, t.higher_why)] + own)
+                        _fmt_ratio(t.higher, t.higher_why), _fmt(b.median(b.regret))] + own)
         return out
 
     def totals(self) -> tuple[int, int]:
@@ -632,7 +638,7 @@ class BenchResult:
     HEAD = ("problem", "algorithm", "gain", "members", "converged", "not converged", "no NE known", "cannot judge",
             "failed", DIVERGED, "time to NE q1 s", "time to NE median s", "time to NE q3 s", "censored",
             "final distance median", "ripple median", "bias median", "integrated distance median",
-            "NE gap median", "rate median 1/s")
+            "NE gap median", "rate median 1/s", "regret median (worst agent) cost s")
 
     def rows(self) -> list[list[str]]:
         """A row per cell, numbers only (empty where there is none, e.g. a median time to the NE
@@ -859,7 +865,8 @@ def aggregate(spec: BenchSpec, cs: list[Cell], jobs: list, renderer=None, write:
                          "" if m["t_ne"] == math.inf else repr(m["t_ne"]), int(m["t_ne"] == math.inf),
                          *["" if m[c] != m[c] else repr(m[c]) for c in COLUMNS]])
         results.append(CellResult(cell, sw.n_members, verdicts, cols["t_ne"], cols["final_error"],
-                                  cols["integrated_error"], cols["ripple"], cols["bias"], cols["gap"], cols["rate"]))
+                                  cols["integrated_error"], cols["ripple"], cols["bias"], cols["gap"], cols["rate"],
+                                  cols["regret"]))
     res = BenchResult(spec, results)
     if not write:
         return res

@@ -202,6 +202,11 @@ AGENT = Table("agents.NAME", "one extremum-seeking controller", (
     F("noise_sigma", "number", "this agent's measurement noise", COMPUTED, nonneg=True,
       default_doc="from [noise]"),
     F("washout", "number", "corner frequency (Hz) of a high-pass filter on the measurement", 0.0, nonneg=True),
+    F("cost", "ref", "the FMU output that is this agent's cost (minimised), for its regret over the run, "
+                     "the integral of cost(t) - cost at the NE (an agent that measures a gradient has no regret "
+                     "without it)", COMPUTED, default_doc="measures, where it measures a cost"),
+    F("payoff", "ref", "the same for an agent that maximises a payoff (its regret: payoff at the NE - payoff(t), "
+                       "integrated)", COMPUTED, default_doc="measures, where it measures a payoff"),
     F("delay", "number", "a measurement delay, s: the controller is fed the measurement taken delay seconds before "
                          "(noise included), demodulated against its dither now; the first measurement until "
                          "start_time + delay. A whole number of communication steps", 0.0, nonneg=True),

@@ -81,7 +81,7 @@ class Ctx(ctypes.Structure):
                 ("rbeg", c_void_p), ("rend", c_void_p), ("hu", c_void_p), ("mlim", c_void_p),
                 ("pu", c_void_p), ("jump", c_void_p), ("jrun", c_void_p), ("jstill", c_void_p),
                 ("jlim", c_void_p), ("po", c_void_p), ("delayed", c_int64), ("DL", c_int64), ("dsteps", c_void_p),
-                ("dbuf", c_void_p)]
+                ("dbuf", c_void_p), ("costed", c_int64), ("cost_idx", c_void_p), ("csum", c_void_p)]
 
 
 def _build(header: str | None = None) -> Path:
@@ -296,6 +296,9 @@ def context(ens, trace, samples) -> tuple[Ctx, list]:
     for name in ("nl_q", "nl_r", "nl_w", "nl_c", "nl_itau"):
         setattr(ctx, name, _p(getattr(pl, name)))
     ctx.delayed, ctx.DL, ctx.dsteps, ctx.dbuf = int(pl.delayed), pl.DL, _p(pl.dsteps), _p(ens.dbuf)
+    cost_idx = np.ascontiguousarray(pl.cost_cols, dtype=np.int64)
+    ctx.costed, ctx.cost_idx, ctx.csum = int(pl.costed.any()), _p(cost_idx), _p(ens.metrics.csum)
+    keep.append(cost_idx)
     ctx.gwatch = int(bool((ens.gstep < 0).any()) and len(chk) > 0)
     for name in ("glim", "alim", "gstep", "gcol", "gok", "gval", "hlim", "hstep", "hu", "mlim", "pu", "jump", "jrun",
                  "jstill", "jlim", "po"):

@@ -172,14 +172,15 @@ class Result:
     final: dict[str, np.ndarray] = field(default_factory=dict)   # z, u, xi: (K, agents)
     failed: list[str | None] = field(default_factory=list)       # per member: message or None
     metrics: dict[str, np.ndarray] | None = None   # the full-rate analysis (metrics.Metrics.finish), members first
+    regret_note: str = ""             # why the regrets are not known, where an NE is
 
 
 def _same_structure(members: list[Scenario]) -> None:
     a = members[0]
     for b in members[1:]:
         if ([(f.name, f.path) for f in a.fmus] != [(f.name, f.path) for f in b.fmus]
-                or [(x.name, x.algorithm, x.drives, x.measures) for x in a.agents]
-                != [(x.name, x.algorithm, x.drives, x.measures) for x in b.agents]
+                or [(x.name, x.algorithm, x.drives, x.measures, x.cost) for x in a.agents]
+                != [(x.name, x.algorithm, x.drives, x.measures, x.cost) for x in b.agents]
                 or [(f.kind, f.substeps, f.integrator, f.tolerance) for f in a.fmus]
                 != [(f.kind, f.substeps, f.integrator, f.tolerance) for f in b.fmus]
                 or a.connections != b.connections or a.order != b.order
@@ -197,6 +198,7 @@ class Ensemble:
     def __init__(self, members: list[Scenario], *, strict: bool = True, engine: str = "auto"):
         _same_structure(members)
         self.members, self.strict = members, strict
+        self.regret_note = ""
         plan = self.plan = build_plan(members)
         sc, K, n = self.sc, self.K, self.n = plan.sc, plan.K, plan.n
         self.instances: list[plant.Slave] = []
@@ -394,10 +396,34 @@ class Ensemble:
             if samples.next == sc.n_steps:
                 samples.u[samples.js] = Ua
                 samples.avg[samples.js] = self.metrics.avg
-        metrics = self.metrics.finish(k)
+        metrics = self.metrics.finish(k, self.ne_costs())
         return Result(status=status, message=message, steps=k, time=t,
                       final={"z": Za.copy(), "u": Ua.copy(), "xi": XIa.copy()}, failed=list(self.failed),
-                      metrics=metrics)
+                      metrics=metrics, regret_note=self.regret_note)
+
+    def ne_costs(self) -> np.ndarray | None:
+        """Each member's and agent's cost at the NE (K x n; nan where no NE or no cost is known),
+        for the regrets: the plant settled at the NE point, once per distinct plant and NE (a
+        bench cell's members share one). Why one could not be had is kept in ``regret_note``."""
+        if not self.metrics.costed.any():
+            return None
+        from .nash import NashError, costs_at
+
+        out = np.full((self.K, self.n), np.nan)
+        seen: dict = {}
+        for k, m in enumerate(self.members):
+            if m.nash is None or any(v != v for v in m.nash):
+                continue
+            key = (repr([(f.name, f.parameters, f.inputs) for f in m.fmus]), tuple(m.nash))
+            if key not in seen:
+                try:
+                    seen[key] = costs_at(m, m.nash)
+                except (NashError, FMUError) as exc:
+                    seen[key] = None
+                    self.regret_note = f"no regret: the cost at the NE could not be had ({exc})"
+            if seen[key] is not None:
+                out[k] = seen[key]
+        return out
 
     def _trace_row(self, trace: Trace, t: float, Za, Ua, XIa) -> None:
         """One row: the state at t, the applied action at t, the last measurement and the FMU
@@ -648,6 +674,8 @@ def plain_steps(plan: Plan, st: Ensemble, trace: Trace, samples: Samples, pause:
     applied = SIG[:, :n]
     Y, tmp = st.Y, np.zeros((K, n))
     metrics_step = st.metrics.step
+    costed, cost_cols, csum = bool(plan.costed.any()), plan.cost_cols, st.metrics.csum
+    own_costs, cbuf = not np.array_equal(cost_cols, meas_idx), np.zeros((K, n))
     t1, t2, t3, t4 = (np.zeros((K, n)) for _ in range(4))
     tmp3 = np.zeros((3, K, n))
     amp, coef, sigma = st.amp, st.coef, plan.sigma
@@ -747,6 +775,12 @@ def plain_steps(plan: Plan, st: Ensemble, trace: Trace, samples: Samples, pause:
             if faults.dirty:
                 groups = faults.drop_failed()
             take(SIG, meas_idx, axis=1, out=Y)
+            if costed:                  # the costs after the step, noise-free: the regrets' integrals
+                if own_costs:
+                    take(SIG, cost_cols, axis=1, out=cbuf)
+                    add(csum, cbuf, out=csum)
+                else:
+                    add(csum, Y, out=csum)
             if noisy:
                 j = k % NOISE_BLOCK
                 if j == 0:

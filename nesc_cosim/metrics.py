@@ -18,6 +18,13 @@ For every member m and agent (action) i, at every step k (u_k is the state at t_
 - over the **analysis window** (the steps from N - round(window/h) to N): the sums giving the
   exact mean and the RMS spread of u (about the window mean), the ripple (u - ū: RMS and
   peak-to-peak), the mean of ū (its bias against u*) and the largest distance.
+- the **cost integral** of every agent with a cost (``Agent.cost``: what it measures, or the output
+  ``agents.NAME.cost``/``payoff`` names), without the measurement noise: h times the sum of its value
+  after each step (the cost of the action applied over that step, dither included). With the cost
+  at the NE, J_i(u*) (the plant settled at the NE point, ``nash.costs_at``), it gives the agent's
+  **regret** over the run, R_i = integral of J_i(t) - J_i(u*) dt (for a payoff, P_i(u*) - P_i(t)):
+  what seeking cost the agent against having played the NE from the start. It can be negative (the
+  others' deviations can favour an agent); the bench reports the worst agent's.
 
 Both engines compute these with the same floating-point operations in the same order (this
 module's ``step`` for the plain engine and the final state at t_N, ``_stepper.c``'s
@@ -155,6 +162,10 @@ class Metrics:
         self.Rmax, self.Rmin = np.full((K, n), -math.inf), np.full((K, n), math.inf)
         self.e, self.tmp = np.zeros((K, n)), np.zeros((K, n))
         self.early = self.mlen > 0        # scratch: k < m, per element
+        # the cost integrals: each step's cost after it (both engines add the same values in order)
+        self.csum = np.zeros((K, n))
+        self.costed = np.array([a.cost is not None for a in sc.agents], dtype=bool)
+        self.cost_sign = np.array([a.cost_sign for a in sc.agents], dtype=float)
 
     def step(self, k: int, U: np.ndarray) -> None:
         """The update at step k with the state u_k (the plain engine's; _stepper.c does the same)."""
@@ -212,9 +223,10 @@ class Metrics:
             sub(avg, self.ref, out=e)
             add(self.As, e, out=self.As)
 
-    def finish(self, k_end: int) -> dict[str, np.ndarray]:
+    def finish(self, k_end: int, ne_cost: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """The per-member results, after the update of step ``k_end`` (N for a whole run): plain
-        arrays (members first), as stored in a sweep's chunks."""
+        arrays (members first), as stored in a sweep's chunks. ``ne_cost``: each member's and
+        agent's cost at the NE (K x n, nan where not known), for the regrets."""
         cnt = float(max(0, k_end - self.kw + 1))
         with np.errstate(all="ignore"):
             mean_d = self.Ws / cnt
@@ -247,4 +259,9 @@ class Metrics:
         out["dist_final"] = self.dlast.copy() if self.band else np.full(self.K, np.nan)
         out["dist_integral"] = self.ierr * self.h if self.band else np.full(self.K, np.nan)
         out["steps"] = np.full(self.K, k_end, np.int64)
+        # the cost integrals over [t_0, t_k_end] (k_end steps) and the regrets against the NE's costs
+        out["cost_integral"] = np.where(self.costed, self.csum * self.h, np.nan)
+        with np.errstate(all="ignore"):
+            star = np.full((self.K, self.n), np.nan) if ne_cost is None else np.asarray(ne_cost, dtype=float)
+            out["regret"] = self.cost_sign * (out["cost_integral"] - (k_end * self.h) * star)
         return out

@@ -27,7 +27,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import root
 
 from . import plant
 from .plant import FMUError
@@ -290,6 +289,8 @@ def pseudogradient(ev: SteadyStateEvaluator, u: np.ndarray, rel_step: float = 1e
 
 def solve(sc: Scenario, u0: np.ndarray | None = None, *, tol: float = 1e-10, header=None) -> NashSolution:
     """Solve for the scenario's NE (box-constrained with bounds); raises NashError when it cannot."""
+    from scipy.optimize import root    # here: a run imports this module for costs_at, not scipy
+
     lo = np.array([a.u_min for a in sc.agents])
     hi = np.array([a.u_max for a in sc.agents])
     bounded = bool(np.isfinite(lo).any() or np.isfinite(hi).any())
@@ -356,6 +357,20 @@ def solve(sc: Scenario, u0: np.ndarray | None = None, *, tol: float = 1e-10, hea
         ev.close()
         if header is not None:
             header[3] = 0
+
+
+def costs_at(sc: Scenario, u) -> np.ndarray:
+    """Each agent's cost (``Agent.cost``, a payoff as the plant gives it; nan for an agent without
+    one) with the actions held at u until the plant settles, no dither, no noise: J_i(u*) for the
+    regrets. It waits at most ``solver.max_settle_time``, else a quarter of the run; raises
+    NashError (it did not settle) or FMUError."""
+    settle = sc.solver_settle_time if sc.solver_settle_time is not None else 0.25 * (sc.stop_time - sc.start_time)
+    ev = SteadyStateEvaluator(sc, max_settle_time=settle)
+    try:
+        ev.measure(np.asarray(u, dtype=float))
+        return np.array([ev._get(a.cost) if a.cost is not None else math.nan for a in sc.agents])
+    finally:
+        ev.close()
 
 
 def with_nash(sc: Scenario) -> tuple[Scenario, str]:

@@ -34,6 +34,8 @@ class Plan:
     meas_idx: np.ndarray          # per agent: the SIG column it measures
     chk_cols: np.ndarray          # the exchanged outputs (measured, connected): checked for finiteness
     rec_cols: np.ndarray          # [record] variables
+    cost_cols: np.ndarray         # per agent: the SIG column of its cost (for its regret; see costed)
+    costed: np.ndarray            # per agent: it has a cost (a cost or payoff measured, or agents.NAME.cost)
     u_src: np.ndarray             # agents' nominal actions as sources: agent -> SIG column
     u_dst: np.ndarray
     held_src: np.ndarray          # delayed connections: SIG columns copied at the start of a step
@@ -86,7 +88,8 @@ def _layout(sc: Scenario) -> dict:
     out_vars: list[list] = [[] for _ in sc.fmus]
     spec_index = {f.name: i for i, f in enumerate(sc.fmus)}
     exchanged = [a.measures for a in sc.agents] + [c.src for c in sc.connections if c.src.causality != "agent"]
-    for r in exchanged + list(sc.record.variables):      # recorded variables are read with the outputs
+    costs = [a.cost for a in sc.agents if a.cost is not None]
+    for r in exchanged + list(sc.record.variables) + costs:   # recorded variables, costs are read with the outputs
         lst = out_vars[spec_index[r.instance]]
         if r not in lst:
             lst.append(r)
@@ -138,6 +141,9 @@ def _layout(sc: Scenario) -> dict:
                 col0=tuple(col[str(v[0])] if v else 0 for v in out_vars),
                 in_idx=tuple(idx([s for _, s in v]) for v in in_vars),
                 meas_idx=idx([col[str(a.measures)] for a in sc.agents]),
+                # the column each agent's regret integrates (its measured column, unused, where it has no cost)
+                cost_cols=idx([col[str(a.cost if a.cost is not None else a.measures)] for a in sc.agents]),
+                costed=_frozen(np.array([a.cost is not None for a in sc.agents], dtype=bool)),
                 chk_cols=idx(sorted({col[str(r)] for r in exchanged})),
                 rec_cols=idx([col[str(r)] for r in sc.record.variables]),
                 u_src=idx(u_src), u_dst=idx(u_dst), held_src=idx(held_src), held_dst=idx(held_dst),

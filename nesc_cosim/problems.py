@@ -88,6 +88,8 @@ def apply_algorithm(agent: dict, algorithm: str, gradient_var: str) -> dict:
     """An ESC agent of a template turned into ``algorithm``."""
     a = dict(agent)
     if algorithm in FULL:
+        # what it would have measured stays its cost (payoff), for its regret
+        a["payoff" if agent.get("kind") == "payoff" else "cost"] = agent["measures"]
         for k in ("a", "kappa", "kind", "washout"):
             a.pop(k, None)
         a.update(algorithm="gradient" if algorithm == "nesc-full" else "pseudogradient", kind="gradient",

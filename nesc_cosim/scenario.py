@@ -120,6 +120,8 @@ class Agent:
     demod_phase: float = 0.0   # demodulation with cos(2 pi kappa t + phase - demod_phase) (rad)
     reg: float = 0.1           # tikhonov: delta(t) = reg / sqrt(1 + t / reg_time)
     reg_time: float = 100.0
+    cost: VarRef | None = None  # the output its regret integrates (its cost, or its payoff with cost_sign -1)
+    cost_sign: float = 1.0
     group: str = ""            # the agent that owns this action (a vector agent has several)
     component: int = 0         # which of its actions (0-based)
 
@@ -904,9 +906,17 @@ def _agent(ctx: "_Plants", t: _Table, name: str, noise_sigma: float, noise_agent
     for key in ("reg", "reg_time"):
         if t.has(key) and algorithm != "tikhonov":
             raise t.err(key, f"only the tikhonov algorithm is regularised (this agent's is {algorithm})")
+    if g["cost"] is not None and g["payoff"] is not None:
+        raise t.err("payoff", "an agent has a cost or a payoff, not both (cost is minimised, payoff maximised)")
+    if g["cost"] is not None or g["payoff"] is not None:
+        key = "cost" if g["cost"] is not None else "payoff"
+        (cost,) = ctx.refs(t, key, g[key], "output")
+        cost_sign = 1.0 if key == "cost" else -1.0
+    else:
+        cost, cost_sign = (measures, -1.0 if kind == "payoff" else 1.0) if esc else (None, 1.0)
     common = dict(algorithm=algorithm, kind=kind, measures=measures, gamma=g["gamma"], epsilon=g["epsilon"],
                   gain=g["gain"], noise_sigma=sigma, washout=g["washout"], reg=g["reg"], reg_time=g["reg_time"],
-                  delay=g["delay"])
+                  delay=g["delay"], cost=cost, cost_sign=cost_sign)
     out = []
     if g["actions"] is not None:   # a vector agent: several actions, each with its own dither, one J
         for key in ("drives", "kappa", "phase", "demod_phase", "u0", "z0", "xi0", "u_min", "u_max"):

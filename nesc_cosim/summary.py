@@ -43,6 +43,8 @@ class AgentSummary:
     ripple_pp: float = math.nan    # peak-to-peak of the same
     bias: float = math.nan         # the window mean of the period average minus u*
     unit: str = ""
+    regret: float = math.nan       # integral of J_i(t) - J_i(u*) over the run (metrics: the cost integral)
+    regret_unit: str = ""          # the cost's unit times s
 
 
 CONVERGED, NOT_CONVERGED, NO_NE, CANNOT_JUDGE = "converged", "not converged", "no NE known", "cannot judge"
@@ -66,6 +68,7 @@ class Summary:
     periods: float = math.inf  # periods of the slowest dither in the window
     integrated_error: float = math.nan   # the normalised distance integrated over the run (distance x s)
     nash_set: bool = False     # the NE is a set (analysis.nash_directions)
+    regret_note: str = ""      # why there are no regrets (the cost at the NE could not be had)
 
     @property
     def time_to_1pct(self) -> float | None:   # the earlier name
@@ -73,13 +76,15 @@ class Summary:
 
     def rows(self) -> list[tuple[str, ...]]:
         """The per-agent table, header first."""
-        rows = [("agent", "final u", f"mean (last {self.window:g} s)", "spread", "ripple (p-p)", "NE", "bias")]
+        rows = [("agent", "final u", f"mean (last {self.window:g} s)", "spread", "ripple (p-p)", "NE", "bias",
+                 "regret")]
         for a in self.agents:
             ne = "" if math.isnan(a.nash) else f"{a.nash:.6g}"
             bias = "" if math.isnan(a.bias) else f"{a.bias:+.3g}"
+            regret = "" if math.isnan(a.regret) else f"{a.regret:.4g}" + (f" {a.regret_unit}" if a.regret_unit else "")
             unit = f" {a.unit}" if a.unit else ""
             rows.append((a.name, f"{a.final:.6g}{unit}", f"{a.mean:.6g}", f"{a.std:.3g}", f"{a.ripple_pp:.3g}", ne,
-                         bias))
+                         bias, regret))
         return rows
 
     def notes(self) -> list[str]:
@@ -93,6 +98,11 @@ class Summary:
             lines.append(f"NE error (the period-averaged u's distance to {what}, per coordinate over its scale): "
                          f"{self.ne_error:.3g} at the end, at most {self.ne_error_mean:.3g} over the window; "
                          f"within {100 * self.tolerance:g} % from {ttc}")
+        if any(not math.isnan(a.regret) for a in self.agents):
+            lines.append("regret: the integral of each agent's cost minus its cost at the NE (a payoff: at the NE "
+                         "minus now), over the run")
+        elif self.regret_note:
+            lines.append(self.regret_note)
         return lines
 
     def table(self) -> str:
@@ -117,7 +127,8 @@ class Summary:
                 "integrated_error": num(self.integrated_error), "nash_set": self.nash_set,
                 "agents": [{"name": a.name, "unit": a.unit, "nash": num(a.nash), "final": num(a.final),
                             "mean": num(a.mean), "spread": num(a.std), "ripple_rms": num(a.ripple_rms),
-                            "ripple_pp": num(a.ripple_pp), "bias": num(a.bias)} for a in self.agents]}
+                            "ripple_pp": num(a.ripple_pp), "bias": num(a.bias), "regret": num(a.regret),
+                            "regret_unit": a.regret_unit} for a in self.agents]}
 
 
 def ne_error(sc: Scenario, u: np.ndarray) -> np.ndarray:
@@ -177,6 +188,13 @@ def verdict(sc: Scenario, status: str, mm: dict | None) -> tuple[str, str]:
     return CONVERGED, numbers
 
 
+def regret_unit(a) -> str:
+    """The unit of an agent's regret: its cost's unit times s ('s' for a dimensionless cost, none
+    where the FMU declares none)."""
+    unit = a.cost.unit if a.cost is not None else ""
+    return "" if not unit else "s" if unit == "1" else f"{unit}.s"
+
+
 def summarize(sc: Scenario, trace: Trace | None, result: Result, member_index: int = 0,
               last_u: np.ndarray | None = None) -> Summary:
     """The summary of one member of a run, from the run's full-rate metrics (the recording is not
@@ -196,8 +214,10 @@ def summarize(sc: Scenario, trace: Trace | None, result: Result, member_index: i
     agents = []
     for j, a in enumerate(sc.agents):
         get = (lambda key: float(mm[key][j])) if mm is not None else (lambda key: math.nan)
+        regret = get("regret") if mm is not None and "regret" in mm else math.nan
         agents.append(AgentSummary(a.name, float(final_u[j]), get("mean"), get("spread"), float(ne[j]),
-                                   get("ripple_rms"), get("ripple_pp"), get("bias"), units[j]))
+                                   get("ripple_rms"), get("ripple_pp"), get("bias"), units[j], regret,
+                                   regret_unit(a)))
     status = result.status
     if result.failed and member_index < len(result.failed) and result.failed[member_index] is not None:
         status = "failed"
@@ -211,4 +231,4 @@ def summarize(sc: Scenario, trace: Trace | None, result: Result, member_index: i
                    time_to_ne=time_to_ne(sc, mm) if mm is not None else None,
                    window=window_steps(sc) * sc.step, tolerance=sc.tolerance, periods=periods_in_window(sc),
                    integrated_error=float(mm["dist_integral"]) if mm is not None else math.nan,
-                   nash_set=bool(sc.nash_directions))
+                   nash_set=bool(sc.nash_directions), regret_note=getattr(result, "regret_note", ""))

@@ -917,7 +917,7 @@ def aggregate(spec: SweepSpec, out: Path, renderer=None) -> SweepResult:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["index", *keys, "seed", "status", "verdict", "time_to_ne", "censored",
-                *[f"{c}_{a}" for a in names for c in ("final", "mean", "std", "ripple", "bias")], "message"])
+                *[f"{c}_{a}" for a in names for c in ("final", "mean", "std", "ripple", "bias", "regret")], "message"])
     summaries = []
     from .summary import time_to_ne, verdict
 
@@ -937,9 +937,11 @@ def aggregate(spec: SweepSpec, out: Path, renderer=None) -> SweepResult:
             nan = np.full(len(names), np.nan)
             mean, std, rip, bias = ((mm[k] for k in ("mean", "spread", "ripple_rms", "bias")) if mm is not None
                                     else (nan, nan, nan, nan))
+            regret = mm.get("regret", nan) if mm is not None else nan
             cells = []
             for j in range(len(names)):
-                cells += [_num(d["final"][j]), _num(mean[j]), _num(std[j]), _num(rip[j]), _num(bias[j])]
+                cells += [_num(d["final"][j]), _num(mean[j]), _num(std[j]), _num(rip[j]), _num(bias[j]),
+                          _num(regret[j])]
             w.writerow([i, *[point[k] for k in keys], int(d["seed"]), str(d["status"]), v,
                         "" if t_ne is None else repr(float(t_ne)), int(t_ne is None), *cells, str(d["message"])])
             if ok:

@@ -49,6 +49,7 @@ def test_compiled_trajectories_equal_the_plain_path(name, sets):
     np.testing.assert_allclose(rc.final["u"], rp.final["u"], rtol=1e-12, atol=1e-12)
     # in fact bit for bit: both paths do the same roundings in the same order
     assert np.array_equal(tc.data[: tc.rows], tp.data[: tp.rows], equal_nan=True)
+    assert np.array_equal(rc.metrics["regret"], rp.metrics["regret"], equal_nan=True)
 
 
 @pytest.mark.slow

@@ -150,7 +150,7 @@ def test_failing_members_are_recorded_while_others_go_on(tmp_path):
     assert status == ["ok"] * 3 + ["failed"] * 6
     assert all("fmi2DoStep returned Error at t = 5 s" in r for r in rows[3:6])
     # the breadcrumb outlives the worker: instance, member, function and time, as run reports them
-    assert [r.split(",", 12)[12] for r in rows[6:9]] == [
+    assert [r.split(",", 13)[13] for r in rows[6:9]] == [
         f"FMU instance 'plant' (member {i}): the worker process died (signal SIGABRT) in fmi2DoStep at t = 5 s"
         for i in (6, 7, 8)]
 
