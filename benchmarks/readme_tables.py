@@ -4,7 +4,8 @@ OUT is the folder of ``nesc-cosim bench SPEC`` (bench/matrix/ or bench/tuned/). 
 prints the matrix table (per problem and algorithm "converged/members, median time to the NE",
 with the diverged and failed seeds), from tuned.csv the tuned one ("median @ best gain", "+" / "-" where
 the best is still at the grid's upper / lower edge, and ", ε×2" where the best multiplier of the
-algorithm's own parameter is not 1), each as README shows it; nothing is rerun, so the tables
+algorithm's own parameter is not 1) and the worst agent's median regret at those cells, each as
+README shows it; nothing is rerun, so the tables
 of README's "A benchmark matrix" section come back from a bench's files in one command.
 """
 
@@ -46,10 +47,23 @@ def tuned_cell(r: dict) -> str:
     return text
 
 
+REGRET = "regret median (worst agent) cost s"
+
+
+def regret_cell(r: dict) -> str:
+    """The worst agent's median regret at the best-tuned cell (3 significant digits; the units are
+    the problem's cost times s, so only a row compares)."""
+    x = r.get(REGRET, "")
+    return "—" if not x or not r["best gain"] else ("∞" if x == "inf" else f"{float(x):.3g}")
+
+
 def tables(out: Path) -> str:
     parts = []
     if (out / "tuned.csv").is_file():
-        parts.append(_grid(list(csv.DictReader((out / "tuned.csv").open())), tuned_cell))
+        rows = list(csv.DictReader((out / "tuned.csv").open()))
+        parts.append(_grid(rows, tuned_cell))
+        if rows and REGRET in rows[0]:
+            parts.append(_grid(rows, regret_cell))
     elif (out / "bench.csv").is_file():
         parts.append(_grid(list(csv.DictReader((out / "bench.csv").open())), matrix_cell))
     else:

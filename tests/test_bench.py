@@ -75,6 +75,8 @@ def test_every_algorithm_reaches_the_ne_of_the_strongly_monotone_game(tmp_path):
         assert r.verdicts == {"converged": 1}, (r.cell.algorithm, r.verdicts)
         assert all(np.isfinite(r.t_ne)) and max(r.final_error) < 0.01
     assert max(by["fixed-time"].final_error) < 0.025
+    # every algorithm has a regret, the full-information ones too (their cost named for them)
+    assert all(np.isfinite(r.regret).all() for r in by.values()), {n: r.regret for n, r in by.items()}
     # tikhonov: F(u) + delta (u - u0) = 0 with F(u) = M (u - u*), M = [[q, k], [-k, q]] = [[1, 1], [-1, 1]],
     # u0 = 0, u* = (2, -3), delta = 0.1 / sqrt(1 + t / 100) at the window's middle (t = 1000 - 166.7 / 2)
     delta = 0.1 / math.sqrt(1 + (1000 - 166.66666666666666 / 2) / 100)
