@@ -380,6 +380,7 @@ def test_a_noise_study_scales_each_problems_sigma_and_the_error_follows_it(tmp_p
         bench.load(f, out=tmp_path / "out2")
 
 
+@pytest.mark.slow   # (3.4 s) the delay's physics stays in make test (test_measurement_delay)
 def test_a_delay_study_delays_the_players_measurements_and_krstic_wang_compensates(tmp_path):
     """[bench] delay = seconds: every cell with its players' measurements delayed. 0.4 s is about a
     quarter of the first dither period and more than that of the second (omega D = 1.53 and 2.08
@@ -423,6 +424,7 @@ def test_each_cell_stores_its_dense_error_curve(tmp_path):
     assert nesc[0] > 0.5 and nesc[-1] < 0.01
 
 
+@pytest.mark.slow   # (3.8 s) a tuning round's detail; the gain and own searches stay in make test
 def test_tuned_horizons_are_rechosen_from_the_slowest_tuned_time(tmp_path):
     """tune.horizon = 3: each problem runs once more, every algorithm at its best gain, over 3x the
     slowest best median time to the NE (rounded up to 50 s), its window scaled with it, censoring
@@ -444,6 +446,19 @@ def test_tuned_horizons_are_rechosen_from_the_slowest_tuned_time(tmp_path):
         bench.load(f, out=tmp_path / "out2")
 
 
+def test_exponential_rate_of_a_known_curve():
+    """metrics.exponential_rate: minus the log-slope where the curve falls from half its start to
+    the tolerance; nan for a curve that does not fall or has too few points there."""
+    from nesc_cosim.metrics import exponential_rate
+
+    t = np.linspace(0.0, 50.0, 501)
+    d = 2.0 * np.exp(-0.3 * t) + np.where(t < 1.0, 1.0, 0.0)     # a shoulder before the fall: not fitted
+    assert exponential_rate(t, d, 0.01) == pytest.approx(0.3, rel=1e-9)
+    assert math.isnan(exponential_rate(t, np.ones_like(t), 0.01))
+    assert math.isnan(exponential_rate(t[:4], d[:4], 0.01))
+
+
+@pytest.mark.slow   # (2.5 s) a study; the rate's definition is tested on its own (test_exponential_rate_of_a_known_curve)
 def test_the_exponential_rate_of_pseudogradient_play_is_its_theory(tmp_path):
     """rate median 1/s: the least-squares slope of log distance where it falls from half its start
     to the tolerance. Plain pseudogradient play u' = -g F(u) on the quadratic game F = M (u - u*),

@@ -23,9 +23,8 @@ G = 9.81
 
 
 @pytest.fixture(scope="session")
-def ref(tmp_path_factory):
-    out = tmp_path_factory.mktemp("reference_fmus")
-    return lambda model, fmi: reference.build(model, fmi, out)
+def ref():
+    return reference.cached
 
 
 def _vr(fmu: Path) -> dict[str, int]:

@@ -135,6 +135,7 @@ def test_a_controller_that_drives_a_quadratic_cost_away_is_blamed(cli, tmp_path)
         assert "agent 'g': its controller diverged" in r.stderr and "grew without bound" not in r.stderr
 
 
+@pytest.mark.slow   # (3 s) two other blame tests stay in make test
 def test_a_slow_rise_behind_a_diverging_controller_is_the_controllers(tmp_path):
     """The growth rule's other half: NESC at 8x its gain on the market (a bench cell of the tuned
     search, seed 3) drives producer1.J past 1e9 over many seconds with the actions within their

@@ -203,8 +203,8 @@ def test_a_scenario_mixing_fmi2_cs_fmi3_cs_and_me_runs_bit_identically_on_both_e
 
 
 @pytest.mark.skipif(not fastpath.available(), reason="no compiled engine")
-@pytest.mark.parametrize("extra", ['kind = "me"', 'fmi_version = 3\nkind = "me"', "fmi_version = 3",
-                                   'kind = "me"\nsubsteps = 7'])
+@pytest.mark.parametrize("extra", ['kind = "me"', pytest.param('fmi_version = 3\nkind = "me"', marks=pytest.mark.slow),
+                                   "fmi_version = 3", 'kind = "me"\nsubsteps = 7'])   # (FMI 3 ME: 2.5 s, in make test-slow)
 def test_both_engines_are_bit_identical_on_dynamic_plants(tmp_path, extra):
     sc = lag_scenario(tmp_path, extra, stop=60.0)
     (rp, tp), (rc, tc) = master.simulate(sc, engine="plain"), master.simulate(sc, engine="compiled")

@@ -330,6 +330,7 @@ def test_a_recording_at_out_is_replaced_and_said_so(cli, tmp_path):
     assert f"recording: {out} (replaced the earlier recording there)" in r.stdout
 
 
+@pytest.mark.slow   # (3.9 s) killed processes' folders reclaimed stays in make test
 def test_runs_and_sweeps_leave_no_extracted_fmus_behind(tmp_path):
     """Each process that extracts an FMU removes it; forked workers and the supervised child end
     without atexit, so they remove theirs themselves (8 000 directories had piled up in /tmp)."""

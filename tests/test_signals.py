@@ -51,7 +51,7 @@ def _zombies() -> int:
                if line.startswith("Z"))
 
 
-@pytest.mark.parametrize("sig,code", [("TERM", 143), ("HUP", 129)])
+@pytest.mark.parametrize("sig,code", [("TERM", 143), pytest.param("HUP", 129, marks=pytest.mark.slow)])   # (3 s each)
 def test_a_script_that_ignores_sigint_can_still_stop_a_run(tmp_path, sig, code):
     """bash gives background jobs SIGINT ignored, and the child inherited it: the parent's
     forwarded signal was lost and the run went on to its end with exit 0. The child sets its own
@@ -139,6 +139,7 @@ def test_no_shared_memory_segment_is_left(tmp_path):
     assert not {n for n in after - before if n.startswith("psm_")}
 
 
+@pytest.mark.slow   # (4 s) a hung call in a run stays in make test, and failing sweep members (test_sweep)
 def test_a_hung_member_fails_and_the_sweep_goes_on(tmp_path, cli):
     """A sweep over FaultInjector modes 0 and 9 with run.call_timeout = 1 s: the hung chunk's
     process is ended by its watchdog, its members run again one by one, each hung one marked

@@ -82,7 +82,7 @@ kappa = 0.83
 
 @pytest.mark.parametrize("fmi", [2, 3])
 def test_set_reaches_the_fmu_and_refusals_name_the_reason(tmp_path, fmi):
-    ft = reference.build("Feedthrough", fmi, tmp_path)
+    ft = reference.cached("Feedthrough", fmi)
     path = tmp_path / "game.toml"
     path.write_text(GAME.format(ft=ft))
     with nesc_cosim.Simulation(path) as sim:

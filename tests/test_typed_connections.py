@@ -61,9 +61,8 @@ kappa = 0.83
 
 
 @pytest.fixture(scope="module")
-def fmus(tmp_path_factory):
-    out = tmp_path_factory.mktemp("typed")
-    return {fmi: (reference.build("Stair", fmi, out), reference.build("Feedthrough", fmi, out)) for fmi in (2, 3)}
+def fmus():
+    return {fmi: (reference.cached("Stair", fmi), reference.cached("Feedthrough", fmi)) for fmi in (2, 3)}
 
 
 @pytest.mark.parametrize("fmi,kind", [(2, "cs"), (3, "cs"), (2, "me"), (3, "me")])

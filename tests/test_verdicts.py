@@ -44,7 +44,8 @@ def q_star(c, alpha=100.0):
 
 # ---------------------------------------------------------------- the solver --
 
-@pytest.mark.parametrize("extra", ["", pytest.param('kind = "me"', marks=pytest.mark.slow)])   # (ME: 9 s)
+# (6 s and 9 s: the solver on a dynamic plant stays in make test, test_nash's started at its steady state)
+@pytest.mark.parametrize("extra", [pytest.param("", marks=pytest.mark.slow), pytest.param('kind = "me"', marks=pytest.mark.slow)])
 def test_solver_finds_the_steady_state_ne_of_a_lag_plant(tmp_path, extra):
     """u* = Pref + lambda / 2 for a generator whose output lags its set-point (tau = 2 s)."""
     text = (SCENARIOS / "lag_generator_me.toml").read_text()
@@ -122,6 +123,7 @@ def test_verdicts_and_the_exit_code_that_gates_on_them(cli, tmp_path):
     assert r.returncode == 0 and "verdict: no NE known" in r.stdout
 
 
+@pytest.mark.slow   # (3.6 s) a study of the advice; test_tune_* and the verdict tests stay in make test
 def test_a_badly_tuned_cournot_market_is_not_converged_and_the_advice_fixes_it(cli, tmp_path):
     """The README example's settings (a = 0.5, gamma = 0.2) on three firms with profits in the
     hundreds stall far from q* = (27, 21, 15): the run says so, tune names the leak, and the

@@ -7,6 +7,8 @@ the stiff Van der Pol oscillator, a stair of time events, a feedthrough of every
 
 from __future__ import annotations
 
+import hashlib
+import os
 import shutil
 import subprocess
 import sys
@@ -30,13 +32,30 @@ def build(model: str, fmi: int, out_dir: Path) -> Path:
                f"-I{HERE / 'include'}", f"-I{HERE / model}", str(HERE / model / "model.c"),
                str(HERE / "src" / f"fmi{fmi}Functions.c"), str(HERE / "src" / "cosimulation.c"), "-o", str(so), "-lm"]
         subprocess.run(cmd, check=True, capture_output=True, text=True)
-        part = out.with_suffix(".part")
+        part = out.with_suffix(f".{os.getpid()}.part")     # processes building it at once: each its own
         out.parent.mkdir(parents=True, exist_ok=True)
         with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as z:
             z.write(HERE / model / f"FMI{fmi}.xml", "modelDescription.xml")
             z.write(so, f"binaries/{platform}/{model}.so")
         part.replace(out)
     return out
+
+
+def cached(model: str, fmi: int) -> Path:
+    """``build`` into the FMU cache (``NESC_COSIM_CACHE``), under a name with the digest of every
+    source it compiles: built once for all test processes and sessions, anew when a source changes
+    (the gcc runs were 6 s of every test session)."""
+    from nesc_cosim.fmu_build import cache_dir
+
+    sources = [HERE / model / "model.c", HERE / model / f"FMI{fmi}.xml", HERE / model / "config.h",
+               HERE / "src" / f"fmi{fmi}Functions.c", HERE / "src" / "cosimulation.c",
+               *sorted((HERE / "include").rglob("*.h")), *sorted((HERE / "src").glob("*.h")), Path(__file__)]
+    h = hashlib.sha256()
+    for p in sources:
+        if p.is_file():
+            h.update(p.name.encode() + b"\0" + p.read_bytes())
+    out_dir = cache_dir() / "reference" / f"{model}-fmi{fmi}-{h.hexdigest()[:16]}"
+    return build(model, fmi, out_dir)
 
 
 if __name__ == "__main__":
