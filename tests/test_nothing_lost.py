@@ -67,6 +67,7 @@ def test_kill_9_of_the_process_group_leaves_a_readable_prefix(tmp_path):
     assert ne >= 2
 
 
+@pytest.mark.slow   # (3.7 s) test_signals' TERM-143 stops a run by SIGTERM and reads its recording, in make test
 def test_sigterm_keeps_the_recording_and_exits_143(tmp_path):
     out = tmp_path / "run.rrd"
     p = start(["run", str(SCENARIOS / "bilinear_nesc.toml"), "--out", str(out), "--no-progress", *LONG])
