@@ -642,6 +642,32 @@ def _save(path: Path, data: dict) -> None:
     write_whole(path, write)              # a full disk leaves no half chunk to be read as one
 
 
+_CHUNKS: dict[tuple, dict] = {}     # a chunk file's arrays by its identity (path, inode, mtime, size)
+_CHUNK_BYTES = [0]
+CHUNK_CACHE_BYTES = 1 << 30          # at most this much kept (the oldest read goes first)
+
+
+def _read_chunk(f: Path) -> dict:
+    """A chunk file's arrays (read-only), read once per process while the file is the same one: a
+    tuned bench aggregates every stored cell again after each of its rounds, and each round's
+    preparation reads them again (8 reads of each file, 67 s of a resumed tuned bench's 161 s).
+    A chunk is written whole under a new inode (write_whole), so a rewritten file is read anew."""
+    st = f.stat()
+    key = (str(f), st.st_ino, st.st_mtime_ns, st.st_size)
+    d = _CHUNKS.pop(key, None)
+    if d is None:
+        with np.load(f, allow_pickle=False) as z:
+            d = {k: z[k] for k in z.files}
+        for v in d.values():
+            v.setflags(write=False)          # shared by every reader: nobody writes into it
+        _CHUNK_BYTES[0] += sum(v.nbytes for v in d.values())
+        while _CHUNKS and _CHUNK_BYTES[0] > CHUNK_CACHE_BYTES:
+            old = _CHUNKS.pop(next(iter(_CHUNKS)))
+            _CHUNK_BYTES[0] -= sum(v.nbytes for v in old.values())
+    _CHUNKS[key] = d                         # (re)inserted last: the most recently read
+    return d
+
+
 def _load_done(folder: Path, valid=None) -> dict[int, dict]:
     """The stored members. A damaged chunk file (truncated, unreadable) and one whose content key
     ``valid(cid, content)`` rejects are removed, so that their members run again."""
@@ -650,8 +676,7 @@ def _load_done(folder: Path, valid=None) -> dict[int, dict]:
     done: dict[int, dict] = {}
     for f in sorted(folder.glob("*.npz")):
         try:
-            with np.load(f, allow_pickle=False) as z:
-                d = {k: z[k] for k in z.files}
+            d = _read_chunk(f)
             idx = [int(i) for i in d["index"]]
             ok = valid is None or valid(int(d["cid"]), str(d["content"]) if "content" in d else "", d)
         except (zipfile.BadZipFile, OSError, ValueError, KeyError, EOFError):
