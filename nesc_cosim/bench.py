@@ -836,6 +836,50 @@ def key_values(spec: BenchSpec, cell: Cell) -> list[str]:
             + ([f"{cell.delay:g}"] if spec.delays else []))
 
 
+_CELLS: dict = {}
+
+
+def _cell_members(spec: BenchSpec, cell: Cell, sw, out: Path) -> tuple:
+    """One cell's members judged (summary.verdict, member_metrics, the rate of each dense error
+    curve): its verdict counts, its columns, its rows of members.csv and curves.csv. Computed once
+    per process while the cell's file and its stored chunks are the same files: a tuned bench
+    aggregates every cell again after each of its rounds (8 times)."""
+    files = sorted((out / "chunks").glob("*.npz"))
+    key = (str(cell.file), _identity(Path(cell.file)), tuple(_identity(f) for f in files), tuple(key_head(spec)),
+           tuple(spec.problems))
+    got = _CELLS.get(key)
+    if got is not None:
+        return got
+    done = sweep._load_done(out / "chunks")
+    sc = _load_cell(cell.file)
+    member_curves = [_member_curve(sc, done[i]) for i in range(sw.n_members)]
+    curve_rows: list = []
+    _curve(curve_rows, cell, done[0]["t"], member_curves, spec)
+    kind = next(k for n, k, _ in spec.problems if n == cell.problem)
+    verdicts: dict[str, int] = {}
+    cols: dict[str, list] = {c: [] for c in ("t_ne", *COLUMNS)}
+    member_rows = []
+    for i in range(sw.n_members):
+        d = done[i]
+        status = str(d["status"])
+        m = member_metrics(sc, sweep.member_metrics(d), status, kind, dict(cell.params), str(d["message"]))
+        c = member_curves[i]
+        m["rate"] = math.nan if c is None else exponential_rate(d["t"], c, sc.tolerance)
+        verdicts[m["verdict"]] = verdicts.get(m["verdict"], 0) + 1
+        for c in cols:
+            cols[c].append(m[c])
+        member_rows.append(key_values(spec, cell) + [i, int(d["seed"]), status, m["verdict"],
+                           "" if m["t_ne"] == math.inf else repr(m["t_ne"]), int(m["t_ne"] == math.inf),
+                           *["" if m[c] != m[c] else repr(m[c]) for c in COLUMNS]])
+    _CELLS[key] = got = (verdicts, cols, member_rows, curve_rows)
+    return got
+
+
+def _identity(f: Path) -> tuple:
+    st = f.stat()
+    return (st.st_ino, st.st_mtime_ns, st.st_size)
+
+
 def aggregate(spec: BenchSpec, cs: list[Cell], jobs: list, renderer=None, write: bool = True,
               draw: bool = True) -> BenchResult:
     results = []
@@ -844,29 +888,12 @@ def aggregate(spec: BenchSpec, cs: list[Cell], jobs: list, renderer=None, write:
     mw.writerow(key_head(spec) + ["index", "seed", "status", "verdict", "time_to_ne", "censored", *COLUMNS])
     curves = [key_head(spec) + ["time s", "distance median", "distance q1", "distance q3", "members"]]
     for cell, (sw, out) in zip(cs, jobs):
-        done = sweep._load_done(Path(out) / "chunks")
-        sc = _load_cell(cell.file)
-        member_curves = [_member_curve(sc, done[i]) for i in range(sw.n_members)]
+        verdicts, cols, member_rows, curve_rows = _cell_members(spec, cell, sw, Path(out))
         if write:       # (a tuning round's aggregate only picks the best cells)
-            _curve(curves, cell, done[0]["t"], member_curves, spec)
-        kind = next(k for n, k, _ in spec.problems if n == cell.problem)
-        verdicts: dict[str, int] = {}
-        cols: dict[str, list] = {c: [] for c in ("t_ne", *COLUMNS)}
-        for i in range(sw.n_members):
-            d = done[i]
-            status = str(d["status"])
-            m = member_metrics(sc, sweep.member_metrics(d), status, kind, dict(cell.params), str(d["message"]))
-            c = member_curves[i]
-            m["rate"] = math.nan if c is None else exponential_rate(d["t"], c, sc.tolerance)
-            verdicts[m["verdict"]] = verdicts.get(m["verdict"], 0) + 1
-            for c in cols:
-                cols[c].append(m[c])
-            mw.writerow(key_values(spec, cell) + [i, int(d["seed"]), status, m["verdict"],
-                         "" if m["t_ne"] == math.inf else repr(m["t_ne"]), int(m["t_ne"] == math.inf),
-                         *["" if m[c] != m[c] else repr(m[c]) for c in COLUMNS]])
-        results.append(CellResult(cell, sw.n_members, verdicts, cols["t_ne"], cols["final_error"],
-                                  cols["integrated_error"], cols["ripple"], cols["bias"], cols["gap"], cols["rate"],
-                                  cols["regret"]))
+            curves += curve_rows
+            mw.writerows(member_rows)
+        results.append(CellResult(cell, sw.n_members, dict(verdicts), *(list(cols[c]) for c in (
+            "t_ne", "final_error", "integrated_error", "ripple", "bias", "gap", "rate", "regret"))))
     res = BenchResult(spec, results)
     if not write:
         return res
