@@ -336,7 +336,9 @@ def _run_tuned(spec: BenchSpec, executor, *, progress: bool, fresh: bool) -> "Be
                 cs = cells(spec, grids)
                 jobs = [(_sweep_of(spec, c), spec.out / "cells" / c.file.stem) for c in cs]
                 new = [j for c, j in zip(cs, jobs) if c.file not in ran]
-                got = sweep.run_many(new, executor, progress=progress, fresh=fresh and not ran,
+                # (fresh: every round's new cells start over too, the widened and the own ones; cells
+                # already run by this call are not in new)
+                got = sweep.run_many(new, executor, progress=progress, fresh=fresh,
                                      desc=f"bench {spec.file.stem} (" + ("own parameters" if owns else "tuning") + ")",
                                      on_tail=renderer.start)
                 resumed += got
@@ -842,11 +844,11 @@ _CELLS: dict = {}
 def _cell_members(spec: BenchSpec, cell: Cell, sw, out: Path) -> tuple:
     """One cell's members judged (summary.verdict, member_metrics, the rate of each dense error
     curve): its verdict counts, its columns, its rows of members.csv and curves.csv. Computed once
-    per process while the cell's file and its stored chunks are the same files: a tuned bench
+    per process per content of the cell's file and of its stored chunks: a tuned bench
     aggregates every cell again after each of its rounds (8 times)."""
     files = sorted((out / "chunks").glob("*.npz"))
-    key = (str(cell.file), _identity(Path(cell.file)), tuple(_identity(f) for f in files), tuple(key_head(spec)),
-           tuple(spec.problems))
+    key = (str(cell.file), Path(cell.file).read_bytes(), tuple((f.name, sweep.chunk_digest(f)[1]) for f in files),
+           tuple(key_head(spec)), tuple(spec.problems))
     got = _CELLS.get(key)
     if got is not None:
         return got
@@ -873,11 +875,6 @@ def _cell_members(spec: BenchSpec, cell: Cell, sw, out: Path) -> tuple:
                            *["" if m[c] != m[c] else repr(m[c]) for c in COLUMNS]])
     _CELLS[key] = got = (verdicts, cols, member_rows, curve_rows)
     return got
-
-
-def _identity(f: Path) -> tuple:
-    st = f.stat()
-    return (st.st_ino, st.st_mtime_ns, st.st_size)
 
 
 def aggregate(spec: BenchSpec, cs: list[Cell], jobs: list, renderer=None, write: bool = True,

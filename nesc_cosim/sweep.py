@@ -642,21 +642,29 @@ def _save(path: Path, data: dict) -> None:
     write_whole(path, write)              # a full disk leaves no half chunk to be read as one
 
 
-_CHUNKS: dict[tuple, dict] = {}     # a chunk file's arrays by its identity (path, inode, mtime, size)
+_CHUNKS: dict[bytes, dict] = {}     # a chunk file's arrays by the digest of its bytes
 _CHUNK_BYTES = [0]
 CHUNK_CACHE_BYTES = 1 << 30          # at most this much kept (the oldest read goes first)
 
 
+def chunk_digest(f: Path) -> tuple[bytes, bytes]:
+    """A chunk file's bytes and their digest: what identifies a stored result (its path, inode
+    and times do not: a file rewritten within the clock's tick can reuse all three)."""
+    data = Path(f).read_bytes()
+    return data, hashlib.sha1(data).digest()
+
+
 def _read_chunk(f: Path) -> dict:
-    """A chunk file's arrays (read-only), read once per process while the file is the same one: a
-    tuned bench aggregates every stored cell again after each of its rounds, and each round's
-    preparation reads them again (8 reads of each file, 67 s of a resumed tuned bench's 161 s).
-    A chunk is written whole under a new inode (write_whole), so a rewritten file is read anew."""
-    st = f.stat()
-    key = (str(f), st.st_ino, st.st_mtime_ns, st.st_size)
+    """A chunk file's arrays (read-only), parsed once per process per content: a tuned bench
+    aggregates every stored cell again after each of its rounds, and each round's preparation
+    reads them again (8 parses of each file, 67 s of a resumed tuned bench's 161 s; reading the
+    bytes and their digest is a small part of that)."""
+    import io
+
+    data, key = chunk_digest(f)
     d = _CHUNKS.pop(key, None)
     if d is None:
-        with np.load(f, allow_pickle=False) as z:
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
             d = {k: z[k] for k in z.files}
         for v in d.values():
             v.setflags(write=False)          # shared by every reader: nobody writes into it

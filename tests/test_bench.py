@@ -295,6 +295,14 @@ def test_each_algorithms_own_parameter_is_tuned_at_its_best_gain(tmp_path):
     assert {m["own x"] for m in members if m["algorithm"] == "nesc"} == {f"{m:g}" for m in nesc.owns}
     files = [p.name for p in (tmp_path / "out" / "cells").iterdir()]
     assert len(files) == len(set(files)) == len(nesc.gains) + len(nesc.owns) - 1 + len(fri.gains)
+    # --fresh runs every round's cells again, the own round's too (it resumed those before)
+    chunks = sorted((tmp_path / "out" / "cells").glob("*/chunks/*.npz"))
+    before = {p: p.stat().st_mtime_ns for p in chunks}
+    again = bench.run(bench.load(f, out=tmp_path / "out"), sweep.LocalExecutor(2), progress=False, fresh=True)
+    assert again.resumed == 0
+    assert sorted((tmp_path / "out" / "cells").glob("*/chunks/*.npz")) == chunks
+    assert all(p.stat().st_mtime_ns > t for p, t in before.items())        # every chunk written anew
+    assert [r.median(r.t_ne) for r in again.cells] == [r.median(r.t_ne) for r in res.cells]
     with pytest.raises(scenario.ScenarioError, match="1 among them"):
         f.write_text(f.read_text().replace("own = [0.5, 1, 2]", "own = [0.5, 2, 4]"))
         bench.load(f, out=tmp_path / "o2")
