@@ -99,6 +99,15 @@ def _ours(members, engine: str = "compiled"):
     return go
 
 
+def ens_costs(sc):
+    """The members' costs at the NE, as Ensemble.ne_costs takes them (the plant settled there)."""
+    import numpy as np
+
+    from nesc_cosim import nash
+
+    return np.array([nash.costs_at(sc, sc.nash)])
+
+
 def single(quick: bool) -> str:
     import numpy as np
 
@@ -120,7 +129,7 @@ def single(quick: bool) -> str:
         w, c, res = _ours([sc])()
         rows.setdefault("nesc-cosim compiled engine (no trace rows)", (Sample(), sc.n_steps))[0].add(w, c)
         got[0].step(sc.n_steps, u)      # the final state's update, as Ensemble.run makes it
-        lim_metrics = got[0].finish(sc.n_steps)
+        lim_metrics = got[0].finish(sc.n_steps, ens_costs(sc))    # (the regrets: the NE's costs as the run takes them)
         same = same and bool(np.array_equal(u, res.final["u"])) and all(
             np.array_equal(v, res.metrics[k], equal_nan=True) for k, v in lim_metrics.items())
         w, c, _ = _ours([sc_rec])()

@@ -32,10 +32,10 @@ class Limit(ctypes.Structure):
                 ("Mmax", c_void_p), ("f", c_void_p), ("inv_p", c_void_p), ("ne", c_void_p), ("inv_scale", c_void_p),
                 ("last_out", c_void_p), ("ierr", c_void_p), ("dmax", c_void_p), ("dlast", c_void_p),
                 ("ref", c_void_p), ("Ws", c_void_p), ("Ws2", c_void_p), ("As", c_void_p), ("Rs2", c_void_p),
-                ("Rmax", c_void_p), ("Rmin", c_void_p), ("L", c_int64)]
+                ("Rmax", c_void_p), ("Rmin", c_void_p), ("L", c_int64), ("csum", c_void_p)]
 
 METRIC_ARRAYS = ("ring", "psum", "avg", "rpos", "rbeg", "rend", "mlen", "Mmax", "f", "inv_p", "ne", "inv_scale", "last_out", "ierr",
-                 "dmax", "dlast", "ref", "Ws", "Ws2", "As", "Rs2", "Rmax", "Rmin")
+                 "dmax", "dlast", "ref", "Ws", "Ws2", "As", "Rs2", "Rmax", "Rmin", "csum")
 
 
 def library():

@@ -4,7 +4,8 @@
  * fmi2SetReal, fmi2DoStep, its outputs in one fmi2GetReal) with the same controller arithmetic
  * in the same order, and the same noise (numpy's random_standard_normal on each member's own
  * Generator, nothing drawn for sigma = 0), and the same full-rate analysis (nesc_cosim/metrics.py:
- * the dither-period average over a ring, the distance to the NE, the window sums). Nothing else:
+ * the dither-period average over a ring, the distance to the NE, the window sums, the costs'
+ * sums). Nothing else:
  * no trace, no fault wording, no generic wiring. Its trajectories and metrics are bit-identical to
  * nesc-cosim's (the benchmark checks).
  * Built by the benchmark with gcc; not part of the package. */
@@ -51,6 +52,7 @@ typedef struct {
     double *ierr, *dmax, *dlast;  /* K */
     double *ref, *Ws, *Ws2, *As, *Rs2, *Rmax, *Rmin;
     int64_t L;
+    double *csum;                 /* K x n: each agent's measured output summed, noise-free (the regrets) */
 } Limit;
 
 /* Runs `steps` communication steps; returns the seconds spent, or -(1 + step) on an FMI error.
@@ -123,6 +125,7 @@ double limit_run(Limit *L, int64_t steps) {
                 if (L->p_set(c, L->p_vin, 2, in) > 1 || L->p_step(c, t, L->h, 1) > 1 ||
                     L->p_get(c, L->p_vout, 1, &y) > 1)
                     return -(double)(1 + k);
+                L->csum[o + i] += y;
                 if (L->bg && L->sigma[o + i] != 0.0) {
                     double d = L->sigma[o + i] * random_standard_normal(L->bg[m]);
                     y = y + d;
@@ -135,6 +138,7 @@ double limit_run(Limit *L, int64_t steps) {
             if (L->m_set(L->market[m], L->m_vin, (size_t)n, app) > 1 || L->m_step(L->market[m], t, L->h, 1) > 1 ||
                 L->m_get(L->market[m], L->m_vout, 1, &y) > 1)
                 return -(double)(1 + k);
+            L->csum[o + N] += y;
             {
                 double d = L->coef[o + N] * y;
                 F[o + N] = d * L->mc[o + N];
