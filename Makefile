@@ -13,13 +13,21 @@ $(VENV)/.installed: pyproject.toml
 	$(BIN)/pip install -e '.[test]'
 	touch $@
 
+# the package's bytecode, compiled once: an editable install leaves nesc_cosim/ uncompiled, and where
+# PYTHONDONTWRITEBYTECODE is set (this machine's environment) every process compiled it from source
+# again (70 ms for scenario.py alone; make test 3:21 -> 3:00 back to back); only changed files are redone
+BYTECODE := $(BIN)/python -m compileall -q nesc_cosim tests benchmarks examples
+
 run: $(VENV)/.installed
+	$(BYTECODE)
 	$(BIN)/nesc-cosim run scenarios/fixed_demand.toml
 
 test: $(VENV)/.installed
+	$(BYTECODE)
 	$(BIN)/python -m pytest -m "not slow"
 
 test-slow: $(VENV)/.installed
+	$(BYTECODE)
 	$(BIN)/python -m pytest -m slow
 
 fmus: $(VENV)/.installed
