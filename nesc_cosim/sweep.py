@@ -403,13 +403,14 @@ def _engine_digest() -> bytes:
     """The code that computes a member's numbers: the master and its plan (the constant arrays it
     steps with; it was left out when it was split off the master), its compiled loop and slaves
     and how they are built (fastpath: flags, the per-structure loop), the controllers, the
-    scenario reader, the metrics and the summary; and the noise stream's version."""
+    scenario reader, the metrics and the summary, the NE's costs (nash.costs_at, the regrets'); and
+    the noise stream's version."""
     from . import master
 
     here = Path(__file__).parent
     h = hashlib.sha256(f"noise-stream-{master.NOISE_STREAM}".encode())
     for name in ("master.py", "plan.py", "_stepper.c", "_slaves.c", "fastpath.py", "plant.py", "controllers.py",
-                 "scenario.py", "summary.py", "metrics.py"):
+                 "scenario.py", "summary.py", "metrics.py", "nash.py"):    # (nash: the NE's costs of the regrets)
         h.update((here / name).read_bytes())
     return h.digest()
 
