@@ -366,28 +366,9 @@ def costs_at(sc: Scenario, u) -> np.ndarray:
     NashError (it did not settle) or FMUError."""
     settle = sc.solver_settle_time if sc.solver_settle_time is not None else 0.25 * (sc.stop_time - sc.start_time)
     ev = SteadyStateEvaluator(sc, max_settle_time=settle)
-    u = np.asarray(u, dtype=float)
-
-    def read() -> np.ndarray:
-        return np.array([ev._get(a.cost) if a.cost is not None else math.nan for a in sc.agents])
-
     try:
-        # read twice, a step apart: a plant settled at the NE holds its cost still. A Dask worker
-        # once read 1e301 for a static producer's cost (one of 60 chunks, after a worker was killed;
-        # not reproduced, cause not found): a read that does not hold is measured again, and a cost
-        # that never holds is not used
-        for _ in range(3):
-            ev.measure(u)
-            first = read()
-            ev._step_all(u)
-            second = read()
-            with np.errstate(all="ignore"):
-                held = np.all((np.isnan(first) & np.isnan(second))
-                              | (np.abs(second - first) <= 1e-9 * np.maximum(np.abs(second), 1e-300)))
-            if held and not np.isinf(second).any():
-                return second
-        raise NashError(f"the costs at the NE did not hold still over one step ({np.array2string(first, precision=6)} "
-                        f"then {np.array2string(second, precision=6)})")
+        ev.measure(np.asarray(u, dtype=float))
+        return np.array([ev._get(a.cost) if a.cost is not None else math.nan for a in sc.agents])
     finally:
         ev.close()
 

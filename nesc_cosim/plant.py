@@ -495,7 +495,11 @@ class Slave:
     def set(self, vrs: list[int], values: list[float], t: float = 0.0) -> None:
         set_real, _, _, h, _ = self.plain()
         n = len(vrs)
-        _check(set_real(h, (c_uint * n)(*vrs), n, ctypes.addressof((c_double * n)(*values))) if n else 0,
+        # the values' array is held by a name through the call: ctypes.addressof of a temporary let it be
+        # freed before the FMU read it (a Dask worker's solver and regret read the inputs of another
+        # allocation: a producer stepped at u = lambda = 0, its cost 0 or 1e301)
+        vals = (c_double * max(1, n))(*values)
+        _check(set_real(h, (c_uint * max(1, n))(*vrs), n, ctypes.addressof(vals)) if n else 0,
                self.name, self.fn_names[0], t)
 
     def get(self, vrs: list[int], t: float = 0.0) -> list[float]:

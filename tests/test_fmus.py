@@ -266,3 +266,44 @@ def test_fmpy_command_line_simulates_each_fmu(tmp_path):
                             "--output-file", str(out)], capture_output=True, text=True, timeout=120)
         assert r.returncode == 0, (name, r.stderr)
         assert len(out.read_text().splitlines()) > 2
+
+
+def test_values_set_reach_the_fmu_while_another_thread_allocates():
+    """plant.Slave.set passed the address of a temporary ctypes array, which could be freed (and
+    reused) before the FMU read it: with a thread allocating beside it (a Dask worker's event loop),
+    13 of 20 000 sets delivered another allocation's value; a Dask worker's regret once saw a producer
+    stepped at u = lambda = 0. Each step's inputs must be the ones set: J = u (u - 2U) - lambda u."""
+    import ctypes
+    import threading
+
+    from fmpy import read_model_description
+
+    from nesc_cosim import fmu_build, plant
+
+    path = fmu_build.build_fmu("Producer")
+    vr = {v.name: v.valueReference for v in read_model_description(str(path)).modelVariables}
+    s = plant.open_slave(path, "producer#threads", kind="cs")
+    s.initialize(0.0, None, [])
+    stop = threading.Event()
+
+    def churn():
+        while not stop.is_set():
+            [(ctypes.c_double * 1)(1e301) for _ in range(50)]
+
+    th = threading.Thread(target=churn)
+    th.start()
+    bad = 0
+    try:
+        U = s.get([vr["U"]])[0]
+        for k in range(20000):
+            u, lam = 100.0 + k % 7, 40.0 + k % 5
+            s.set([vr["u"]], [u], 0.0)
+            s.set([vr["lambda"]], [lam], 0.0)
+            s.step(k * 0.01, 0.01)
+            J = s.get([vr["J"]])[0]
+            bad += abs(J - (u * (u - 2 * U) - lam * u)) > 1e-9 * max(1.0, abs(J))
+    finally:
+        stop.set()
+        th.join()
+        s.free()
+    assert bad == 0, f"{bad} of 20000 steps ran on inputs other than those set"
