@@ -297,7 +297,7 @@ def context(ens, trace, samples) -> tuple[Ctx, list]:
         setattr(ctx, name, _p(getattr(pl, name)))
     ctx.delayed, ctx.DL, ctx.dsteps, ctx.dbuf = int(pl.delayed), pl.DL, _p(pl.dsteps), _p(ens.dbuf)
     cost_idx = np.ascontiguousarray(pl.cost_cols, dtype=np.int64)
-    ctx.costed, ctx.cost_idx, ctx.csum = int(pl.costed.any()), _p(cost_idx), _p(ens.metrics.csum)
+    ctx.costed, ctx.cost_idx, ctx.csum = int(ens.metrics.costed.any()), _p(cost_idx), _p(ens.metrics.csum)
     keep.append(cost_idx)
     ctx.gwatch = int(bool((ens.gstep < 0).any()) and len(chk) > 0)
     for name in ("glim", "alim", "gstep", "gcol", "gok", "gval", "hlim", "hstep", "hu", "mlim", "pu", "jump", "jrun",

@@ -674,8 +674,7 @@ def plain_steps(plan: Plan, st: Ensemble, trace: Trace, samples: Samples, pause:
     applied = SIG[:, :n]
     Y, tmp = st.Y, np.zeros((K, n))
     metrics_step = st.metrics.step
-    costed, cost_cols, csum = bool(plan.costed.any()), plan.cost_cols, st.metrics.csum
-    own_costs, cbuf = not np.array_equal(cost_cols, meas_idx), np.zeros((K, n))
+    costed, cost_cols, csum, cbuf = bool(st.metrics.costed.any()), plan.cost_cols, st.metrics.csum, np.zeros((K, n))
     t1, t2, t3, t4 = (np.zeros((K, n)) for _ in range(4))
     tmp3 = np.zeros((3, K, n))
     amp, coef, sigma = st.amp, st.coef, plan.sigma
@@ -776,11 +775,8 @@ def plain_steps(plan: Plan, st: Ensemble, trace: Trace, samples: Samples, pause:
                 groups = faults.drop_failed()
             take(SIG, meas_idx, axis=1, out=Y)
             if costed:                  # the costs after the step, noise-free: the regrets' integrals
-                if own_costs:
-                    take(SIG, cost_cols, axis=1, out=cbuf)
-                    add(csum, cbuf, out=csum)
-                else:
-                    add(csum, Y, out=csum)
+                take(SIG, cost_cols, axis=1, out=cbuf)
+                add(csum, cbuf, out=csum)
             if noisy:
                 j = k % NOISE_BLOCK
                 if j == 0:

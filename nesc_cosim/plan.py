@@ -34,8 +34,7 @@ class Plan:
     meas_idx: np.ndarray          # per agent: the SIG column it measures
     chk_cols: np.ndarray          # the exchanged outputs (measured, connected): checked for finiteness
     rec_cols: np.ndarray          # [record] variables
-    cost_cols: np.ndarray         # per agent: the SIG column of its cost (for its regret; see costed)
-    costed: np.ndarray            # per agent: it has a cost (a cost or payoff measured, or agents.NAME.cost)
+    cost_cols: np.ndarray         # per agent: the SIG column of its cost (for its regret; metrics.Metrics.costed)
     u_src: np.ndarray             # agents' nominal actions as sources: agent -> SIG column
     u_dst: np.ndarray
     held_src: np.ndarray          # delayed connections: SIG columns copied at the start of a step
@@ -143,7 +142,6 @@ def _layout(sc: Scenario) -> dict:
                 meas_idx=idx([col[str(a.measures)] for a in sc.agents]),
                 # the column each agent's regret integrates (its measured column, unused, where it has no cost)
                 cost_cols=idx([col[str(a.cost if a.cost is not None else a.measures)] for a in sc.agents]),
-                costed=_frozen(np.array([a.cost is not None for a in sc.agents], dtype=bool)),
                 chk_cols=idx(sorted({col[str(r)] for r in exchanged})),
                 rec_cols=idx([col[str(r)] for r in sc.record.variables]),
                 u_src=idx(u_src), u_dst=idx(u_dst), held_src=idx(held_src), held_dst=idx(held_dst),
