@@ -94,16 +94,23 @@ class SteadyStateEvaluator:
         self.by_name = {f.name: inst for f, inst in self.instances}
         self.steppers = [_stepper(inst) for _, inst in self.instances]
         # every Real output of every FMU is watched for settling (a cost at its optimum barely moves
-        # while the state still does), each relative to the largest magnitude it has shown
+        # while the state still does), each relative to the largest magnitude it has shown; an
+        # output that is not measured, at least to its declared nominal (FMI's scale for error
+        # tolerances, 1 by default): a plant started at rest shows a velocity only as large as the
+        # probe's push, and its rounding floor (the ulps of the position, fed back through a stiff
+        # spring) would stay above 1e-12 of that for ever
         from .scenario import REAL_TYPES, _model_description
 
         self.watch = []
+        floors = [np.full(len(sc.agents), 1e-300)]
         for i, (f, _) in enumerate(self.instances):
             md = _model_description(f.path, sc.file, "fmus")
-            vrs = [v.valueReference for v in md.modelVariables if v.causality == "output" and v.type in REAL_TYPES
-                   and not getattr(v, "dimensions", None)]
-            if vrs:
-                self.watch.append((i, vrs))
+            outs = [v for v in md.modelVariables if v.causality == "output" and v.type in REAL_TYPES
+                    and not getattr(v, "dimensions", None)]
+            if outs:
+                self.watch.append((i, [v.valueReference for v in outs]))
+                floors.append(np.array([_nominal(v) for v in outs]))
+        self.wfloor = np.concatenate(floors)
         self.wscale = None
         self.order = list(sc.order) if sc.order else list(range(len(self.instances)))
         # along connections, outputs need up to one pass per FMU to reach every input
@@ -147,7 +154,7 @@ class SteadyStateEvaluator:
         # settled: three steps without any change (a static plant), or, for a plant with dynamics,
         # a geometric estimate of the change still to come below the tolerance, taken on the largest
         # change per window of WINDOW steps (an oscillating decay shrinks window by window, not
-        # step by step)
+        # step by step), or two windows at the rounding floor
         prev, zeros, win, last_win, settled = None, 0, 0.0, None, 0
         for k in range(1, self.max_steps + 1):
             self._step_all(u)
@@ -160,8 +167,8 @@ class SteadyStateEvaluator:
                     return self._settled(k, y)
                 win = max(win, delta) if delta == delta else np.inf
                 if k % WINDOW == 0:
-                    if win == 0.0:
-                        remaining = 0.0
+                    if win <= ROUNDING:
+                        remaining = 0.0       # the rounding floor: a few ulps that come and go
                     elif last_win and win < last_win:
                         rho = win / last_win
                         remaining = win * rho / (1.0 - rho)
@@ -184,7 +191,7 @@ class SteadyStateEvaluator:
             parts.append(np.asarray(self.instances[i][1].get(vrs, self.t)))
         w = np.concatenate(parts)
         a = np.abs(w)
-        self.wscale = np.maximum(a, 1e-300) if self.wscale is None else np.maximum(self.wscale, a)
+        self.wscale = np.maximum(a, self.wfloor) if self.wscale is None else np.maximum(self.wscale, a)
         return w
 
     def _settled(self, k: int, y: np.ndarray) -> np.ndarray:
@@ -228,6 +235,19 @@ class SteadyStateEvaluator:
 
 
 WINDOW = 20       # steps per window of the settling test
+# a window whose largest change is at most 64 ulps of each output's scale is settled: at the rounding
+# floor the windows neither grow nor shrink (the ulps of a position, fed back through a spring, make
+# the cost jitter by 3e-16 of itself for ever), so the geometric estimate would wait for ever
+ROUNDING = 64 * np.finfo(float).eps
+
+
+def _nominal(v) -> float:
+    """A variable's declared nominal magnitude (FMI: 1 where none is declared)."""
+    try:
+        n = abs(float(v.nominal)) if v.nominal is not None else 1.0
+    except ValueError:
+        n = 1.0
+    return n if n > 0.0 and n == n and n != float("inf") else 1.0
 
 
 def _stepper(inst):

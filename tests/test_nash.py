@@ -131,3 +131,19 @@ def test_a_stiff_ringing_plant_with_tiny_gradients_is_solved(tmp_path, kind):
     sol = nash.solve(sc)
     assert sol.u[0] == pytest.approx(1e-3 * 1e4 / (1 + 1e-9 * 1e8), rel=1e-8)
     assert sol.residual <= 1e-8 * 2e-7 and 5.0 < sol.settle_time < 60.0
+
+
+@pytest.mark.parametrize("kind", ["me", "cs"])
+def test_the_stiff_plant_started_at_rest_at_its_steady_state_is_solved(tmp_path, kind):
+    """The same plant at rest at x = u0 / k (u0 = 5 N): the probe's push shows a velocity of only
+    5e-5 m/s, and the ulps of the position, fed back through the spring, keep v at 4e-17 and the
+    cost jittering by 3e-16 of itself for ever. Judged against the velocity's declared nominal and
+    with a rounding floor, it settles; before, 'did not settle within 600 s at u = [5.005]'."""
+    path = tmp_path / f"rest_{kind}.toml"
+    path.write_text(STIFF.format(kind=kind).replace('kind = "', 'parameters = { x0 = 5e-4 }\nkind = "')
+                    .replace('measures = "md.J"', 'measures = "md.J"\nu0 = 5.0'))
+    sc = scenario.load(path)
+    assert {p[0]: p[3] for p in sc.fmus[0].parameters}["x0"] == 5e-4 and sc.agents[0].u0 == 5.0
+    sol = nash.solve(sc)
+    assert sol.u[0] == pytest.approx(1e-3 * 1e4 / (1 + 1e-9 * 1e8), rel=1e-8)
+    assert sol.residual <= 1e-8 * 2e-7 and 5.0 < sol.settle_time < 60.0
