@@ -47,7 +47,23 @@ UNITS = {  # unit name -> BaseUnit attributes, for the UnitDefinitions of the mo
     "kg": {"kg": "1"},
     "N": {"kg": "1", "m": "1", "s": "-2"},
     "N/m": {"kg": "1", "s": "-2"},
+    "W": {"kg": "1", "m": "2", "s": "-3"},
+    "J": {"kg": "1", "m": "2", "s": "-2"},
+    "K": {"K": "1"},
+    "degC": {"K": "1", "offset": "273.15"},
+    "J/K": {"kg": "1", "m": "2", "s": "-2", "K": "-1"},
+    "W/K": {"kg": "1", "m": "2", "s": "-3", "K": "-1"},
+    "Pa": {"kg": "1", "m": "-1", "s": "-2"},
+    "V": {"kg": "1", "m": "2", "s": "-3", "A": "-1"},
+    "A": {"A": "1"},
+    "rad": {"rad": "1"},
+    "rad/s": {"rad": "1", "s": "-1"},
+    "kg/s": {"kg": "1", "s": "-1"},
+    "m3/s": {"m": "3", "s": "-1"},
+    "kWh": {"kg": "1", "m": "2", "s": "-2", "factor": "3.6e6"},
 }
+# any other unit a plant names is declared by its name alone (FMI: a Unit's BaseUnit is optional),
+# so a plant of one's own never needs this table
 
 
 class BuildError(Exception):
@@ -243,13 +259,12 @@ def _units(table: ModelTable) -> list[str]:
     if not units:
         return []
     out = ["  <UnitDefinitions>"]
-    unknown = [u for u in units if u not in UNITS]
-    if unknown:
-        raise BuildError(f"plant '{table.name}': unit '{unknown[0]}' is not one the library knows "
-                         f"(known: {', '.join(UNITS)}; add it to fmu_build.UNITS)")
     for u in units:
-        attrs = " ".join(f'{k}="{val}"' for k, val in UNITS[u].items())
-        out.append(f'    <Unit name="{u}"><BaseUnit {attrs}/></Unit>')
+        if u in UNITS:
+            attrs = " ".join(f'{k}="{val}"' for k, val in UNITS[u].items())
+            out.append(f'    <Unit name={quoteattr(u)}><BaseUnit {attrs}/></Unit>')
+        else:
+            out.append(f'    <Unit name={quoteattr(u)}/>')
     out.append("  </UnitDefinitions>")
     return out
 
@@ -281,7 +296,7 @@ def _model_description2(table: ModelTable, guid: str, sources: list[str]) -> str
     out.append("  <ModelVariables>")
     derivative_of = {v.derivative: v.name for v in table.states}
     for vr, v in enumerate(table.variables):
-        unit = f' unit="{v.unit}"' if v.unit else ""
+        unit = f' unit={quoteattr(v.unit)}' if v.unit else ""
         if v.causality == "parameter":
             attrs, real = 'variability="fixed" initial="exact"', f'<Real start="{v.start!r}"{unit}/>'
         elif v.causality == "input":
@@ -327,7 +342,7 @@ def _model_description3(table: ModelTable, guid: str, sources: list[str]) -> str
                ' variability="continuous" description="simulation time"/>')
     derivative_of = {v.derivative: v.name for v in table.states}
     for vr, v in enumerate(table.variables):
-        unit = f' unit="{v.unit}"' if v.unit else ""
+        unit = f' unit={quoteattr(v.unit)}' if v.unit else ""
         if v.causality == "parameter":
             attrs = f'variability="fixed" start="{v.start!r}"'
         elif v.causality == "input":

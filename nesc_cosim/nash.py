@@ -23,6 +23,7 @@ message, not the end of the CLI; ``header`` is the breadcrumb it leaves there.
 
 from __future__ import annotations
 
+import ctypes
 import math
 from dataclasses import dataclass
 
@@ -101,16 +102,28 @@ class SteadyStateEvaluator:
         # spring) would stay above 1e-12 of that for ever
         from .scenario import REAL_TYPES, _model_description
 
-        self.watch = []
-        floors = [np.full(len(sc.agents), 1e-300)]
+        # what is read after every step, one call per instance into one buffer W: the agents'
+        # measurements on it, then its outputs (the measurements' scales floored at 1e-300)
+        floors, vrs_of, self.yidx = [], [], np.empty(len(sc.agents), np.intp)
         for i, (f, _) in enumerate(self.instances):
             md = _model_description(f.path, sc.file, "fmus")
             outs = [v for v in md.modelVariables if v.causality == "output" and v.type in REAL_TYPES
                     and not getattr(v, "dimensions", None)]
-            if outs:
-                self.watch.append((i, [v.valueReference for v in outs]))
-                floors.append(np.array([_nominal(v) for v in outs]))
-        self.wfloor = np.concatenate(floors)
+            mine = [j for j, a in enumerate(sc.agents) if a.measures.instance == f.name]
+            start = sum(len(v) for v in vrs_of)
+            self.yidx[mine] = np.arange(start, start + len(mine))
+            vrs_of.append([sc.agents[j].measures.vr for j in mine] + [v.valueReference for v in outs])
+            floors += [1e-300] * len(mine) + [_nominal(v) for v in outs]
+        self.wfloor = np.array(floors, float)
+        n = len(floors)
+        self.W, self.prev, self.D = np.empty(n), np.empty(n), np.empty(n)
+        self.reads = []
+        for i, vrs in enumerate(vrs_of):
+            if vrs:
+                inst = self.instances[i][1]
+                off = sum(len(v) for v in vrs_of[:i])
+                arr = (ctypes.c_uint * len(vrs))(*vrs)
+                self.reads.append((i, inst, arr, len(vrs), self.W[off:off + len(vrs)].ctypes.data))
         self.wscale = None
         self.order = list(sc.order) if sc.order else list(range(len(self.instances)))
         # along connections, outputs need up to one pass per FMU to reach every input
@@ -152,53 +165,76 @@ class SteadyStateEvaluator:
             for r in a.drives:
                 self._set(r, float(value))
         # settled: three steps without any change (a static plant), or, for a plant with dynamics,
-        # a geometric estimate of the change still to come below the tolerance, taken on the largest
-        # change per window of WINDOW steps (an oscillating decay shrinks window by window, not
-        # step by step), or two windows at the rounding floor
-        prev, zeros, win, last_win, settled = None, 0, 0.0, None, 0
+        # a geometric estimate of the change still to come below the tolerance in two windows of
+        # WINDOW steps running. The estimate follows the largest change per step in a window (an
+        # oscillating decay shrinks window by window, not step by step) and, for each output that
+        # drifts (moved over the window by more than 4 of its largest steps), its net change over
+        # the window: near the rounding floor a slow decay's change per step is quantised into equal
+        # windows and then a drop by one quantum, which alone looks like a fast decay (a room plant
+        # with tau = 200 s at h = 0.1 s was taken as settled with 1.7e-11 of its cost still to come).
+        # Two windows at the rounding floor where nothing drifts are settled too: ulps come and go
+        # (the ulps of a position, fed back through a stiff spring, keep a cost jittering by 3e-16)
+        zeros, win, last_win, settled = 0, 0.0, None, 0
+        W, prev, D = self.W, self.prev, self.D
+        winv, w0 = np.zeros_like(W), np.zeros_like(W)    # each output's largest step, its value, this window
+        last_net = None
         for k in range(1, self.max_steps + 1):
             self._step_all(u)
-            y = np.array([self._get(a.measures) for a in sc.agents])
-            w = self._watched(y)
-            if prev is not None and k >= self.passes:
-                delta = float(np.max(np.abs(w - prev) / self.wscale))
+            self._read()
+            if k > 1 and k >= self.passes:
+                np.subtract(W, prev, out=D)
+                np.abs(D, out=D)
+                np.divide(D, self.wscale, out=D)
+                delta = float(D.max())
                 zeros = zeros + 1 if delta == 0.0 else 0
                 if zeros >= 3:
-                    return self._settled(k, y)
+                    return self._settled(k)
                 win = max(win, delta) if delta == delta else np.inf
+                np.maximum(winv, D, out=winv)
                 if k % WINDOW == 0:
-                    if win <= ROUNDING:
-                        remaining = 0.0       # the rounding floor: a few ulps that come and go
-                    elif last_win and win < last_win:
-                        rho = win / last_win
-                        remaining = win * rho / (1.0 - rho)
+                    net = np.abs(W - w0) / self.wscale
+                    drift = net > 4.0 * winv
+                    if win == 0.0:
+                        remaining = 0.0
                     else:
-                        remaining = np.inf
+                        remaining = _geometric(win, last_win)
+                        if drift.any():
+                            if last_net is not None:
+                                remaining = max(remaining, _geometric(net[drift], last_net[drift]))
+                            else:
+                                remaining = np.inf
+                        elif win <= ROUNDING:
+                            remaining = 0.0          # at the rounding floor, nothing drifting
                     settled = settled + 1 if remaining <= self.settle_tol else 0
-                    last_win, win = win, 0.0
+                    last_win, win, last_net = win, 0.0, net
+                    winv[:] = 0.0
+                    w0[:] = W
                     if settled >= 2:
-                        return self._settled(k, y)
-            prev = w
+                        return self._settled(k)
+            prev[:] = W
         raise NashError(f"the measured outputs did not settle within {self.max_steps * sc.step:g} s of simulated "
                         f"time at u = {np.array2string(u, precision=4)} (no steady state there; raise "
                         "solver.max_settle_time if the plant is slow)")
 
-    def _watched(self, y: np.ndarray) -> np.ndarray:
-        """The measurements and every FMU output now; their scales grow with what they have shown."""
-        parts = [y]
-        for i, vrs in self.watch:
+    def _read(self) -> None:
+        """The measurements and every FMU output now, into W; their scales grow with what they have shown."""
+        t = self.t
+        for i, inst, arr, n, ptr in self.reads:
             self._crumb(3 * i + 2)
-            parts.append(np.asarray(self.instances[i][1].get(vrs, self.t)))
-        w = np.concatenate(parts)
-        a = np.abs(w)
-        self.wscale = np.maximum(a, self.wfloor) if self.wscale is None else np.maximum(self.wscale, a)
-        return w
+            _, _, get_real, h, _ = inst.plain()
+            st = get_real(h, arr, n, ptr)
+            if st > 1:
+                plant._check(st, inst.name, inst.fn_names[2], t)
+        if self.wscale is None:
+            self.wscale = np.maximum(np.abs(self.W), self.wfloor)
+        else:
+            np.maximum(self.wscale, np.abs(self.W), out=self.wscale)
 
-    def _settled(self, k: int, y: np.ndarray) -> np.ndarray:
+    def _settled(self, k: int) -> np.ndarray:
         self.longest = max(self.longest, k)
         if k > self.passes + 3:
             self.dynamic = True
-        return y
+        return self.W[self.yidx]
 
     def probe(self, u: np.ndarray) -> None:
         """Whether the plants have dynamics, found by a step in each action from u (a plant that
@@ -235,10 +271,20 @@ class SteadyStateEvaluator:
 
 
 WINDOW = 20       # steps per window of the settling test
-# a window whose largest change is at most 64 ulps of each output's scale is settled: at the rounding
-# floor the windows neither grow nor shrink (the ulps of a position, fed back through a spring, make
-# the cost jitter by 3e-16 of itself for ever), so the geometric estimate would wait for ever
+# the rounding floor: a window whose largest change per step is at most 64 ulps of each output's scale
 ROUNDING = 64 * np.finfo(float).eps
+
+
+def _geometric(change, last) -> float:
+    """The change still to come after a window whose change is ``change`` (the one before: ``last``),
+    were the decay geometric; inf where it did not shrink (the largest, for arrays)."""
+    if last is None:
+        return np.inf
+    change, last = np.asarray(change, float), np.asarray(last, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rho = change / last
+        rest = np.where(change == 0.0, 0.0, np.where(change < last, change * rho / (1.0 - rho), np.inf))
+    return float(rest.max()) if rest.size else 0.0
 
 
 def _nominal(v) -> float:
@@ -307,6 +353,17 @@ def pseudogradient(ev: SteadyStateEvaluator, u: np.ndarray, rel_step: float = 1e
     return F
 
 
+class _Reached(Exception):
+    """The residual is at its target: (u, G) where it was."""
+
+
+@dataclass
+class _Ended:
+    """A root solve ended by the residual's target, in the shape of scipy's result."""
+    x: np.ndarray
+    message: str
+
+
 def solve(sc: Scenario, u0: np.ndarray | None = None, *, tol: float = 1e-10, header=None) -> NashSolution:
     """Solve for the scenario's NE (box-constrained with bounds); raises NashError when it cannot."""
     from scipy.optimize import root    # here: a run imports this module for costs_at, not scipy
@@ -322,9 +379,14 @@ def solve(sc: Scenario, u0: np.ndarray | None = None, *, tol: float = 1e-10, hea
         x0 = np.array([a.u0 for a in sc.agents], float) if u0 is None else np.asarray(u0, float)
         x0 = np.clip(x0, lo, hi)
 
+        stop = [-1.0]    # |G| at which a dynamic plant's solve ends: F's noise floor there (below)
+
         def residual_map(u: np.ndarray) -> np.ndarray:
             F = pseudogradient(ev, u, rel_step)
-            return u - np.clip(u - F, lo, hi) if bounded else F
+            G = u - np.clip(u - F, lo, hi) if bounded else F
+            if float(np.linalg.norm(G)) <= stop[0]:
+                raise _Reached(np.array(u, float), G)
+            return G
 
         rel_step = 1e-5
         try:
@@ -337,6 +399,11 @@ def solve(sc: Scenario, u0: np.ndarray | None = None, *, tol: float = 1e-10, hea
             # mass-damper's cost moves by 1e-7 per newton: at u0 = 0 its |F| is 2e-7)
             nudge = x0 + 1e-3 * np.maximum(1.0, np.abs(x0))
             scale = max(float(np.linalg.norm(G0)), float(np.linalg.norm(residual_map(np.clip(nudge, lo, hi)))), 1e-300)
+            if ev.dynamic:
+                # a settled plant's F carries ~1e-12 / rel_step of noise: hybr, asked for xtol 1e-10, goes on
+                # differencing that noise (a 2-agent linear room plant: one Newton step to |F| = 1e-7 of its
+                # size, 4e-13 the next, then 12 more evaluations of F at 2e-13); it ends at 1e-10 of the size
+                stop[0] = 1e-10 * scale
             # hybr from u0; where it stalls (a kink of the plant, e.g. a generator that cannot produce
             # below zero, makes its Jacobian singular) again from one and a tenth of a step of the
             # natural map, x - G(x), from u0 and from the best point so far
@@ -344,9 +411,13 @@ def solve(sc: Scenario, u0: np.ndarray | None = None, *, tol: float = 1e-10, hea
             best = None
             for i in range(len(starts) + 1):
                 start = starts[i] if i < len(starts) else best[1] - best[2]   # best: (|G|, u, G, sol)
-                sol = root(residual_map, np.clip(start, lo, hi), method="hybr", tol=tol)
-                u = np.clip(sol.x, lo, hi) if bounded else sol.x
-                G = residual_map(u)
+                try:
+                    sol = root(residual_map, np.clip(start, lo, hi), method="hybr", tol=tol)
+                    u = np.clip(sol.x, lo, hi) if bounded else sol.x
+                    G = residual_map(u)
+                except _Reached as reached:
+                    u, G = reached.args
+                    sol = _Ended(u, "the residual reached 1e-10 of its size (the settled plant's noise floor)")
                 residual = float(np.linalg.norm(G)) if np.all(np.isfinite(u)) else math.inf
                 if best is None or residual < best[0]:
                     best = (residual, u, G, sol)

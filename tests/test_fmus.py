@@ -152,6 +152,40 @@ def test_substep_names_only_parameters(tmp_path, monkeypatch):
         fmu_build.build_fmu("LagGenerator")
 
 
+def test_a_plant_of_ones_own_may_name_any_unit(tmp_path, monkeypatch):
+    """Units the builder knows get their SI base units; any other is declared by its name alone
+    (FMI: a Unit's BaseUnit is optional). A room plant's J/K and W/K once refused the build, with
+    "add it to fmu_build.UNITS" (a file of the installed package)."""
+    lib = tmp_path / "plants"
+    shutil.copytree(ROOT / "fmus" / "common", lib / "common")
+    (lib / "Room").mkdir()
+    (lib / "Room" / "model.toml").write_text("""model_identifier = "Room"
+description = "a heated room"
+variables = [
+  { name = "C", causality = "parameter", start = 2e4, unit = "J/K" },
+  { name = "k", causality = "parameter", start = 100.0, unit = "W/K" },
+  { name = "q", causality = "parameter", start = 1.0, unit = "furlong/fortnight" },
+  { name = "u", causality = "input", start = 0.0, unit = "W" },
+  { name = "T", causality = "output", state = true, derivative = "der_T", depends = ["T"], unit = "K" },
+  { name = "der_T", causality = "local" },
+]
+""")
+    (lib / "Room" / "model.c").write_text('#include "model.h"\n'
+                                          "void model_derivatives(Model *m) { V(der_T) = (V(u) - V(k) * V(T)) / V(C); }\n"
+                                          "void model_outputs(Model *m) { (void)m; }\n")
+    monkeypatch.setenv("NESC_COSIM_FMUS", str(lib))
+    monkeypatch.setenv("NESC_COSIM_CACHE", str(tmp_path / "cache"))
+    for fmi in (2, 3):
+        path = fmu_build.build_fmu("Room", fmi_version=fmi)
+        md = read_model_description(str(path))
+        units = {u.name: u.baseUnit for u in md.unitDefinitions}
+        assert set(units) == {"J/K", "W/K", "furlong/fortnight", "W", "K"}
+        assert units["furlong/fortnight"] is None
+        assert (units["J/K"].kg, units["J/K"].m, units["J/K"].s, units["J/K"].K) == (1, 2, -2, -1)
+        assert {v.name: v.unit for v in md.modelVariables}["q"] == "furlong/fortnight"
+        assert validate_fmu(str(path)) == []
+
+
 def test_rebuild_skipped_when_sources_unchanged(tmp_path, monkeypatch):
     monkeypatch.setenv("NESC_COSIM_CACHE", str(tmp_path / "cache"))
     p1 = fmu_build.build_fmu("Gain")

@@ -147,3 +147,49 @@ def test_the_stiff_plant_started_at_rest_at_its_steady_state_is_solved(tmp_path,
     sol = nash.solve(sc)
     assert sol.u[0] == pytest.approx(1e-3 * 1e4 / (1 + 1e-9 * 1e8), rel=1e-8)
     assert sol.residual <= 1e-8 * 2e-7 and 5.0 < sol.settle_time < 60.0
+
+
+SLOW_LAG = """title = "a slow lag"
+[run]
+step = 0.1
+stop_time = 20000.0
+[fmus.gen]
+fmu = "LagGenerator"
+kind = "{kind}"
+parameters = {{ tau = 200.0, Pref = 100.0 }}
+inputs = {{ lambda = 10.0 }}
+[agents.gen]
+algorithm = "nesc"
+drives = "gen.u"
+measures = "gen.J"
+a = 1.0
+gamma = 0.01
+epsilon = 0.2
+kappa = 0.001
+u0 = 50.0
+"""
+
+
+@pytest.mark.parametrize("kind", ["me", "cs"])
+def test_a_slow_plant_is_settled_to_the_tolerance_not_to_its_quantised_steps(tmp_path, kind):
+    """A lag of 200 s at h = 0.1 s (2000 steps): near the rounding floor its cost's change per step
+    is quantised, equal window after window, then one quantum less, which the largest-change
+    estimate alone took for a fast decay: settled at u = 50 with 5e-11 of J still to come (7e-11
+    at the first fix). Settled, 5000 s more change nothing; the cost is (u - Pref)^2 - lambda u = 2000
+    up to where the integrator's state stops (model exchange's RK4 adds dt/tau (u - P) < half an ulp
+    of P once u - P < 3e-11: J 1.6e-12 off)."""
+    path = tmp_path / f"slow_{kind}.toml"
+    path.write_text(SLOW_LAG.format(kind=kind))
+    sc = scenario.load(path)
+    ev = nash.SteadyStateEvaluator(sc)
+    try:
+        u = np.array([50.0])
+        y = ev.measure(u)[0]
+        assert 2000.0 < ev.settle_time < 10000.0
+        for _ in range(50000):
+            ev._step_all(u)
+        later = ev.measure(u)[0]
+        assert abs(later - y) <= 1e-13 * 2000.0, (y, later)
+        assert abs(y - 2000.0) <= 1e-11 * 2000.0
+    finally:
+        ev.close()
