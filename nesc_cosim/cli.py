@@ -155,7 +155,8 @@ def cmd_nash(args) -> int:
     from . import supervise
 
     sc = load(args.scenario, _sets(args))
-    sol, note, _ = supervise.solve(sc)     # in a child process: an FMU that crashes is a message
+    # in a child process: an FMU that crashes is a message; a slow plant's solve shows its time on a terminal
+    sol, note, _ = supervise.solve(sc, progress=sys.stderr.isatty())
     if sol is None:
         return _fail(f"{args.scenario}: {note}", EXIT_FAILED)
     print(sol.describe(sc.agent_names))
@@ -214,7 +215,7 @@ def cmd_tune(args) -> int:
     from . import advice, supervise
 
     sc = load(args.scenario, _sets(args))
-    probes, note, error = supervise.tune(sc)   # the plants are probed in a child process
+    probes, note, error = supervise.tune(sc, progress=sys.stderr.isatty())   # probed in a child process
     if probes is None:
         return _fail(f"{args.scenario}: {error}", EXIT_FAILED)
     if note:

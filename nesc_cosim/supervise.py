@@ -188,17 +188,17 @@ def run_whole(sc: Scenario, *, progress: bool = True, engine: str = "auto") -> t
     return result, trace, sc2, note
 
 
-def solve(sc: Scenario):
+def solve(sc: Scenario, progress: bool = False):
     """The NE solver in a child process: (solution or None, why not, whether the process died)."""
-    got, _, note = _supervised(sc, False, "auto", "nash")
+    got, _, note = _supervised(sc, progress, "auto", "nash")
     if isinstance(got, Result):
         return None, got.message, True
     return got, note, False
 
 
-def tune(sc: Scenario):
+def tune(sc: Scenario, progress: bool = False):
     """Probe the plants for tuning advice in a child process: (probes or None, NE line, error or "")."""
-    got, ne, note = _supervised(sc, False, "auto", "tune")
+    got, ne, note = _supervised(sc, progress, "auto", "tune")
     if isinstance(got, Result):
         return None, note, got.message
     return got, note, ""
@@ -230,7 +230,8 @@ def _supervised(sc: Scenario, progress: bool, engine: str, mode: str, on_start=N
             try:
                 if on_spawn is not None:   # the parent's own preparation overlaps the child's start
                     on_spawn()
-                got = _wait(sc, proc, recv, shared, progress, on_start, on_rows, expect_start=mode == "run")
+                got = _wait(sc, proc, recv, shared, progress, on_start, on_rows, expect_start=mode == "run",
+                            what="probing the plants" if mode == "tune" else "solving the NE from the FMUs")
             except BaseException:
                 if proc.is_alive():         # the parent's own failure (its recording, say): the child ends too
                     proc.kill()
@@ -301,7 +302,7 @@ def _drain(trace: Trace, on_rows) -> int:
 
 
 def _wait(sc: Scenario, proc, recv, trace: Trace, progress: bool, on_start=None, on_rows=None,
-          expect_start: bool = False):
+          expect_start: bool = False, what: str = "solving the NE from the FMUs"):
     """Wait for the child's result, handing on its rows as they come. A run's child sends its NE
     ("start") before its first row; rows are handed on only after on_start has seen it."""
     started = not expect_start
@@ -311,19 +312,29 @@ def _wait(sc: Scenario, proc, recv, trace: Trace, progress: bool, on_start=None,
 
         from tqdm import tqdm
 
-        bar = tqdm(total=round(sc.stop_time - sc.start_time, 9), unit="sim s", desc=sc.title, leave=False, mininterval=0.5 if sys.stderr.isatty() else 30.0,
-                   bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} sim s [{elapsed}<{remaining}]")
+        every = 0.5 if sys.stderr.isatty() else 30.0
+        if expect_start:
+            bar = tqdm(total=round(sc.stop_time - sc.start_time, 9), unit="sim s", desc=sc.title, leave=False,
+                       mininterval=every,
+                       bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} sim s [{elapsed}<{remaining}]")
+        else:        # the solver or tune's probes alone: what it does and for how long
+            bar = tqdm(total=None, desc=f"{sc.title}: {what}", leave=False, mininterval=every,
+                       bar_format="{desc} [{elapsed}]")
     result = None
     interrupted_at = None
     killed = False
     hung = None
     watch = [None, 0.0]        # the watchdog: the last (step, crumb, solver calls) seen, and since when
+    solving = False            # the bar says so while the child solves for the NE
 
     def take(msg):
         """The child's NE message opens the parent's outputs; anything else is the result."""
         nonlocal started
         if isinstance(msg, tuple) and msg and msg[0] == "start":
             started = True
+            if bar is not None:          # the run starts now: its clock too (the solve had its own line)
+                bar.set_description_str(sc.title, refresh=False)
+                bar.reset(total=bar.total)
             if on_start is not None:
                 import dataclasses
 
@@ -342,9 +353,15 @@ def _wait(sc: Scenario, proc, recv, trace: Trace, progress: bool, on_start=None,
                     while result is None and recv.poll(0.05):
                         result = take(recv.recv())
                     break
-                if bar is not None:
-                    bar.n = round(int(trace.header[1]) * sc.step, 9)
-                    bar.refresh()
+                if bar is not None and expect_start:
+                    if not started and int(trace.header[3]) == 1 and not solving:     # nash.SOLVING
+                        solving = True
+                        bar.set_description_str(f"{sc.title}: solving the NE from the FMUs")
+                    n = round(int(trace.header[1]) * sc.step, 9)
+                    if started and n != bar.n:
+                        bar.update(n - bar.n)     # at most every mininterval (30 s into a log file)
+                elif bar is not None:
+                    bar.update(0)                 # the elapsed time, at most every mininterval
             except KeyboardInterrupt:
                 # the child got the same SIGINT (or is sent one: it may be in another process group)
                 if interrupted_at is None and proc.pid:

@@ -364,7 +364,10 @@ class Layout:
             if len(t):
                 self._nash_points(rec, rr, float(t[-1]))
         if self.plane is not None:
-            uv = np.ascontiguousarray(self.plane.flip(u[:, :2]))      # u2 upwards (see Plane)
+            # u2 upwards (see Plane); in rerun's float32 here, a diverging run's 1e176 made inf without
+            # numpy's overflow warning reaching the user
+            with np.errstate(over="ignore", invalid="ignore"):
+                uv = np.ascontiguousarray(self.plane.flip(u[:, :2]), dtype=np.float32)
             strip = uv if self.last_uv is None else np.vstack([self.last_uv, uv])
             rec.log(f"/phase/trajectory/{self.segments:05d}", rr.LineStrips2D([strip], colors=[(90, 140, 230)]),
                     static=True)
@@ -382,7 +385,9 @@ class Layout:
         the corner its view's lines left free (the one sent at the start had rerun's corners)."""
         self._nash_points(rec, rr, max(summary.time, self.sc.start_time))
         legends = self.legends()
-        refit = self.plane is not None and bool(np.isfinite(self.uv_lo).all())
+        # (not to a run that ran away: rerun draws in float32, and a box of 1e265 shows nothing)
+        refit = (self.plane is not None and bool(np.isfinite(self.uv_lo).all())
+                 and float(max(np.abs(self.uv_lo).max(), np.abs(self.uv_hi).max())) <= 1e30)
         if refit:         # the phase plane's box fitted to the trajectory (its axes drawn again, static)
             self.plane = Plane(self.sc, (tuple(self.uv_lo), tuple(self.uv_hi)))
             self.plane.draw_static(rec, rr)

@@ -65,6 +65,15 @@ def test_run_without_a_known_ne_reports_the_solved_one(cli, tmp_path):
     assert "NE error" in r.stdout
     r = cli("nash", str(SCENARIOS / "fixed_demand.toml"))
     assert r.returncode == 0 and "regulator = 43.3333" in r.stdout and "differs from the solution by at most" in r.stdout
+    # with the progress bar (into a pipe: a line per change, at most every 30 s): the solve is said,
+    # and the bar's clock starts with the run; before, a 60 s solve showed "0/20000 sim s
+    # [01:00<10:37:57]" redrawn every 0.1 s
+    (tmp_path / "md.toml").write_text(STIFF.format(kind="cs"))     # its solve takes a second or two
+    r = cli("run", str(tmp_path / "md.toml"), "--stop-time", "100", "--out", str(tmp_path / "md.rrd"))
+    assert r.returncode in (0, 3), r.stderr       # (not converged in 100 s: exit 3)
+    lines = r.stderr.replace("\r", "\n").split("\n")
+    assert sum("solving the NE from the FMUs" in x for x in lines) == 1, r.stderr
+    assert sum("sim s [" in x for x in lines) <= 4, r.stderr
 
 
 @pytest.mark.slow

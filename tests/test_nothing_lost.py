@@ -251,13 +251,16 @@ def test_bad_numbers_are_one_line_and_exit_2(cli, sets, field, words):
         assert f"fixed_demand.toml: {field}: " in r.stderr and words in r.stderr
 
 
-def test_a_diverging_controller_is_named_not_blamed_on_the_fmu(cli, tmp_path):
+@pytest.mark.parametrize("gamma", ["1e6", "300"])
+def test_a_diverging_controller_is_named_not_blamed_on_the_fmu(cli, tmp_path, gamma):
+    """gamma = 300 runs away more slowly: its actions pass 1e38 while rows are recorded, which rerun
+    draws in float32 (numpy's 'overflow encountered in cast' reached the user, twice)."""
     for engine in ("plain", "compiled"):
-        r = cli("run", str(SCENARIOS / "quadratic_nesc.toml"), "--set", "agents.player1.gamma=1e6", "--no-progress",
-                "--out", str(tmp_path / "d.rrd"), "--engine", engine)
+        r = cli("run", str(SCENARIOS / "quadratic_nesc.toml"), "--set", f"agents.player1.gamma={gamma}",
+                "--no-progress", "--out", str(tmp_path / "d.rrd"), "--engine", engine)
         assert r.returncode == 1
         assert "agent 'player1': its controller diverged" in r.stderr
-        assert "RuntimeWarning" not in r.stderr and "Traceback" not in r.stderr
+        assert "Warning" not in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
 def test_an_unwritable_cache_is_one_line(cli, tmp_path):
