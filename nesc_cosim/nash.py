@@ -99,11 +99,10 @@ class SteadyStateEvaluator:
         # output that is not measured, at least to its declared nominal (FMI's scale for error
         # tolerances, 1 by default): a plant started at rest shows a velocity only as large as the
         # probe's push, and its rounding floor (the ulps of the position, fed back through a stiff
-        # spring) would stay above 1e-12 of that for ever
+        # spring) would stay above 1e-12 of that for ever. They are read after every step with one
+        # call per instance into one buffer W: the agents' measurements on it, then its outputs.
         from .scenario import REAL_TYPES, _model_description
 
-        # what is read after every step, one call per instance into one buffer W: the agents'
-        # measurements on it, then its outputs (the measurements' scales floored at 1e-300)
         floors, vrs_of, self.yidx = [], [], np.empty(len(sc.agents), np.intp)
         for i, (f, _) in enumerate(self.instances):
             md = _model_description(f.path, sc.file, "fmus")
@@ -384,7 +383,7 @@ def solve(sc: Scenario, u0: np.ndarray | None = None, *, tol: float = 1e-10, hea
         def residual_map(u: np.ndarray) -> np.ndarray:
             F = pseudogradient(ev, u, rel_step)
             G = u - np.clip(u - F, lo, hi) if bounded else F
-            if float(np.linalg.norm(G)) <= stop[0]:
+            if float(np.linalg.norm(G)) <= stop[0] and (not bounded or bool(np.all((u >= lo) & (u <= hi)))):
                 raise _Reached(np.array(u, float), G)
             return G
 
