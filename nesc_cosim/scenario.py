@@ -189,6 +189,7 @@ class _Table:
         if not isinstance(data, dict):
             raise ScenarioError(file, prefix or None, f"must be a table, got {type(data).__name__}")
         self.data, self.used = data, set()
+        self.decl = None       # the declaration read() was given: which of its keys are unknown
 
     def field(self, key: str) -> str:
         return f"{self.prefix}.{key}" if self.prefix else key
@@ -204,8 +205,16 @@ class _Table:
         if key in self.data:
             return self.data[key]
         if default is dataclasses.MISSING:
-            raise self.err(key, "is required")
+            raise self.err(key, "is required" + self._typo_of(key))
         return default
+
+    def _typo_of(self, key: str) -> str:
+        """' (did you mean KEY where it says K?)' for an unknown key K of the table near KEY."""
+        if self.decl is None:
+            return ""
+        strays = [k for k in self.data if self.decl.field(k) is None]
+        near = difflib.get_close_matches(key, strays, n=1, cutoff=0.6)
+        return f" (did you mean '{key}' where it says '{near[0]}'?)" if near else ""
 
     def number(self, key: str, default: Any = dataclasses.MISSING, *, positive: bool = False,
                nonneg: bool = False) -> float:
@@ -245,12 +254,12 @@ class _Table:
         default computed from other fields); with ``finish``, an unknown key is refused (naming the
         nearest known one). A missing required field names a near unknown key: a typo, most likely."""
         out = {}
+        self.decl = decl
         for f in decl.fields:
             if f.default is D.REQUIRED and f.name not in self.data:
-                strays = [k for k in self.data if decl.field(k) is None]
-                near = difflib.get_close_matches(f.name, strays, n=1, cutoff=0.6)
-                if near:
-                    raise self.err(f.name, f"is required (did you mean '{f.name}' where it says '{near[0]}'?)")
+                hint = self._typo_of(f.name)
+                if hint:
+                    raise self.err(f.name, "is required" + hint)
             out[f.name] = self._typed(f)
         if finish and not decl.open:
             self.done()
@@ -1053,7 +1062,7 @@ class _Plants:
             raise t.err(key, f"no FMU instance '{inst}' (instances: {', '.join(self.variables)})")
         v = self.variables[inst].get(var)
         if v is None:
-            raise t.err(key, f"FMU instance '{inst}' has no variable '{var}'")
+            raise t.err(key, f"FMU instance '{inst}' has no variable '{var}'{_did_you_mean(var, self.variables[inst])}")
         if v.causality != want:
             raise t.err(key, f"'{text_ref}' is {'an' if v.causality[0] in 'aeiou' else 'a'} {v.causality}; "
                              f"it must be an {want}")
@@ -1112,13 +1121,19 @@ class _Plants:
                                                                  "and no agent drives it")
 
 
+def _did_you_mean(name: str, names) -> str:
+    """' (did you mean: A, B?)' for the names nearest a misspelt one ('' where none is near)."""
+    close = difflib.get_close_matches(name, list(names), n=3)
+    return f" (did you mean: {', '.join(close)}?)" if close else ""
+
+
 def _values(items: list, what: str, vars_by_name: dict, shown: str, err) -> list:
     """Parameter or held-input values checked against the FMU's variables: (name, vr, type, value)."""
     checked = []
     for pname, value, field in items:
         v = vars_by_name.get(pname)
         if v is None:
-            raise err(field, f"{shown} has no variable '{pname}'")
+            raise err(field, f"{shown} has no variable '{pname}'{_did_you_mean(pname, vars_by_name)}")
         if what == "parameter" and (v.causality != "parameter" or v.variability not in ("fixed", "tunable")):
             raise err(field, f"'{pname}' of {shown} is a {v.variability} {v.causality}, "
                              "not a parameter that can be set")

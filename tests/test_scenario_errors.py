@@ -21,7 +21,7 @@ def check(cli, *args):
 
 
 @pytest.mark.parametrize("override,field,words", [
-    ("agents.producer1.measures=producer1.Jx", "agents.producer1.measures", "has no variable 'Jx'"),
+    ("agents.producer1.measures=producer1.Jx", "agents.producer1.measures", "has no variable 'Jx' (did you mean: J"),
     ("agents.producer1.measures=producer1.u", "agents.producer1.measures", "is an input; it must be an output"),
     ("agents.producer1.drives=producer1.J", "agents.producer1.drives", "is an output; it must be an input"),
     ("agents.producer1.drives=nobody.u", "agents.producer1.drives", "no FMU instance 'nobody'"),
@@ -34,7 +34,8 @@ def check(cli, *args):
     ("agents.producer1.kind=reward", "agents.producer1.kind", "must be one of cost, payoff, gradient"),
     ("agents.regulator.kind=cost", "agents.regulator.kind", "cannot use a measurement of kind 'cost'"),
     ("agents.producer2.kappa=0.1778", "agents", "distinct kappa"),
-    ("fmus.producer1.parameters.V=3.0", "fmus.producer1.parameters.V", "plant 'Producer' has no variable 'V'"),
+    ("fmus.producer1.parameters.UU=3.0", "fmus.producer1.parameters.UU",
+     "plant 'Producer' has no variable 'UU' (did you mean: U"),
     ("fmus.producer1.parameters.u=3.0", "fmus.producer1.parameters.u", "not a parameter that can be set"),
     ("fmus.producer1.parameters.U=\"x\"", "fmus.producer1.parameters.U", "is of type Real, got 'x'"),
     ("fmus.market.fmu=missing.fmu", "fmus.market.fmu", "no such FMU file"),
@@ -76,6 +77,10 @@ def test_missing_required_field(cli, tmp_path):
     path = variant(tmp_path, 'measures = "producer1.J"\n', "")
     line = check(cli, str(path))
     assert f"{path}: agents.producer1.measures: is required" in line
+    # kappa is required of a dithering agent only (the declaration cannot say so), and its typo is named too
+    path = variant(tmp_path, "kappa = 0.1778", "kapa = 0.1778")
+    line = check(cli, str(path))
+    assert f"{path}: agents.producer1.kappa: is required (did you mean 'kappa' where it says 'kapa'?)" in line
 
 
 def test_fmu_path_relative_to_the_scenario_file(cli, tmp_path):
