@@ -24,6 +24,19 @@ The rules, and where they come from:
   time scale 1 / (gamma epsilon). Rule: every such relation off by at least 2 %, and the beat
   period at most a tenth of 1 / (gamma epsilon). Proposed: frequencies spread in
   non-harmonic ratios.
+- **The dither's bias at the NE, measured** (the averaging argument again: at u* the averaged
+  gradient estimate must vanish). A dynamic plant passes the dither's effect on the cost through
+  its lag, while a part of the cost that depends on u directly (a price or energy term w u^2)
+  does not: the estimate weighs the two parts unevenly, and where they cancel at the NE it does
+  not vanish there (two heated rooms with tau = 100-200 s, at omega tau = 0.3: the runs settled
+  100-150 W off the NE of 697 W, the time-scale rule above satisfied). The O(a^2) bias of a
+  non-quadratic cost shows the same way. Probed: each dithering agent's action at
+  u*_i + a cos(2 pi kappa t + phase), the others held at u*, the cost demodulated as the
+  controllers do, (2/a) y cos(2 pi kappa t + phase - demod_phase), over whole periods after the
+  plant's settling; the offset it implies is -estimate / curvature. Rule: at most half the
+  convergence tolerance (1 % of max(|u*|, 1)). Proposed: kappa scaled by sqrt(the allowed offset
+  over the offset) (a lag's weighting error falls as (omega tau)^2; an amplitude bias does not:
+  then a smaller a).
 - **Small epsilon and gamma** (the paper's singular-perturbation argument: u and z slower
   than the filter xi, the filter slower than the dither): gamma <= 0.2 omega and epsilon <=
   0.5 (measured here: with the paper's epsilon = 1 the bilinear game does not converge).
@@ -55,6 +68,9 @@ class Probe:
     curvature: float = math.nan # dF_i/du_i at u0 (F: the gradient the agent descends)
     distance: float = math.nan  # |u0 - u*| (u* from [nash], else one Newton step u0 - F/curvature)
     predicted: float = math.nan # the averaged dynamics' time to come within 1 % of u*, s
+    offset: float = math.nan    # the NE offset the dither's estimate at u* implies (-estimate / curvature)
+    offset_kappa: float = math.nan   # the dither frequency it was measured at, Hz
+    ne: float = math.nan        # u*_i it was measured at
 
 
 @dataclass
@@ -168,9 +184,9 @@ def _frequency_relations(esc: list[Agent]) -> list[str]:
     return out
 
 
-def spread_frequencies(esc: list[Agent]) -> list[float]:
-    """Frequencies as high as the agents' highest, in ratios that satisfy every relation above."""
-    top = max(a.kappa for a in esc)
+def spread_frequencies(esc: list[Agent], top: float | None = None) -> list[float]:
+    """Frequencies as high as the agents' highest (or ``top``), in ratios that satisfy every relation above."""
+    top = max(a.kappa for a in esc) if top is None else top
     ratios = [1.0, 0.71, 0.53, 0.37, 0.29, 0.23, 0.19, 0.155, 0.13, 0.11, 0.095, 0.083]
     out = []
     r = 0
@@ -216,11 +232,43 @@ def probe(sc: Scenario, header=None) -> list[Probe]:
                 dist = abs(u0[j] - sc.nash[j])
             else:
                 dist = abs(F0[j] / curv) if curv else math.inf
-            out.append(Probe(a.name, float(max(abs(y0[j]), abs(yne[j]))), float(F0[j] if a.kind == "cost" else -F0[j]),
-                             settle, tau, curv, float(dist)))
+            pr = Probe(a.name, float(max(abs(y0[j]), abs(yne[j]))), float(F0[j] if a.kind == "cost" else -F0[j]),
+                       settle, tau, curv, float(dist))
+            if tau > 0 and a.kappa > 0 and curv > 0 and sc.nash is not None and not any(np.isnan(sc.nash)):
+                # at the frequency the time-scale rule leaves (the kappa it proposes, if it does)
+                k = min(a.kappa, OMEGA_TAU / (2 * math.pi * tau))
+                pr.offset, pr.offset_kappa = -_estimate_at_ne(ev, np.array(sc.nash, float), j, a, k, settle) / curv, k
+                pr.ne = float(sc.nash[j])
+            out.append(pr)
         return out
     finally:
         ev.close()
+
+
+def _estimate_at_ne(ev, ne: np.ndarray, j: int, a: Agent, kappa: float, settle: float) -> float:
+    """Agent j's averaged gradient estimate at the NE with its dither at ``kappa`` (the others held at
+    u*): (2/a) y cos(theta - demod_phase), theta = 2 pi kappa t + phase, averaged over whole periods
+    after the plant has settled to the dither, the action applied over each step from its start as
+    the engines do. Its sign is the descent gradient's (a payoff's is turned)."""
+    sc = ev.sc
+    h = sc.step
+    per = max(1, int(round(1.0 / (kappa * h))))            # steps per dither period
+    skip = per * int(math.ceil(max(settle, 0.0) * 1.25 / (per * h) + 1))
+    n = skip + 4 * per
+    ev.measure(ne)                                         # from the NE's steady state
+    u = ne.copy()
+    w = 2 * math.pi * kappa
+    acc = 0.0
+    for k in range(n):
+        theta = w * (ev.t - sc.start_time) + a.phase
+        u[j] = ne[j] + a.a * math.cos(theta)
+        for r in sc.agents[j].drives:
+            ev._set(r, float(u[j]))
+        ev._step_all(u)
+        if k >= skip:
+            acc += ev._get(sc.agents[j].measures) * math.cos(theta - a.demod_phase)
+    g = (2.0 / a.a) * acc / (n - skip)
+    return g if a.kind == "cost" else -g
 
 
 def _step_response(ev, u0: np.ndarray, j: int, du: float) -> tuple[float, float]:
@@ -305,27 +353,60 @@ def _scale_advice(sc: Scenario, adv: Advice, a: Agent, p: Probe, gamma: float, e
 
 
 def with_probes(sc: Scenario, probes: list[Probe]) -> Advice:
+    import dataclasses
+
     adv = static(sc)
     adv.probes = probes
     by_name = {p.name: p for p in probes}
-    for a in _esc(sc):
-        p = by_name.get(a.name)
-        if p is None:
-            continue
-        w = 2 * math.pi * a.kappa
-        gamma = adv.proposals.get(_field(a, "gamma") or "", a.gamma)
-        eps = adv.proposals.get(_field(a, "epsilon") or "", a.epsilon)
+    esc = [a for a in _esc(sc) if a.name in by_name]
+    # first the dither frequencies (the plant's lag, the bias at the NE), then what depends on them
+    kappa = {}
+    for a in esc:
+        p = by_name[a.name]
+        k = adv.proposals.get(_field(a, "kappa") or "", a.kappa)
+        w = 2 * math.pi * k
         if p.tau > 0 and w * p.tau > OMEGA_TAU:
             k_new = OMEGA_TAU / (2 * math.pi * p.tau)
             gain = 1 / math.sqrt(1 + (w * p.tau) ** 2)
             adv.warnings.append(f"agent '{a.name}': its measurement settles in {p.settle:.3g} s (time constant "
-                                f"~{p.tau:.3g} s), slow against the dither (kappa = {a.kappa:g} Hz: omega tau = "
+                                f"~{p.tau:.3g} s), slow against the dither (kappa = {k:g} Hz: omega tau = "
                                 f"{w * p.tau:.2g}, the plant passes {gain:.2g} of the dither with a phase lag of "
                                 f"{math.degrees(math.atan(w * p.tau)):.0f} degrees): use kappa <= {k_new:.3g} Hz"
                                 + ("" if a.demod_phase else f", or demodulate with that lag: demod_phase = "
                                                             f"{math.atan(w * p.tau):.4g}"))
             _propose(adv, a, "kappa", k_new)
-            w = 2 * math.pi * k_new
+            k = k_new
+        if p.offset == p.offset:
+            tol = 0.01 * max(1.0, abs(p.ne))
+            if abs(p.offset) > 0.5 * tol:
+                k_new = p.offset_kappa * math.sqrt(0.5 * tol / abs(p.offset))
+                adv.warnings.append(f"agent '{a.name}': at the NE its dither (kappa = {p.offset_kappa:.3g} Hz) "
+                                    f"estimates a gradient that does not vanish: the run would settle "
+                                    f"~{p.offset:.3g} off u* = {p.ne:.4g} (tolerance {tol:.3g}); the "
+                                    "plant's lag weighs the cost's parts unevenly (or, if a smaller kappa does not "
+                                    f"shrink it, the dither's amplitude biases it): use kappa <= {k_new:.3g} Hz, "
+                                    "or a smaller a")
+                _propose(adv, a, "kappa", k_new)
+                k = min(k, k_new)
+        kappa[a.name] = k
+    moved = [a for a in esc if kappa[a.name] != a.kappa]
+    if moved and len(esc) > 1:
+        # frequencies lowered one agent at a time may come out too close (two rooms: 9.8e-5 and 9.4e-5 Hz)
+        shown = [dataclasses.replace(a, kappa=kappa[a.name],
+                                     gamma=adv.proposals.get(_field(a, "gamma") or "", a.gamma),
+                                     epsilon=adv.proposals.get(_field(a, "epsilon") or "", a.epsilon)) for a in esc]
+        if _frequency_relations(shown):
+            spread = spread_frequencies(shown, top=min(kappa.values()))
+            adv.warnings.append("the frequencies proposed above relate or lie close together: spread, at most the "
+                                "lowest of them: " + ", ".join(f"{a.name} {k:.3g} Hz" for a, k in zip(esc, spread)))
+            for a, k in zip(esc, spread):
+                _propose(adv, a, "kappa", k)
+                kappa[a.name] = k
+    for a in esc:
+        p = by_name[a.name]
+        w = 2 * math.pi * kappa[a.name]
+        gamma = adv.proposals.get(_field(a, "gamma") or "", a.gamma)
+        eps = adv.proposals.get(_field(a, "epsilon") or "", a.epsilon)
         if a.washout == 0.0 and p.J0 > 0:
             ripple = 2 * p.J0 * eps * gamma ** 2 / (a.a * w ** 2)
             if ripple > RIPPLE * a.a:
@@ -335,7 +416,7 @@ def with_probes(sc: Scenario, probes: list[Probe]) -> Advice:
                                     f"{p.J0:.4g} makes u ripple at the dither frequency by ~{ripple:.3g} against the "
                                     f"dither amplitude a = {a.a:g} (the run stalls where |J| ~ a^2 omega^2 / (2 "
                                     f"gamma^2 epsilon) = {stall:.4g}): use gamma <= {g_new:.3g}, or a washout filter "
-                                    f"(washout = {a.kappa / 5:.3g})")
+                                    f"(washout = {kappa[a.name] / 5:.3g})")
                 _propose(adv, a, "gamma", g_new)
         gamma = adv.proposals.get(_field(a, "gamma") or "", gamma)
         _scale_advice(sc, adv, a, p, gamma, eps, w)

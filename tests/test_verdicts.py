@@ -297,3 +297,96 @@ def test_bounds_without_bias_the_firm_at_its_bound_leaves_the_others_unbiased(tm
     applied = tc.column("applied")[:, 0, :]
     assert applied.min() >= 0.0                               # inside the box, always
     assert applied[-5000:, 2].mean() < 1.1 * 0.05 * 0.2 / np.pi   # firm 3: about a_min / pi (a / pi before)
+
+
+ROOMS_TOML = """model_identifier = "Rooms"
+description = "two heated rooms sharing a wall"
+substep = "0.05 * C / (k + 2 * c)"
+variables = [
+  { name = "C", causality = "parameter", start = 2e4, unit = "J/K" },
+  { name = "k", causality = "parameter", start = 100.0, unit = "W/K" },
+  { name = "c", causality = "parameter", start = 50.0, unit = "W/K" },
+  { name = "Ta", causality = "parameter", start = 5.0, unit = "degC" },
+  { name = "w", causality = "parameter", start = 1e-4 },
+  { name = "u1", causality = "input", start = 0.0, unit = "W" },
+  { name = "u2", causality = "input", start = 0.0, unit = "W" },
+  { name = "T1", causality = "output", state = true, derivative = "der_T1", depends = ["T1"], unit = "degC" },
+  { name = "T2", causality = "output", state = true, derivative = "der_T2", depends = ["T2"], unit = "degC" },
+  { name = "der_T1", causality = "local" },
+  { name = "der_T2", causality = "local" },
+  { name = "J1", causality = "output", depends = ["T1", "u1"] },
+  { name = "J2", causality = "output", depends = ["T2", "u2"] },
+]
+"""
+ROOMS_C = """#include "model.h"
+void model_derivatives(Model *m) {
+    V(der_T1) = (V(u1) - V(k) * (V(T1) - V(Ta)) - V(c) * (V(T1) - V(T2))) / V(C);
+    V(der_T2) = (V(u2) - V(k) * (V(T2) - V(Ta)) - V(c) * (V(T2) - V(T1))) / V(C);
+}
+void model_outputs(Model *m) {
+    double e1 = V(T1) - 21.0, e2 = V(T2) - 19.0;
+    V(J1) = e1 * e1 + V(w) * V(u1) * V(u1);
+    V(J2) = e2 * e2 + V(w) * V(u2) * V(u2);
+}
+"""
+
+
+def test_tune_measures_the_bias_a_lagged_plant_gives_at_the_ne(tmp_path, monkeypatch):
+    """Two heated rooms (C = 2e4 J/K, tau 100-200 s), J_i = (T_i - Tref_i)^2 + w u_i^2: the lag
+    passes the dither's effect on T, not on w u^2, so the estimate at the NE is 2 e_i Re G_ii(j omega)
+    + 2 w u_i*, not 0, at the frequency the time-scale rule allows (omega tau = 0.3): runs settled
+    100-150 W off the NE of 697 W. The probe's estimate matches that formula of the linear plant;
+    tune warns, and its lowered frequencies are spread apart (one agent at a time they came out 4 %
+    apart). A plant whose cost sees u only through its lag (the lag generator) gets no such warning."""
+    from nesc_cosim import advice, fmu_build
+    import shutil
+
+    lib = tmp_path / "plants"
+    shutil.copytree(ROOT / "fmus" / "common", lib / "common")
+    (lib / "Rooms").mkdir()
+    (lib / "Rooms" / "model.toml").write_text(ROOMS_TOML)
+    (lib / "Rooms" / "model.c").write_text(ROOMS_C)
+    monkeypatch.setenv("NESC_COSIM_FMUS", str(lib))
+    monkeypatch.setenv("NESC_COSIM_CACHE", str(tmp_path / "cache"))
+    fmu = fmu_build.build_fmu("Rooms")
+    C, k, c, Ta, w = 2e4, 100.0, 50.0, 5.0, 1e-4
+    A = np.array([[k + c, -c], [-c, k + c]])
+    Ainv = np.linalg.inv(A)
+    # the NE: 2 (T_i - Tref_i) Ainv_ii + 2 w u_i = 0, T = Ainv (u + k Ta)
+    M = 2 * np.diag(np.diag(Ainv)) @ Ainv + 2 * w * np.eye(2)
+    ne = np.linalg.solve(M, 2 * np.diag(Ainv) * (np.array([21.0, 19.0]) - Ainv @ np.full(2, k * Ta)))
+    agents = "".join(f"""
+[agents.heater{i}]
+algorithm = "nesc"
+drives = "house.u{i}"
+measures = "house.J{i}"
+a = 100.0
+gamma = 0.0001
+epsilon = 0.2
+kappa = {kap}
+u0 = 2000.0
+""" for i, kap in ((1, 0.002), (2, 0.0031)))
+    path = tmp_path / "rooms.toml"
+    path.write_text(f'title = "rooms"\n[run]\nstep = 1.0\nstop_time = 20000.0\n[fmus.house]\nfmu = "{fmu}"\n'
+                    f"{agents}[nash]\nheater1 = {float(ne[0])!r}\nheater2 = {float(ne[1])!r}\n")
+    sc = scenario.load(path)
+    probes = advice.probe(sc)
+    T = Ainv @ (ne + k * Ta)
+    for j, p in enumerate(probes):
+        om = 2 * np.pi * p.offset_kappa
+        G = np.linalg.inv(A + 1j * om * C * np.eye(2))[j, j]
+        estimate = 2 * (T[j] - (21.0, 19.0)[j]) * G.real + 2 * w * ne[j]
+        assert p.curvature == pytest.approx(2 * Ainv[j, j] ** 2 + 2 * w, rel=1e-4)
+        # (the formula is continuous-time; the probe steps as the engines do, at h = 1 s 2.2 % off it,
+        # at h = 0.1 s within 0.2 %: -117.0 W against -116.9 W)
+        assert p.offset == pytest.approx(-estimate / p.curvature, rel=0.03), (j, p.offset, -estimate / p.curvature)
+        assert p.offset < -0.05 * ne[j]                  # tens of watts: far outside the 1 % band
+    adv = advice.with_probes(sc, probes)
+    text = adv.text()
+    assert text.count("estimates a gradient that does not vanish") == 2, text
+    k1, k2 = adv.proposals["agents.heater1.kappa"], adv.proposals["agents.heater2.kappa"]
+    assert k1 < probes[0].offset_kappa and k2 < probes[1].offset_kappa
+    assert abs(k1 - k2) > 0.05 * max(k1, k2) and "spread" in text
+    monkeypatch.undo()                                  # the library's plants again
+    lag = scenario.load(SCENARIOS / "lag_generator_me.toml")
+    assert "does not vanish" not in advice.with_probes(lag, advice.probe(lag)).text()
