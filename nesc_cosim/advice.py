@@ -12,11 +12,13 @@ The rules, and where they come from:
 - **The leak of a large cost** (the averaging argument, first harmonic): demodulation turns
   the cost's constant part J0 into (2/a) J0 cos(omega t); the filter xi passes
   ~(2/a) J0 gamma / omega of it, and u, integrating xi at the rate epsilon gamma, ripples
-  at the dither frequency with amplitude ~2 |J0| epsilon gamma^2 / (a omega^2). When that
-  reaches the dither amplitude a, the applied dither cancels: |J0| ~ a^2 omega^2 /
-  (2 gamma^2 epsilon) is where a run stalls. Rule: the ripple at most 10 % of a. Proposed:
-  gamma <= sqrt(0.1 a^2 omega^2 / (2 epsilon |J0|)), or a washout filter (washout = kappa / 5),
-  the classic remedy, which removes J0 before the demodulation.
+  at the dither frequency with amplitude ~2 gain |J0| epsilon gamma^2 / (a omega^2) (F carries the
+  gain). When that reaches the dither amplitude a, the applied dither cancels: |J0| ~ a^2 omega^2
+  / (2 gain gamma^2 epsilon) is where a run stalls. Rule: the ripple at most 10 % of a. Proposed:
+  gamma <= sqrt(0.1 a^2 omega^2 / (2 gain epsilon |J0|)), or a washout filter (washout = kappa /
+  5), the classic remedy, which removes J0 before the demodulation; at a gain the scale rule
+  raised, the washout (the rule once left the gain out: two heated rooms at the proposed gain
+  4800 rippled by 2.6 a peak to peak).
 - **Distinct dither frequencies** (the paper's Assumption on the frequencies; Frihauf, Krstić
   and Başar 2012, Assumption 1): omega_i != omega_j, omega_i != 2 omega_j, omega_i != omega_j
   + omega_k, and 2 omega_i != omega_j + omega_k; near-equal frequencies average out only over
@@ -408,10 +410,10 @@ def with_probes(sc: Scenario, probes: list[Probe]) -> Advice:
         gamma = adv.proposals.get(_field(a, "gamma") or "", a.gamma)
         eps = adv.proposals.get(_field(a, "epsilon") or "", a.epsilon)
         if a.washout == 0.0 and p.J0 > 0:
-            ripple = 2 * p.J0 * eps * gamma ** 2 / (a.a * w ** 2)
+            ripple = a.gain * 2 * p.J0 * eps * gamma ** 2 / (a.a * w ** 2)
             if ripple > RIPPLE * a.a:
-                stall = a.a ** 2 * w ** 2 / (2 * gamma ** 2 * eps)
-                g_new = math.sqrt(RIPPLE * a.a ** 2 * w ** 2 / (2 * eps * p.J0))
+                stall = a.a ** 2 * w ** 2 / (2 * a.gain * gamma ** 2 * eps)
+                g_new = math.sqrt(RIPPLE * a.a ** 2 * w ** 2 / (2 * a.gain * eps * p.J0))
                 adv.warnings.append(f"agent '{a.name}': the cost's size leaks through the filter: |J| up to "
                                     f"{p.J0:.4g} makes u ripple at the dither frequency by ~{ripple:.3g} against the "
                                     f"dither amplitude a = {a.a:g} (the run stalls where |J| ~ a^2 omega^2 / (2 "
@@ -420,4 +422,14 @@ def with_probes(sc: Scenario, probes: list[Probe]) -> Advice:
                 _propose(adv, a, "gamma", g_new)
         gamma = adv.proposals.get(_field(a, "gamma") or "", gamma)
         _scale_advice(sc, adv, a, p, gamma, eps, w)
+        # the leak grows with the gain (F = gain (2/a) y cos): at a gain the scale rule raised, the
+        # remedy is the washout, not a smaller gamma (which the scale rule has just spent)
+        gain = adv.proposals.get(_field(a, "gain") or "", a.gain)
+        gamma = adv.proposals.get(_field(a, "gamma") or "", gamma)
+        ripple = gain * 2 * p.J0 * eps * gamma ** 2 / (a.a * w ** 2)
+        if a.washout == 0.0 and p.J0 > 0 and gain != a.gain and ripple > RIPPLE * a.a:
+            adv.warnings.append(f"agent '{a.name}': at the proposed gain = {gain:.3g} the cost's size leaks "
+                                f"through the filter: |J| up to {p.J0:.4g} makes u ripple by ~{ripple:.3g} against "
+                                f"a = {a.a:g}: use a washout filter (washout = {kappa[a.name] / 5:.3g})")
+            _propose(adv, a, "washout", kappa[a.name] / 5)
     return adv

@@ -387,6 +387,10 @@ u0 = 2000.0
     k1, k2 = adv.proposals["agents.heater1.kappa"], adv.proposals["agents.heater2.kappa"]
     assert k1 < probes[0].offset_kappa and k2 < probes[1].offset_kappa
     assert abs(k1 - k2) > 0.05 * max(k1, k2) and "spread" in text
+    # the scale rule raises the gain; the leak grows with it (F carries the gain), so a washout is proposed
+    for i in (1, 2):
+        assert adv.proposals[f"agents.heater{i}.gain"] > 100
+        assert adv.proposals[f"agents.heater{i}.washout"] == pytest.approx(adv.proposals[f"agents.heater{i}.kappa"] / 5)
     monkeypatch.undo()                                  # the library's plants again
     lag = scenario.load(SCENARIOS / "lag_generator_me.toml")
     assert "does not vanish" not in advice.with_probes(lag, advice.probe(lag)).text()
