@@ -141,8 +141,8 @@ def test_a_disk_filled_by_another_process_leaves_a_readable_file(tmp_path):
 set -e
 mount -t tmpfs -o size=80m tmpfs {small}
 cd {ROOT}
-{sys.executable} -m nesc_cosim run {SCENARIOS / 'bilinear_nesc.toml'} --no-progress --out {out} --set record.every=1 \
-    --stop-time 3000 --engine plain > {tmp_path}/stdout 2> {tmp_path}/stderr &
+PYTHONFAULTHANDLER=1 timeout -s ABRT 240 {sys.executable} -m nesc_cosim run {SCENARIOS / 'bilinear_nesc.toml'} \
+    --no-progress --out {out} --set record.every=1 --stop-time 3000 --engine plain > {tmp_path}/stdout 2> {tmp_path}/stderr &
 pid=$!
 for i in $(seq 300); do ls {small}/run.rrd.*.partial >/dev/null 2>&1 && break; sleep 0.05; done
 sleep 1.5
@@ -160,7 +160,9 @@ print(recording.rows_readable(Path('{out}'), '/u/player1'))" > {tmp_path}/readab
         pytest.fail(f"the run on the filled tmpfs did not end within 300 s: {said}")
     if r.returncode != 0 and ("Operation not permitted" in r.stderr or "mount" in r.stderr):
         pytest.skip(f"no private tmpfs here ({r.stderr.strip()[:80]})")
-    assert (tmp_path / "rc").read_text().strip() == "exit 1"
+    # (it hung past 300 s twice under the full suite's load, never alone: a run still going after
+    # 240 s is sent SIGABRT, and its threads' stacks, dumped by faulthandler, are the message)
+    assert (tmp_path / "rc").read_text().strip() == "exit 1", (tmp_path / "stderr").read_text()[-6000:]
     err = [x for x in (tmp_path / "stderr").read_text().splitlines() if x.strip()]
     assert len(err) == 1 and "is incomplete: the disk is full" in err[0], err
     said = int(err[0].split("stopped after ")[1].split()[0])
