@@ -109,20 +109,14 @@ class SteadyStateEvaluator:
             outs = [v for v in md.modelVariables if v.causality == "output" and v.type in REAL_TYPES
                     and not getattr(v, "dimensions", None)]
             mine = [j for j, a in enumerate(sc.agents) if a.measures.instance == f.name]
-            start = sum(len(v) for v in vrs_of)
-            self.yidx[mine] = np.arange(start, start + len(mine))
-            vrs_of.append([sc.agents[j].measures.vr for j in mine] + [v.valueReference for v in outs])
+            self.yidx[mine] = np.arange(len(floors), len(floors) + len(mine))
+            vrs_of.append((len(floors), [sc.agents[j].measures.vr for j in mine] + [v.valueReference for v in outs]))
             floors += [1e-300] * len(mine) + [_nominal(v) for v in outs]
         self.wfloor = np.array(floors, float)
         n = len(floors)
         self.W, self.prev, self.D = np.empty(n), np.empty(n), np.empty(n)
-        self.reads = []
-        for i, vrs in enumerate(vrs_of):
-            if vrs:
-                inst = self.instances[i][1]
-                off = sum(len(v) for v in vrs_of[:i])
-                arr = (ctypes.c_uint * len(vrs))(*vrs)
-                self.reads.append((i, inst, arr, len(vrs), self.W[off:off + len(vrs)].ctypes.data))
+        self.reads = [(i, self.instances[i][1], (ctypes.c_uint * len(vrs))(*vrs), len(vrs),
+                       self.W[off:off + len(vrs)].ctypes.data) for i, (off, vrs) in enumerate(vrs_of) if vrs]
         self.wscale = None
         self.order = list(sc.order) if sc.order else list(range(len(self.instances)))
         # along connections, outputs need up to one pass per FMU to reach every input
@@ -180,7 +174,9 @@ class SteadyStateEvaluator:
         for k in range(1, self.max_steps + 1):
             self._step_all(u)
             self._read()
-            if k > 1 and k >= self.passes:
+            if k == 1:
+                w0[:] = W                    # the first window's net change is from here
+            elif k >= self.passes:
                 np.subtract(W, prev, out=D)
                 np.abs(D, out=D)
                 np.divide(D, self.wscale, out=D)
