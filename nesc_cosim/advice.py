@@ -354,6 +354,12 @@ def _scale_advice(sc: Scenario, adv: Advice, a: Agent, p: Probe, gamma: float, e
         _propose(adv, a, "gamma", new_gamma)
 
 
+def _leak_ripple(gain: float, J0: float, eps: float, gamma: float, a: float, w: float) -> float:
+    """The ripple of u at the dither frequency from the cost's size leaking through the filter (the
+    leak rule above): 2 gain |J0| epsilon gamma^2 / (a omega^2)."""
+    return gain * 2 * J0 * eps * gamma ** 2 / (a * w ** 2)
+
+
 def with_probes(sc: Scenario, probes: list[Probe]) -> Advice:
     import dataclasses
 
@@ -410,7 +416,7 @@ def with_probes(sc: Scenario, probes: list[Probe]) -> Advice:
         gamma = adv.proposals.get(_field(a, "gamma") or "", a.gamma)
         eps = adv.proposals.get(_field(a, "epsilon") or "", a.epsilon)
         if a.washout == 0.0 and p.J0 > 0:
-            ripple = a.gain * 2 * p.J0 * eps * gamma ** 2 / (a.a * w ** 2)
+            ripple = _leak_ripple(a.gain, p.J0, eps, gamma, a.a, w)
             if ripple > RIPPLE * a.a:
                 stall = a.a ** 2 * w ** 2 / (2 * a.gain * gamma ** 2 * eps)
                 g_new = math.sqrt(RIPPLE * a.a ** 2 * w ** 2 / (2 * a.gain * eps * p.J0))
@@ -426,7 +432,7 @@ def with_probes(sc: Scenario, probes: list[Probe]) -> Advice:
         # remedy is the washout, not a smaller gamma (which the scale rule has just spent)
         gain = adv.proposals.get(_field(a, "gain") or "", a.gain)
         gamma = adv.proposals.get(_field(a, "gamma") or "", gamma)
-        ripple = gain * 2 * p.J0 * eps * gamma ** 2 / (a.a * w ** 2)
+        ripple = _leak_ripple(gain, p.J0, eps, gamma, a.a, w)
         if a.washout == 0.0 and p.J0 > 0 and gain != a.gain and ripple > RIPPLE * a.a:
             adv.warnings.append(f"agent '{a.name}': at the proposed gain = {gain:.3g} the cost's size leaks "
                                 f"through the filter: |J| up to {p.J0:.4g} makes u ripple by ~{ripple:.3g} against "

@@ -356,7 +356,7 @@ def _wait(sc: Scenario, proc, recv, trace: Trace, progress: bool, on_start=None,
                 if bar is not None and expect_start:
                     if not started and int(trace.header[3]) == 1 and not solving:     # nash.SOLVING
                         solving = True
-                        bar.set_description_str(f"{sc.title}: solving the NE from the FMUs")
+                        bar.set_description_str(f"{sc.title}: {what}")
                     n = round(int(trace.header[1]) * sc.step, 9)
                     if started and n != bar.n:
                         bar.update(n - bar.n)     # at most every mininterval (30 s into a log file)

@@ -15,7 +15,7 @@ from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 
 from nesc_cosim import fmu_build
-from conftest import ROOT
+from conftest import ROOT, build_own_plant
 
 PLANTS = ["BilinearGame", "Producer", "Market", "QuadraticGame", "Gain", "FaultInjector", "LagGenerator", "Cournot",
           "CournotPrice", "CournotFirm"]
@@ -152,14 +152,11 @@ def test_substep_names_only_parameters(tmp_path, monkeypatch):
         fmu_build.build_fmu("LagGenerator")
 
 
-def test_a_plant_of_ones_own_may_name_any_unit(tmp_path, monkeypatch):
+def test_a_plant_of_ones_own_may_name_any_unit(tmp_path):
     """Units the builder knows get their SI base units; any other is declared by its name alone
     (FMI: a Unit's BaseUnit is optional). A room plant's J/K and W/K once refused the build, with
     "add it to fmu_build.UNITS" (a file of the installed package)."""
-    lib = tmp_path / "plants"
-    shutil.copytree(ROOT / "fmus" / "common", lib / "common")
-    (lib / "Room").mkdir()
-    (lib / "Room" / "model.toml").write_text("""model_identifier = "Room"
+    room_toml = """model_identifier = "Room"
 description = "a heated room"
 variables = [
   { name = "C", causality = "parameter", start = 2e4, unit = "J/K" },
@@ -169,14 +166,12 @@ variables = [
   { name = "T", causality = "output", state = true, derivative = "der_T", depends = ["T"], unit = "K" },
   { name = "der_T", causality = "local" },
 ]
-""")
-    (lib / "Room" / "model.c").write_text('#include "model.h"\n'
-                                          "void model_derivatives(Model *m) { V(der_T) = (V(u) - V(k) * V(T)) / V(C); }\n"
-                                          "void model_outputs(Model *m) { (void)m; }\n")
-    monkeypatch.setenv("NESC_COSIM_FMUS", str(lib))
-    monkeypatch.setenv("NESC_COSIM_CACHE", str(tmp_path / "cache"))
+"""
+    room_c = ('#include "model.h"\n'
+              "void model_derivatives(Model *m) { V(der_T) = (V(u) - V(k) * V(T)) / V(C); }\n"
+              "void model_outputs(Model *m) { (void)m; }\n")
     for fmi in (2, 3):
-        path = fmu_build.build_fmu("Room", fmi_version=fmi)
+        path = build_own_plant(tmp_path, "Room", room_toml, room_c, fmi_version=fmi, cache=tmp_path / "cache")
         md = read_model_description(str(path))
         units = {u.name: u.baseUnit for u in md.unitDefinitions}
         assert set(units) == {"J/K", "W/K", "furlong/fortnight", "W", "K"}

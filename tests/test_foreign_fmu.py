@@ -9,8 +9,8 @@ import shutil
 import numpy as np
 import pytest
 
-from nesc_cosim import fmu_build, master, scenario
-from conftest import ROOT
+from nesc_cosim import master, scenario
+from conftest import ROOT, build_own_plant
 
 COURNOT_TOML = """
 model_identifier = "Cournot"
@@ -64,15 +64,8 @@ u0 = 1.0
 """
 
 
-def test_foreign_fmu_runs_from_a_scenario(tmp_path, monkeypatch):
-    lib = tmp_path / "elsewhere"
-    (lib / "Cournot").mkdir(parents=True)
-    shutil.copytree(ROOT / "fmus" / "common", lib / "common")
-    (lib / "Cournot" / "model.toml").write_text(COURNOT_TOML)
-    (lib / "Cournot" / "model.c").write_text(COURNOT_C)
-    monkeypatch.setenv("NESC_COSIM_FMUS", str(lib))
-    built = fmu_build.build_fmu("Cournot")
-    monkeypatch.delenv("NESC_COSIM_FMUS")
+def test_foreign_fmu_runs_from_a_scenario(tmp_path):
+    built = build_own_plant(tmp_path, "Cournot", COURNOT_TOML, COURNOT_C)
     (tmp_path / "plants").mkdir()
     shutil.copy(built, tmp_path / "plants" / "Cournot.fmu")
     (tmp_path / "cournot.toml").write_text(SCENARIO)

@@ -12,8 +12,8 @@ import pytest
 from lxml import etree
 
 import fmpy
-from nesc_cosim import fmu_build, master, scenario, ssp
-from conftest import ROOT, SCENARIOS
+from nesc_cosim import master, scenario, ssp
+from conftest import SCENARIOS, build_own_plant
 
 SSD_DIR = SCENARIOS / "ssp" / "fixed_demand"
 SCHEMA = os.path.join(os.path.dirname(fmpy.__file__), "ssp", "schema")
@@ -146,17 +146,10 @@ COURNOT_SSD = """<?xml version="1.0" encoding="UTF-8"?>
 """
 
 
-def test_ssp_archive_with_fmus_from_elsewhere(tmp_path, monkeypatch):
+def test_ssp_archive_with_fmus_from_elsewhere(tmp_path):
     import test_foreign_fmu as foreign
 
-    lib = tmp_path / "vendor"
-    (lib / "Cournot").mkdir(parents=True)
-    shutil.copytree(ROOT / "fmus" / "common", lib / "common")
-    (lib / "Cournot" / "model.toml").write_text(foreign.COURNOT_TOML)
-    (lib / "Cournot" / "model.c").write_text(foreign.COURNOT_C)
-    monkeypatch.setenv("NESC_COSIM_FMUS", str(lib))
-    built = fmu_build.build_fmu("Cournot")
-    monkeypatch.delenv("NESC_COSIM_FMUS")
+    built = build_own_plant(tmp_path, "Cournot", foreign.COURNOT_TOML, foreign.COURNOT_C)
     src = tmp_path / "ssd"
     src.mkdir()
     (src / "SystemStructure.ssd").write_text(COURNOT_SSD)

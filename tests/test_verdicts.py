@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from nesc_cosim import fastpath, master, nash, recording, scenario, summary
-from conftest import ROOT, SCENARIOS
+from conftest import ROOT, SCENARIOS, build_own_plant
 
 FIRM = """
 [agents.f{i}]
@@ -331,24 +331,16 @@ void model_outputs(Model *m) {
 """
 
 
-def test_tune_measures_the_bias_a_lagged_plant_gives_at_the_ne(tmp_path, monkeypatch):
+def test_tune_measures_the_bias_a_lagged_plant_gives_at_the_ne(tmp_path):
     """Two heated rooms (C = 2e4 J/K, tau 100-200 s), J_i = (T_i - Tref_i)^2 + w u_i^2: the lag
     passes the dither's effect on T, not on w u^2, so the estimate at the NE is 2 e_i Re G_ii(j omega)
     + 2 w u_i*, not 0, at the frequency the time-scale rule allows (omega tau = 0.3): runs settled
     100-150 W off the NE of 697 W. The probe's estimate matches that formula of the linear plant;
     tune warns, and its lowered frequencies are spread apart (one agent at a time they came out 4 %
     apart). A plant whose cost sees u only through its lag (the lag generator) gets no such warning."""
-    from nesc_cosim import advice, fmu_build
-    import shutil
+    from nesc_cosim import advice
 
-    lib = tmp_path / "plants"
-    shutil.copytree(ROOT / "fmus" / "common", lib / "common")
-    (lib / "Rooms").mkdir()
-    (lib / "Rooms" / "model.toml").write_text(ROOMS_TOML)
-    (lib / "Rooms" / "model.c").write_text(ROOMS_C)
-    monkeypatch.setenv("NESC_COSIM_FMUS", str(lib))
-    monkeypatch.setenv("NESC_COSIM_CACHE", str(tmp_path / "cache"))
-    fmu = fmu_build.build_fmu("Rooms")
+    fmu = build_own_plant(tmp_path, "Rooms", ROOMS_TOML, ROOMS_C, cache=tmp_path / "cache")
     C, k, c, Ta, w = 2e4, 100.0, 50.0, 5.0, 1e-4
     A = np.array([[k + c, -c], [-c, k + c]])
     Ainv = np.linalg.inv(A)
@@ -391,6 +383,5 @@ u0 = 2000.0
     for i in (1, 2):
         assert adv.proposals[f"agents.heater{i}.gain"] > 100
         assert adv.proposals[f"agents.heater{i}.washout"] == pytest.approx(adv.proposals[f"agents.heater{i}.kappa"] / 5)
-    monkeypatch.undo()                                  # the library's plants again
     lag = scenario.load(SCENARIOS / "lag_generator_me.toml")
     assert "does not vanish" not in advice.with_probes(lag, advice.probe(lag)).text()
