@@ -312,6 +312,24 @@ def _stepper(inst):
     return step
 
 
+def central_jacobian(f, u: np.ndarray, rel: float, cols=None) -> np.ndarray:
+    """df/du at u by central differences, a step of rel * max(1, |u_k|) in each action k (only in
+    ``cols``, where given: the other columns nan), the points in order (u_k up, then down): the
+    solver's monotonicity check, and tune's probes of the measurements and the pseudogradient."""
+    u = np.asarray(u, float)
+    J = None
+    for k in range(len(u)) if cols is None else cols:
+        d = rel * max(1.0, abs(u[k]))
+        up, dn = u.copy(), u.copy()
+        up[k] += d
+        dn[k] -= d
+        col = (np.asarray(f(up)) - np.asarray(f(dn))) / (2 * d)
+        if J is None:
+            J = np.full((len(col), len(u)), np.nan)
+        J[:, k] = col
+    return J if J is not None else np.full((0, len(u)), np.nan)
+
+
 def pseudogradient(ev: SteadyStateEvaluator, u: np.ndarray, rel_step: float = 1e-5) -> np.ndarray:
     """F(u) by central differences. A dynamic plant whose FMUs offer FMU state is settled at u
     first and each evaluation starts from that state (F then is a function of u, not of the
@@ -426,14 +444,7 @@ def solve(sc: Scenario, u0: np.ndarray | None = None, *, tol: float = 1e-10, hea
                             f"converge from u0 nor from {len(starts)} restarts (best |F| = {residual:.3g} at u = "
                             f"{np.array2string(u, precision=4)}; the root finder said: {_one_line(sol.message)})")
         # monotonicity at the solution: the symmetric part of dF/du
-        n = len(u)
-        Jf = np.empty((n, n))
-        for j in range(n):
-            d = 1e-4 * max(1.0, abs(u[j]))
-            up, dn = u.copy(), u.copy()
-            up[j] += d
-            dn[j] -= d
-            Jf[:, j] = (pseudogradient(ev, up, rel_step) - pseudogradient(ev, dn, rel_step)) / (2 * d)
+        Jf = central_jacobian(lambda x: pseudogradient(ev, x, rel_step), u, 1e-4)
         sym = (Jf + Jf.T) / 2
         min_eig = float(np.linalg.eigvalsh(sym).min())
         monotone = min_eig >= -1e-6 * max(1.0, float(np.abs(sym).max()))

@@ -168,7 +168,8 @@ def verdict(sc: Scenario, status: str, mm: dict | None) -> tuple[str, str]:
         return NOT_CONVERGED, f"the run did not finish ({status})"
     periods = periods_in_window(sc)
     if periods < MIN_PERIODS:
-        return CANNOT_JUDGE, (f"the window holds {periods:.3g} periods of the slowest dither; at least "
+        shown = f"{periods:.3g}" if float(f"{periods:.3g}") < MIN_PERIODS else f"{periods:.6f}".rstrip("0")
+        return CANNOT_JUDGE, (f"the window holds {shown} periods of the slowest dither; at least "
                               f"{MIN_PERIODS:g} are needed (a longer analysis.window or run)")
     dist = float(mm["dist_window"])
     t_ne = time_to_ne(sc, mm)

@@ -371,17 +371,90 @@ u0 = 2000.0
         assert p.curvature == pytest.approx(2 * Ainv[j, j] ** 2 + 2 * w, rel=1e-4)
         # (the formula is continuous-time; the probe steps as the engines do, at h = 1 s 2.2 % off it,
         # at h = 0.1 s within 0.2 %: -117.0 W against -116.9 W)
-        assert p.offset == pytest.approx(-estimate / p.curvature, rel=0.03), (j, p.offset, -estimate / p.curvature)
+        # the run settles where the averaged estimate vanishes: one Newton step on it, its own slope
+        # 2 Ainv_jj Re G_jj + 2 w (the lagged part as the dither sees it), not the static curvature
+        slope = 2 * Ainv[j, j] * G.real + 2 * w
+        assert p.row[j] == pytest.approx(slope, rel=0.03)
+        assert p.offset == pytest.approx(-estimate / slope, rel=0.03), (j, p.offset, -estimate / slope)
         assert p.offset < -0.05 * ne[j]                  # tens of watts: far outside the 1 % band
     adv = advice.with_probes(sc, probes)
     text = adv.text()
     assert text.count("estimates a gradient that does not vanish") == 2, text
     k1, k2 = adv.proposals["agents.heater1.kappa"], adv.proposals["agents.heater2.kappa"]
     assert k1 < probes[0].offset_kappa and k2 < probes[1].offset_kappa
-    assert abs(k1 - k2) > 0.05 * max(k1, k2) and "spread" in text
+    # lowered one agent at a time (the joint rule may lower them further), they must still satisfy
+    # the frequency rules (they once came out 4 % apart); spread where they would not
+    tuned = scenario.load(path, [(k_, v) for k_, v in adv.proposals.items()])
+    assert abs(k1 - k2) > 0.05 * max(k1, k2) and not advice._frequency_relations(tuned.agents), text
     # the scale rule raises the gain; the leak grows with it (F carries the gain), so a washout is proposed
     for i in (1, 2):
         assert adv.proposals[f"agents.heater{i}.gain"] > 100
         assert adv.proposals[f"agents.heater{i}.washout"] == pytest.approx(adv.proposals[f"agents.heater{i}.kappa"] / 5)
+    # the beat rule: each heater's dither reaches the other room through the wall, |dJ_i/du_j| =
+    # |2 e_i Ainv_ij| at the NE, and at the raised gain the frequencies lowered to 9.3e-5 and
+    # 8.3e-5 Hz beat every 9.5e4 s (a 7e5 s run wandered by +-25 W): spread further, then none left
+    e = T - np.array([21.0, 19.0])
+    for (i, j), S in probes.cross.items():
+        i, j = int(i[-1]) - 1, int(j[-1]) - 1
+        assert S == pytest.approx(abs(2 * e[i] * Ainv[i, j]), rel=1e-3), (i, j, S, e, probes.cross)
+    assert "demodulates into its estimate at their beat" in text
+    final = {a.name: adv.proposals[f"agents.{a.name}.kappa"] for a in tuned.agents}
+    again = advice.Advice(proposals=dict(adv.proposals))
+    advice._beat_advice(again, tuned.agents, probes.cross, final)
+    assert not again.warnings, again.warnings
+    # so much slower a dither (and its gamma, by the filter rule) needs a longer run: said, proposed
+    assert "with the settings proposed" in text
+    assert adv.proposals["analysis.window"] == pytest.approx(3 / min(final.values()), rel=1e-3)
+    assert adv.proposals["run.stop_time"] > 20000.0 + adv.proposals["analysis.window"]
     lag = scenario.load(SCENARIOS / "lag_generator_me.toml")
     assert "does not vanish" not in advice.with_probes(lag, advice.probe(lag)).text()
+
+
+def test_tune_says_a_linear_cost_has_no_ne_to_seek(tmp_path):
+    """The Reference-FMUs' Feedthrough (output = input) measured as a cost: dJ/du = 1 whatever u.
+    tune said "no warnings" (curvature 0, predicted time inf); now it says there is no NE. The
+    bilinear game has a zero diagonal too (its NE comes from the coupling): no such warning."""
+    import sys
+
+    from nesc_cosim import advice
+
+    sys.path.insert(0, str(ROOT / "tests" / "reference_fmus"))
+    import build as reference
+
+    path = tmp_path / "ft.toml"
+    path.write_text(f'[run]\nstep = 0.01\nstop_time = 100.0\n[fmus.ft]\nfmu = "{reference.cached("Feedthrough", 2)}"\n'
+                    '[agents.a]\nalgorithm = "nesc"\ndrives = "ft.Float64_continuous_input"\n'
+                    'measures = "ft.Float64_continuous_output"\na = 0.1\ngamma = 0.1\nepsilon = 0.2\nkappa = 0.5\n')
+    sc = scenario.load(path)
+    text = advice.with_probes(sc, advice.probe(sc)).text()
+    assert "has no Nash equilibrium" in text and "dJ/du = 1" in text, text
+    bil = scenario.load(SCENARIOS / "bilinear_nesc.toml")
+    probes = advice.probe(bil)
+    assert all(p.curvature == pytest.approx(0.0, abs=1e-6) for p in probes) and not probes.flat
+
+
+def test_tune_predicts_the_noise_wander_of_the_papers_noisy_market():
+    """The paper's noise study (Figure 4's market, sigma on the producers' measured costs): tune's
+    noise rule (the controllers' exact one-step maps closed through the plant's Jacobian, the
+    noise white per step, the discrete Lyapunov equation) predicts the price's RMS wander, which
+    no producer's own measurement shows: against 4 runs of 20000 s (their spread about the window
+    mean, the dither's ripple taken out) within 15 % (the runs scatter by as much: 0.105-0.143);
+    in proportion to sigma. At sigma = 1000 its window extremes reach the band: said."""
+    from nesc_cosim import advice, api
+
+    path = SCENARIOS / "fixed_demand_noise.toml"
+    sc = scenario.load(path, [("noise.sigma", 500.0)])
+    probes = advice.probe(sc)
+    pred = advice.noise_spread(sc, advice.Advice(), probes.jac)
+    seen = []
+    for seed in (1, 2, 3, 4):
+        r = api.run(path, engine="compiled", **{"noise.sigma": 500.0, "run.stop_time": 20000.0,
+                                                "analysis.window": 17000.0, "run.seed": seed})
+        reg = {a["name"]: a for a in r.summary_data["agents"]}["regulator"]
+        seen.append(reg["spread"] ** 2 - reg["ripple_rms"] ** 2)
+    assert pred["regulator"] == pytest.approx(float(np.sqrt(np.mean(seen))), rel=0.15), (pred, seen)
+    loud = scenario.load(path, [("noise.sigma", 1000.0)])
+    adv = advice.with_probes(loud, advice.probe(loud))
+    assert adv.noise["regulator"] == pytest.approx(2 * pred["regulator"], rel=1e-6)
+    assert "the measurement noise makes the actions wander" in adv.text()
+    assert "measurement noise" not in advice.with_probes(sc, probes).text()
