@@ -79,15 +79,15 @@ class RunResult:
         return _optional("polars", "to_polars").DataFrame(self.columns())
 
 
-def _optional(module: str, method: str):
+def _optional(module: str, method: str, owner: str = "RunResult"):
     """A library the core does not depend on, or one line on how to get it."""
     import importlib
 
     try:
         return importlib.import_module(module)
     except ImportError:
-        raise ImportError(f"RunResult.{method}() needs {module}, which is not installed here: pip install {module} "
-                          "(columns() and to_arrow() need nothing more)") from None
+        raise ImportError(f"{owner}.{method}() needs {module}, which is not installed here: pip install {module} "
+                          f"(or nesc-cosim[{module}]); columns() and to_arrow() need nothing more") from None
 
 
 def _from_trace(sc: Scenario, trace, summ) -> RunResult:
@@ -120,6 +120,103 @@ def run(scenario: str | Path | Scenario, *, engine: str = "auto", out: str | Pat
     if out is not None:
         recording.write(out, sc, trace, summ)
     return _from_trace(sc, trace, summ)
+
+
+class SweepError(Exception):
+    """A sweep that could not finish: ``str()`` is the one-line message (what it stored is kept)."""
+
+
+@dataclass
+class MembersTable:
+    """A sweep's members, one row each (``members.csv`` of its folder, typed): index, the grid's
+    fields, seed, status, verdict, time_to_ne, censored, then per agent final/mean/std/ripple/
+    bias/regret, then message. ``points`` are the grid points' summaries, ``out`` the folder."""
+
+    data: dict[str, np.ndarray]
+    points: list = field(default_factory=list)
+    out: Path | None = None
+    result: Any = None               # sweep.SweepResult
+
+    def columns(self) -> dict[str, np.ndarray]:
+        return dict(self.data)
+
+    def __getitem__(self, column: str) -> np.ndarray:
+        return self.data[column]
+
+    def __len__(self) -> int:
+        return len(next(iter(self.data.values()))) if self.data else 0
+
+    def table(self) -> str:
+        """The per-grid-point table the CLI prints."""
+        return self.result.table() if self.result is not None else ""
+
+    def to_arrow(self):
+        import pyarrow as pa
+
+        return pa.table(self.columns())
+
+    def to_pandas(self):
+        return _optional("pandas", "to_pandas", "MembersTable").DataFrame(self.columns())
+
+    def to_polars(self):
+        return _optional("polars", "to_polars", "MembersTable").DataFrame(self.columns())
+
+
+_TEXT = ("status", "verdict", "message")
+_INT = ("index", "seed", "censored")
+
+
+def read_members(path: str | Path) -> dict[str, np.ndarray]:
+    """A sweep's ``members.csv`` as columns: the counts as integers, the words as strings, every
+    other column as floats (NaN where empty); a grid field whose values are not numbers stays text."""
+    import csv
+
+    with open(path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    head, body = rows[0], rows[1:]
+    out: dict[str, np.ndarray] = {}
+    for c, name in enumerate(head):
+        col = [r[c] for r in body]
+        if name in _TEXT:
+            out[name] = np.array(col, dtype=str)
+        elif name in _INT:
+            out[name] = np.array([int(x) for x in col], dtype=np.int64)
+        else:
+            try:
+                out[name] = np.array([float(x) if x != "" else np.nan for x in col])
+            except ValueError:
+                out[name] = np.array(col, dtype=str)
+    return out
+
+
+def sweep(scenario: str | Path, *, out: str | Path | None = None, runs: int | None = None,
+          seed: int | None = None, grid: dict[str, list] | None = None, workers: int | None = None,
+          scheduler: str | None = None, chunk: int | None = None, window: float | None = None,
+          quantity: str | None = None, fresh: bool = False, progress: bool = False,
+          **overrides: Any) -> MembersTable:
+    """Run a scenario's Monte Carlo sweep (its ``[sweep]`` table, overridden by the arguments, as
+    ``nesc-cosim sweep`` does) and return its members table. ``grid`` maps a field path to its
+    values (``{"noise.sigma": [250, 500]}``); ``overrides`` are fixed fields for every member, as in
+    ``run``; ``chunk``, ``window`` and ``quantity`` as the CLI's options. Results go to ``out``
+    (default ``sweeps/<scenario>``, as the CLI's); a folder holding the same sweep's members
+    resumes them, one holding another sweep is refused. Members run in processes of their own
+    (``workers`` local ones, or the Dask scheduler at ``scheduler``)."""
+    from . import sweep as sw
+
+    path = Path(scenario)
+    out = Path(out) if out is not None else Path("sweeps") / path.stem
+    axes = [(k, tuple(v)) for k, v in (grid or {}).items()]
+    spec = sw.spec_from(path, sets=_sets(overrides), runs=runs, seed=seed, grid=axes or None, chunk=chunk,
+                        window=window, quantity=quantity, out=str(out))
+    executor = sw.DaskExecutor(scheduler) if scheduler else sw.LocalExecutor(workers)
+    try:
+        res = sw.run(spec, out, executor, progress=progress, fresh=fresh)
+    except sw.SweepIncomplete as exc:
+        raise SweepError(f"{path}: {exc}") from None
+    finally:
+        if hasattr(executor, "close"):
+            executor.close()
+    return MembersTable(read_members(out / "members.csv"), res.points, out, res)
 
 
 def read(path: str | Path) -> RunResult:

@@ -15,12 +15,24 @@ so a run stepped in pieces, with nothing set, gives the numbers of an unbroken r
 from __future__ import annotations
 
 import dataclasses
-
 import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from .scenario import FIELDS, Scenario
+
+
+STATE = ("z", "u", "xi", "F")          # an agent's controller state, as agent() gives it
+# the controller parameters set() may change mid-run: those the controllers' constants are made of
+# (the dither's frequency, bounds, delays and the algorithm shape the run and its judging)
+TUNABLE = ("gamma", "epsilon", "a", "gain", "washout", "reg", "reg_time")
+
+
+def session(scenario: str | Path | Scenario, **overrides: Any) -> "Simulation":
+    """``with nesc_cosim.session(scenario) as s: s.step_until(t); s.get(...); s.set(...)``."""
+    return Simulation(scenario, **overrides)
 
 
 class SimulationError(Exception):
@@ -49,7 +61,8 @@ class Simulation:
             self._ens.close()
             raise
         self._end = None            # (k, t, status, message) once the run has ended
-        self._sets: list = []       # (t, name, value) of every set(): the verdict says it is the start's NE
+        self._sets: list = []       # (t, name, value) of every set() of the plant: judged against the start's NE
+        self._tuned: list = []      # (t, name, value) of every controller parameter set: the verdict says so
         self._result = None
         self._index = {f.name: pos for pos, f in enumerate(sc.fmus[i] for i in sc.order)}
 
@@ -107,16 +120,88 @@ class Simulation:
         return f, slave, v
 
     def get(self, name: str) -> float:
-        """An FMU variable's value now ('instance.variable')."""
+        """A value now: an FMU variable ('instance.variable'), or an agent's controller state or
+        parameter ('agents.NAME.u', z, xi, F; 'agents.NAME.gamma', any agent field)."""
+        if name.startswith("agents."):
+            agent, field = self._agent_field(name)
+            if field in STATE:
+                return self.agent(agent.name)[field]
+            value = getattr(agent, field)
+            if not isinstance(value, (int, float)) or isinstance(value, bool):
+                raise SimulationError(f"'{name}' is not a number")
+            return float(value)
         _, slave, v = self._variable(name)
         return slave.get([v.valueReference], self.time)[0]
 
+    def _agent_field(self, name: str):
+        """The Agent and the field an 'agents.NAME.FIELD' names (a vector agent: its first action)."""
+        _, _, rest = name.partition(".")
+        owner, _, field = rest.rpartition(".")
+        agents = [a for a in self.scenario.agents if owner in (a.name, a.owner)]
+        if not agents or not field:
+            import difflib
+
+            owners = list(dict.fromkeys(a.owner for a in self.scenario.agents))
+            close = difflib.get_close_matches(owner, owners, n=1)
+            raise SimulationError(f"'{name}': no agent '{owner}' (agents: {', '.join(owners)})"
+                                  + (f"; did you mean '{close[0]}'?" if close else ""))
+        fields = STATE + tuple(f.name for f in dataclasses.fields(agents[0]))
+        if field not in fields:
+            import difflib
+
+            close = difflib.get_close_matches(field, fields, n=1)
+            raise SimulationError(f"'{name}': an agent has no field '{field}'"
+                                  + (f" (did you mean '{close[0]}'?)" if close else ""))
+        return agents[0], field
+
+    def _set_agent(self, name: str, value: float) -> None:
+        """A controller parameter changed between two steps: the scenario is read again with it
+        (so every check of a scenario applies) and the controllers' constants are recomputed in
+        place; the engine's shape (which parts it runs) must not change."""
+        from . import plan as pl
+        from .scenario import ScenarioError, _dump_toml, apply_sets, from_dict
+
+        agent, field = self._agent_field(name)
+        if field not in TUNABLE:
+            why = ("the controller's state: it is the run's, not a setting" if field in STATE else
+                   "the dither frequency also sets the averaging periods the run is judged over"
+                   if field == "kappa" else "it is fixed for the run")
+            raise SimulationError(f"'{name}' cannot be set while it runs ({why}); settable: {', '.join(TUNABLE)}")
+        import tomllib
+
+        sc = self.scenario
+        try:
+            raw = apply_sets(tomllib.loads(sc.text), [(f"agents.{agent.owner}.{field}", float(value))], sc.file)
+            new = from_dict(raw, sc.file, text=_dump_toml(raw))
+        except ScenarioError as exc:
+            raise SimulationError(str(exc)) from None
+        new = dataclasses.replace(new, nash=sc.nash, scale=sc.scale, nash_directions=sc.nash_directions)
+        plan, fresh = self._ens.plan, pl._controllers([new])
+        for flag in ("noisy", "bounded", "washed", "demodulated", "nonlinear", "delayed", "DL"):
+            if fresh[flag] != getattr(plan, flag):
+                raise SimulationError(f"'{name}' = {value:g} changes which parts of the controllers run "
+                                      f"({flag}): change the scenario instead")
+        for key in ("T", "amp0", "coef0", "wc", "nl_q", "nl_r", "nl_w", "nl_c", "nl_itau"):
+            dst = getattr(plan, key)
+            dst.setflags(write=True)
+            try:
+                np.copyto(dst, fresh[key])
+            finally:
+                dst.setflags(write=False)
+        np.copyto(self._ens.amp, fresh["amp0"])
+        np.copyto(self._ens.coef, fresh["coef0"])
+        self.scenario = new
+        self._tuned.append((self.time, name, float(value)))
+
     def set(self, name: str, value: float) -> None:
-        """Set an FMU variable before the next step: an input nothing in the scenario drives, or a
-        parameter the FMU lets be tuned (the FMU decides; a refusal is its error message)."""
-        f, slave, v = self._variable(name)
+        """Set before the next step: an FMU variable ('instance.variable': an input nothing in the
+        scenario drives, or a parameter the FMU lets be tuned; the FMU decides, a refusal is its
+        error message), or a controller parameter ('agents.NAME.gamma': one of TUNABLE)."""
         if self._end is not None:
             raise SimulationError(f"the run has ended at t = {self.time:g} s")
+        if name.startswith("agents."):
+            return self._set_agent(name, value)
+        f, slave, v = self._variable(name)
         i = self.scenario.fmus.index(f)
         if any(r.vr == v.valueReference for r, _ in self._ens.plan.in_vars[i]):
             raise SimulationError(f"'{name}' is driven by the scenario (an agent's action or a connection) at "
@@ -135,7 +220,10 @@ class Simulation:
             raise SimulationError(f"no agent '{name}' (agents: {', '.join(names)})")
         j = names.index(name)
         X = self._ens.X[0 if self._end is not None else self._cur]
-        return {"z": float(X[0, 0, j]), "u": float(X[1, 0, j]), "xi": float(X[2, 0, j]), "F": float(X[3, 0, j])}
+        # a step writes the F it computes beside the state it started from, and the new state into
+        # the other buffer: the last F is in the buffer that is not current (none before the first step)
+        F = self._ens.X[1 - self._cur][3, 0, j] if self._end is None and self._k > 0 else X[3, 0, j]
+        return {"z": float(X[0, 0, j]), "u": float(X[1, 0, j]), "xi": float(X[2, 0, j]), "F": float(F)}
 
     # ----------------------------------------------------------- results --
     def finish(self):
@@ -156,6 +244,11 @@ class Simulation:
                 summ = dataclasses.replace(summ, verdict_reason=(
                     f"{summ.verdict_reason}; judged against the NE at the start: {name} was set to {value:g} at "
                     f"t = {t:g} s{more} while it ran"))
+            if self._tuned:
+                t, name, value = self._tuned[0]
+                more = f" and {len(self._tuned) - 1} more" if len(self._tuned) > 1 else ""
+                summ = dataclasses.replace(summ, verdict_reason=(
+                    f"{summ.verdict_reason}; {name} was set to {value:g} at t = {t:g} s{more} while it ran"))
             self._result = api._from_trace(self.scenario, self._trace, summ)
         return self._result
 

@@ -23,8 +23,10 @@ import json
 import math
 import mmap
 import os
+import sys
 import time as _time
 import tomllib
+import types
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -1012,3 +1014,16 @@ def aggregate(spec: SweepSpec, out: Path, renderer=None) -> SweepResult:
         figure(result, out / "histograms.png")
         record(result, out / "summary.rrd")
     return result
+
+
+class _CallableModule(types.ModuleType):
+    """``nesc_cosim.sweep(...)`` runs a sweep and returns its members table (api.sweep), while
+    ``nesc_cosim.sweep.spec_from`` and the rest stay this module's."""
+
+    def __call__(self, *args, **kwargs):
+        from .api import sweep
+
+        return sweep(*args, **kwargs)
+
+
+sys.modules[__name__].__class__ = _CallableModule

@@ -418,3 +418,31 @@ def test_stored_results_are_keyed_on_the_code_that_computes_them(tmp_path, modul
         assert r.returncode == 0, r.stderr
         digests.append(r.stdout.strip())
     assert (digests[0] != digests[1]) == counts
+
+
+def test_nesc_cosim_sweep_returns_the_members_table(local_result, tmp_path):
+    """nesc_cosim.sweep(...) from Python: the CLI's sweep, its members table back (typed columns,
+    to_arrow), the same numbers as the module's own run of the same sweep; called again, it resumes."""
+    import nesc_cosim
+
+    spec, res = local_result
+    out = tmp_path / "api"
+    kw = dict(out=out, runs=8, grid={"noise.sigma": [250.0, 1000.0]}, chunk=3, window=100.0, workers=2)
+    table = nesc_cosim.sweep(NOISE, **kw, **dict(NEAR_NE))
+    assert callable(nesc_cosim.sweep) and nesc_cosim.sweep.spec_from is sweep.spec_from
+    assert (out / "members.csv").read_bytes() == (res.out / "members.csv").read_bytes()
+    assert len(table) == 16 and table.result.resumed == 0
+    assert table["index"].tolist() == list(range(16)) and table["noise.sigma"].tolist() == [250.0] * 8 + [1000.0] * 8
+    import csv
+
+    with open(res.out / "members.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert table["verdict"].tolist() == [r["verdict"] for r in rows]
+    assert np.array_equal(table["final_regulator"], [float(r["final_regulator"]) for r in rows])
+    assert table["censored"].dtype == np.int64 and table["time_to_ne"].dtype == float
+    assert [p.members for p in table.points] == [8, 8]
+    assert table.to_arrow().num_rows == 16
+    again = nesc_cosim.sweep(NOISE, **kw, **dict(NEAR_NE))
+    assert again.result.resumed == 16 and np.array_equal(again["mean_regulator"], table["mean_regulator"])
+    with pytest.raises(nesc_cosim.scenario.ScenarioError, match="holds a different sweep"):
+        nesc_cosim.sweep(NOISE, **{**kw, "runs": 3}, **dict(NEAR_NE))
