@@ -10,7 +10,10 @@ BIN := $(VENV)/bin
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --upgrade pip
-	$(BIN)/pip install -e '.[test]'
+	# setuptools' "Editable installation ... be careful with folders in your working directory"
+	# notice (10 lines, for the meta-path finder that package-dir's fmus/ -> nesc_cosim.plants needs)
+	# says nothing to do here: filtered, the install's output is pip's own
+	PYTHONWARNINGS="ignore:Editable installation" $(BIN)/pip install -e '.[test]'
 	touch $@
 
 # the package's bytecode, compiled once: an editable install leaves nesc_cosim/ uncompiled, and where

@@ -338,15 +338,53 @@ def write_dsres(to: Path, cols: dict[str, np.ndarray], units: dict[str, str]) ->
     write_whole(to, lambda tmp: savemat(tmp, mat, format="4"))
 
 
+def export_tables(recording_path: str | Path, to: str | Path) -> list[Path]:
+    """A summary recording's tables (a sweep's per grid point table and its histograms, a bench's
+    cells and its tuned table), each as CSV or Parquet: the first at ``to``, each other beside it
+    as ``<to's stem>.<table>.<suffix>``. Returns the paths written."""
+    from . import recording
+    from .sweep_outputs import TABLES
+
+    to = Path(to)
+    suffix = to.suffix.lower()
+    rec = recording.read(recording_path)
+    tables = {k[len(TABLES):]: v for k, v in rec.items() if k.startswith(TABLES) and isinstance(v, str)}
+    first = ("tuned", "points", "bench")          # the table a reader wants at ``to``: the summary's own
+    tables = dict(sorted(tables.items(), key=lambda kv: (first.index(kv[0]) if kv[0] in first else len(first), kv[0])))
+    if not tables:
+        raise ValueError(f"{recording_path}: holds neither a run's trajectories nor a summary's tables (a summary "
+                         "written before nesc-cosim kept them: run the same sweep or bench again to rewrite it)")
+    if suffix not in (".csv", ".parquet"):
+        raise ValueError(f"{recording_path}: a sweep's or bench's summary exports its tables to .csv or .parquet "
+                         "(.mat takes a run's trajectories)")
+    to.parent.mkdir(parents=True, exist_ok=True)
+    out = []
+    for k, (name, text) in enumerate(tables.items()):
+        path = to if k == 0 else to.with_name(f"{to.stem}.{name}{to.suffix}")
+        if suffix == ".csv":
+            path.write_text(text)
+        else:
+            import io
+
+            import pyarrow.csv as pcsv
+            import pyarrow.parquet as pq
+
+            pq.write_table(pcsv.read_csv(io.BytesIO(text.encode())), path)
+        out.append(path)
+    return out
+
+
 def export(recording_path: str | Path, to: str | Path) -> Path:
     """A recording's trajectories as Parquet, CSV or MATLAB .mat (by the file's ending), and the
-    summary as JSON beside it."""
+    summary as JSON beside it; a sweep's or bench's summary recording: its tables (export_tables)."""
     import json
 
     res = read(recording_path)
     to = Path(to)
-    cols = res.columns()
     suffix = to.suffix.lower()
+    if not res.agents:          # a sweep's or a bench's summary.rrd: its tables
+        return export_tables(recording_path, to)[0]
+    cols = res.columns()
     to.parent.mkdir(parents=True, exist_ok=True)
     if suffix == ".parquet":
         import pyarrow.parquet as pq

@@ -1054,6 +1054,9 @@ def _record_into(res: BenchResult, tmp: Path, probs: list, bp) -> None:
                            for p in probs)
         rec.log("/table", rr.TextDocument(res.markdown() + f"\n\nBars, left to right: {legend}",
                                           media_type=rr.MediaType.MARKDOWN), static=True)
+        from .sweep_outputs import log_tables
+
+        log_tables(rec, ({"tuned": res.tuned_table_rows()} if res.tuned is not None else {}) | {"bench": res.rows()})
     finally:
         rec.flush()
         rec.disconnect()

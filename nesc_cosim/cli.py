@@ -468,6 +468,14 @@ def cmd_export(args) -> int:
     with open(src, "rb") as fh:
         if fh.read(4) != b"RRF2":
             return _fail(f"{src}: not a rerun recording (a .rrd file that nesc-cosim run wrote)", EXIT_BAD_INPUT)
+    if not api.read(src).agents:          # a sweep's or bench's summary: its tables
+        try:
+            paths = api.export_tables(src, args.to)
+        except ValueError as exc:
+            return _fail(str(exc), EXIT_BAD_INPUT)
+        print(f"{paths[0]} (the {'tables' if len(paths) > 1 else 'table'} of {src}"
+              + (f"; beside it {', '.join(p.name for p in paths[1:])}" if len(paths) > 1 else "") + ")")
+        return 0
     out = api.export(src, args.to)
     print(f"{out} (and {out.name}.json, the summary)")
     return 0

@@ -903,6 +903,28 @@ class SweepResult:
     wall: float = 0.0
     resumed: int = 0
 
+    def rows(self) -> list[list[str]]:
+        """The table's rows (header first) as a CSV holds them: the grid's fields a column each,
+        numbers in their round-trip form (the summary recording keeps them: ``export`` writes them)."""
+        from .summary import CANNOT_JUDGE, CONVERGED, NO_NE, NOT_CONVERGED
+
+        q, keys = self.spec.quantity, [k for k, _ in self.spec.grid]
+        judged = [CONVERGED, NOT_CONVERGED, NO_NE, CANNOT_JUDGE]
+        out = [["grid point", *keys, "members", "failed", *judged, f"mean {q}", f"std {q}", "bins"]]
+        for p in self.points:
+            out.append([p.label, *[str(p.point[k]) for k in keys], str(p.members), str(p.failed),
+                        *[str(p.verdicts.get(j, 0)) for j in judged], _num(p.mean), _num(p.std), str(len(p.counts))])
+        return out
+
+    def histogram_rows(self) -> list[list[str]]:
+        """histograms.csv's rows: a bin each (grid point, its fields, bin_lo, bin_hi, count)."""
+        keys = [k for k, _ in self.spec.grid]
+        out = [["grid_point", *keys, "bin_lo", "bin_hi", "count"]]
+        for g, p in enumerate(self.points):
+            for c, lo, hi in zip(p.counts, p.edges[:-1], p.edges[1:]):
+                out.append([str(g), *[str(p.point[k]) for k in keys], repr(float(lo)), repr(float(hi)), str(int(c))])
+        return out
+
     def table(self) -> str:
         q = self.spec.quantity
         from .summary import CANNOT_JUDGE, CONVERGED, NO_NE, NOT_CONVERGED
@@ -994,18 +1016,15 @@ def aggregate(spec: SweepSpec, out: Path, renderer=None) -> SweepResult:
                                       float(q.std()) if q.size else math.nan, counts, edges, q))
     (out / "members.csv").write_text(buf.getvalue())
     hist = {}
+    result = SweepResult(spec, out, summaries)
     with open(out / "histograms.csv", "w", newline="") as fh:
-        hw = csv.writer(fh, lineterminator="\n")
-        hw.writerow(["grid_point", *keys, "bin_lo", "bin_hi", "count"])
-        for g, p in enumerate(summaries):
-            hist[f"counts_{g}"], hist[f"edges_{g}"] = p.counts, p.edges
-            for c, lo, hi in zip(p.counts, p.edges[:-1], p.edges[1:]):
-                hw.writerow([g, *[p.point[k] for k in keys], repr(float(lo)), repr(float(hi)), int(c)])
+        csv.writer(fh, lineterminator="\n").writerows(result.histogram_rows())
+    for g, p in enumerate(summaries):
+        hist[f"counts_{g}"], hist[f"edges_{g}"] = p.counts, p.edges
     np.savez(out / "histograms.npz", **hist)
     from . import provenance
 
     provenance.write(out, Path(spec.scenario), [f.path for f in base.fmus])
-    result = SweepResult(spec, out, summaries)
     if renderer is not None:
         renderer.finish(result, out / "histograms.png", out / "summary.rrd")
     else:

@@ -63,6 +63,26 @@ def histogram_path(label: str) -> str:
     return "/histogram/" + rr.escape_entity_path_part(label)
 
 
+TABLES = "/tables/"      # a summary recording's tables as CSV text (no view shows them; export writes them)
+
+
+def csv_text(rows: list[list[str]]) -> str:
+    import csv
+    import io
+
+    buf = io.StringIO()
+    csv.writer(buf, lineterminator="\n").writerows(rows)
+    return buf.getvalue()
+
+
+def log_tables(rec, tables: dict[str, list[list[str]]]) -> None:
+    """Each table (header row first) as a CSV text document under TABLES + its name."""
+    import rerun as rr
+
+    for name, rows in tables.items():
+        rec.log(TABLES + name, rr.TextDocument(csv_text(rows), media_type=rr.MediaType.TEXT), static=True)
+
+
 def record(result, path: Path) -> None:
     import rerun as rr
     import rerun.blueprint as rrb
@@ -86,6 +106,7 @@ def record(result, path: Path) -> None:
             rec.log("/summary", rr.TextDocument(f"```\n{result.table()}\n```\n\nEach bar chart: {q} (x) against "
                                                 f"the number of samples in the bin (y).",
                                                 media_type=rr.MediaType.MARKDOWN), static=True)
+            log_tables(rec, {"points": result.rows(), "histograms": result.histogram_rows()})
         finally:
             rec.flush()
             rec.disconnect()

@@ -226,6 +226,11 @@ def test_bench_outputs_carry_their_provenance(tmp_path):
     assert len(prov["code"]["engine_digest"]) == 16 and prov["machine"]["cpus"] >= 1
     (fmu,) = prov["fmus"]
     assert prov["fmus"][fmu] == hashlib.sha256(Path(fmu).read_bytes()).hexdigest()
+    # the summary recording keeps the table: export writes it, bench.csv to the byte
+    import nesc_cosim
+
+    assert nesc_cosim.export(tmp_path / "out" / "summary.rrd", tmp_path / "t.csv") == tmp_path / "t.csv"
+    assert (tmp_path / "t.csv").read_bytes() == (tmp_path / "out" / "bench.csv").read_bytes()
 
 
 def test_each_algorithm_is_tuned_on_the_same_grid_until_its_best_is_interior(tmp_path):
@@ -241,6 +246,11 @@ def test_each_algorithm_is_tuned_on_the_same_grid_until_its_best_is_interior(tmp
                  '[problems.quadratic]\nq = 1.0\nstop_time = 600.0\n')
     spec = bench.load(f, out=tmp_path / "out")
     res = bench.run(spec, sweep.LocalExecutor(2), progress=False)
+    from nesc_cosim import api
+
+    # its summary recording exports the tuned table first (tuned.csv to the byte), the best cells beside it
+    main, cells = api.export_tables(spec.out / "summary.rrd", tmp_path / "x.csv")
+    assert main.read_bytes() == (spec.out / "tuned.csv").read_bytes() and cells.name == "x.bench.csv"
     rows = {r.algorithm: r for r in res.tuned}
     nesc, fri = rows["nesc"], rows["frihauf"]
     assert nesc.best is not None and len(nesc.gains) > 3            # its best was at 2: the grid grew

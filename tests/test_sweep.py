@@ -446,3 +446,27 @@ def test_nesc_cosim_sweep_returns_the_members_table(local_result, tmp_path):
     assert again.result.resumed == 16 and np.array_equal(again["mean_regulator"], table["mean_regulator"])
     with pytest.raises(nesc_cosim.scenario.ScenarioError, match="holds a different sweep"):
         nesc_cosim.sweep(NOISE, **{**kw, "runs": 3}, **dict(NEAR_NE))
+
+
+def test_export_of_a_sweep_summary_writes_its_tables(local_result, cli, tmp_path):
+    """summary.rrd keeps the per grid point table and the histograms (CSV text documents no view
+    shows): export writes them (it wrote a CSV with only a header), and refuses .mat in one line."""
+    import pyarrow.parquet as pq
+
+    spec, res = local_result
+    r = cli("export", str(res.out / "summary.rrd"), "--to", str(tmp_path / "s.csv"))
+    assert r.returncode == 0 and "beside it s.histograms.csv" in r.stdout, r.stdout + r.stderr
+    lines = (tmp_path / "s.csv").read_text().splitlines()
+    assert lines[0] == ("grid point,noise.sigma,members,failed,converged,not converged,no NE known,cannot judge,"
+                        "mean regulator,std regulator,bins")
+    cells = [line.split(",") for line in lines[1:]]
+    assert [c[1] for c in cells] == ["250.0", "1000.0"]
+    for c, p in zip(cells, res.points):
+        assert float(c[8]) == p.mean and float(c[9]) == p.std and int(c[4]) == p.verdicts.get("converged", 0)
+    assert (tmp_path / "s.histograms.csv").read_bytes() == (res.out / "histograms.csv").read_bytes()
+    r = cli("export", str(res.out / "summary.rrd"), "--to", str(tmp_path / "s.parquet"))
+    assert r.returncode == 0
+    assert pq.read_table(tmp_path / "s.histograms.parquet").column("count").to_pylist() == [
+        int(line.rsplit(",", 1)[1]) for line in (res.out / "histograms.csv").read_text().splitlines()[1:]]
+    r = cli("export", str(res.out / "summary.rrd"), "--to", str(tmp_path / "s.mat"))
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and ".csv or .parquet" in r.stderr
