@@ -85,7 +85,7 @@ class Probe:
     tau: float                  # the equivalent first-order time constant, s (0: static)
     curvature: float = math.nan # dF_i/du_i at u0 (F: the gradient the agent descends)
     distance: float = math.nan  # |u0 - u*| (u* from [nash], else one Newton step u0 - F/curvature)
-    predicted: float = math.nan # the averaged dynamics' time to come within 1 % of u*, s
+    predicted: float = math.nan # the averaged dynamics' time to come within the tolerance of u*, s
     offset: float = math.nan    # the NE offset the dither's estimate at u* implies (-estimate / its slope)
     offset_kappa: float = math.nan   # the dither frequency it was measured at, Hz
     ne: float = math.nan        # u*_i it was measured at
@@ -502,13 +502,14 @@ def gain_for_rate(algorithm: str, rate: float) -> float:
 
 
 def _scale_advice(sc: Scenario, adv: Advice, a: Agent, p: Probe, gamma: float, eps: float, w: float) -> None:
-    """The predicted time to the NE (the averaged dynamics from u0, to 1 % of max(|u*|, 1)); where
-    it does not fit the run before its analysis window, the gain (and, where gain alone cannot,
-    gamma) that brings it to half of that time."""
+    """The predicted time to the NE (the averaged dynamics from u0, to the verdict's tolerance:
+    analysis.tolerance of the agent's scale); where it does not fit the run before its analysis
+    window, the gain (and, where gain alone cannot, gamma) that brings it to half of that time."""
+    from .metrics import scales
+
     g = a.gain * p.curvature
     rate = slow_rate(a.algorithm, g) * gamma * eps
-    ne = sc.nash[sc.agent_names.index(a.name)] if sc.nash is not None else math.nan
-    tol = 0.01 * max(1.0, abs(ne) if ne == ne else 1.0)
+    tol = sc.tolerance * float(scales(sc)[sc.agent_names.index(a.name)])
     ratio = max(p.distance / tol, 1.0) if math.isfinite(p.distance) else math.e
     p.predicted = math.log(ratio) / rate if rate > 0 else math.inf
     room = sc.stop_time - sc.start_time - sc.analysis_window
@@ -525,8 +526,8 @@ def _scale_advice(sc: Scenario, adv: Advice, a: Agent, p: Probe, gamma: float, e
     longer = ("" if then <= room * 1.01 else
               f"; even so the run is short: it needs stop_time >= {sc.start_time + sc.analysis_window + then:.4g} s")
     adv.warnings.append(f"agent '{a.name}': the plant's curvature dF/du = {p.curvature:.3g} is small against "
-                        f"gain = {a.gain:g}: the averaged dynamics need ~{p.predicted:.3g} s to come within 1 % of "
-                        f"the NE, and the run has {room:.3g} s before its analysis window: use gain = "
+                        f"gain = {a.gain:g}: the averaged dynamics need ~{p.predicted:.3g} s to come within "
+                        f"{100 * sc.tolerance:g} % of the NE, and the run has {room:.3g} s before its analysis window: use gain = "
                         f"{new_gain:.3g}" + (f" and gamma = {new_gamma:.3g}" if new_gamma != gamma else "")
                         + f" (predicted time to the NE then {then:.3g} s{longer})")
     _propose(adv, a, "gain", new_gain)
@@ -704,15 +705,16 @@ def _run_length(sc: Scenario, adv: "Advice", esc: list[Agent], by_name: dict, ka
     on, or a frequency below what the analysis window holds), the run it takes: the slowest
     agent's predicted time to the NE, then an analysis window of at least MIN_PERIODS periods of
     the slowest dither; proposed where the scenario's run is shorter."""
+    from .metrics import scales
     from .summary import MIN_PERIODS
 
+    scale = scales(sc)
     times, inside = {}, {}
     for a in esc:
         p = by_name[a.name]
         if not (p.curvature > 0) or not math.isfinite(p.distance):
             continue
-        ne = sc.nash[sc.agent_names.index(a.name)] if sc.nash is not None else math.nan
-        tol = sc.tolerance * max(1.0, abs(ne) if ne == ne else 1.0)
+        tol = sc.tolerance * float(scale[sc.agent_names.index(a.name)])
         rate = (slow_rate(a.algorithm, _now(adv, a, "gain") * p.curvature)
                 * _now(adv, a, "gamma") * _now(adv, a, "epsilon"))
         if not rate > 0:

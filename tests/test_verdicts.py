@@ -5,6 +5,7 @@ agents' own actions as sources; the washout filter."""
 
 from __future__ import annotations
 
+import math
 import re
 
 import numpy as np
@@ -458,3 +459,22 @@ def test_tune_predicts_the_noise_wander_of_the_papers_noisy_market():
     assert adv.noise["regulator"] == pytest.approx(2 * pred["regulator"], rel=1e-6)
     assert "the measurement noise makes the actions wander" in adv.text()
     assert "measurement noise" not in advice.with_probes(sc, probes).text()
+
+
+def test_tunes_predicted_time_to_the_ne_is_to_the_scenarios_tolerance():
+    """The scale rule predicts the averaged dynamics' time to come within the verdict's band
+    (analysis.tolerance of the agent's scale), not within a fixed 1 %: from a distance d at rate r,
+    ln(d / (tol scale)) / r, so a 5 % band is reached ln(5) / r sooner."""
+    from nesc_cosim import advice
+
+    got = {}
+    for tol in (0.01, 0.05):
+        sc = scenario.load(SCENARIOS / "quadratic_nesc.toml", [("analysis.tolerance", tol)])
+        a = sc.agents[0]
+        p = advice.Probe(name=a.name, J0=0.0, slope=0.0, settle=0.0, tau=0.0, curvature=2.0, distance=3.0)
+        advice._scale_advice(sc, advice.Advice(), a, p, a.gamma, a.epsilon, 2 * math.pi * a.kappa)
+        rate = advice.slow_rate(a.algorithm, a.gain * 2.0) * a.gamma * a.epsilon
+        scale = max(1.0, abs(sc.nash[0]))
+        assert p.predicted == pytest.approx(math.log(3.0 / (tol * scale)) / rate, rel=1e-12)
+        got[tol] = p.predicted
+    assert got[0.01] - got[0.05] == pytest.approx(math.log(5.0) / rate, rel=1e-9)
