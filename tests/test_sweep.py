@@ -102,6 +102,13 @@ def test_dask_cluster_gives_identical_summary(local_result, dask_cluster, tmp_pa
         ex.close()
     assert (out / "members.csv").read_bytes() == (res.out / "members.csv").read_bytes()
     assert (out / "histograms.csv").read_bytes() == (res.out / "histograms.csv").read_bytes()
+    # and from Python, nesc_cosim.sweep(..., scheduler=): the same members table
+    import nesc_cosim
+
+    table = nesc_cosim.sweep(NOISE, out=tmp_path / "api", scheduler=dask_cluster.scheduler_address, runs=8,
+                             grid={"noise.sigma": [250.0, 1000.0]}, chunk=3, window=100.0, **dict(NEAR_NE))
+    assert (tmp_path / "api" / "members.csv").read_bytes() == (res.out / "members.csv").read_bytes()
+    assert len(table) == 16 and table.result.resumed == 0
 
 
 @pytest.mark.slow
