@@ -7,12 +7,12 @@ BIN := $(VENV)/bin
 
 .PHONY: run test test-slow fmus clean
 
+# setuptools' "Editable installation ... be careful with folders in your working directory"
+# notice (10 lines, for the meta-path finder that package-dir's fmus/ -> nesc_cosim.plants needs)
+# says nothing to do here: filtered, the install's output is pip's own
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --upgrade pip
-	# setuptools' "Editable installation ... be careful with folders in your working directory"
-	# notice (10 lines, for the meta-path finder that package-dir's fmus/ -> nesc_cosim.plants needs)
-	# says nothing to do here: filtered, the install's output is pip's own
 	PYTHONWARNINGS="ignore:Editable installation" $(BIN)/pip install -e '.[test]'
 	touch $@
 
