@@ -319,6 +319,19 @@ def run_compiled(plan, st, trace, samples):
     master.NOISE_BLOCK steps (between slices Python words faults and notices an interrupt); noise
     is drawn inside, in C. Advances the state ``st`` (an Ensemble's) by the plan; returns (steps
     done, the time reached, status, message)."""
+    steps = compiled_steps(plan, st, trace, samples)
+    try:
+        while True:
+            next(steps)          # (never pauses: pause = -1)
+    except StopIteration as end:
+        return end.value
+
+
+def compiled_steps(plan, st, trace, samples, pause: int = -1):
+    """The compiled engine as a generator, as master.plain_steps is the plain one: before step
+    ``pause`` it yields (step, which state buffer is current) and takes the next step to pause
+    before (stepping.Simulation). A slice ends at a pause, so the C loop runs the same steps in the
+    same order: the numbers are those of an unbroken run."""
     from .master import NOISE_BLOCK
     from .plan import table_values
     from .plant import FMUError
@@ -330,7 +343,9 @@ def run_compiled(plan, st, trace, samples):
     k, status, message = 0, "ok", ""
     try:
         while k < N:
-            k1 = min(N, k + NOISE_BLOCK)
+            if k == pause:
+                pause = yield k, int(ctx.cur)
+            k1 = min(N, k + NOISE_BLOCK, pause if pause > k else N)
             if ctx.ntab:           # the table inputs over this slice, as the plain engine fills them
                 table_values(plan, k, k1, st._tab_block)
                 ctx.tab_k0 = k
@@ -345,8 +360,10 @@ def run_compiled(plan, st, trace, samples):
     except KeyboardInterrupt:
         k = int(trace.header[1])
         status, message = "interrupted", f"interrupted by the user at t = {sc.start_time + k * sc.step:g} s"
-    if ctx.cur:                    # keep the current state first, as the plain engine does
-        st.X.reverse()
-    samples.next, samples.js = ctx.next_sample, ctx.js
+    finally:
+        if ctx.cur:                # keep the current state first, as the plain engine does
+            st.X.reverse()
+            ctx.cur = 0
+        samples.next, samples.js = ctx.next_sample, ctx.js
     del keep
     return k, sc.start_time + k * sc.step, status, message

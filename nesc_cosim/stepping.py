@@ -8,8 +8,9 @@ allow: advance to a time, read and set FMU variables, read the controllers, go o
     res = sim.finish()                  # to the stop time: the same RunResult as nesc_cosim.run
 
 The FMUs run in this process (as with fmpy: an FMU that crashes takes the interpreter with
-it; ``nesc_cosim.run`` supervises). Steps are whole communication steps of the plain engine,
-so a run stepped in pieces, with nothing set, gives the numbers of an unbroken run to the bit.
+it; ``nesc_cosim.run`` supervises). Steps are whole communication steps of the compiled engine
+(its C loop paused between slices; ``engine="plain"``: the numpy one, which any machine has), so
+a run stepped in pieces, with nothing set, gives the numbers of an unbroken run to the bit.
 """
 
 from __future__ import annotations
@@ -30,9 +31,9 @@ STATE = ("z", "u", "xi", "F")          # an agent's controller state, as agent()
 TUNABLE = ("gamma", "epsilon", "a", "gain", "washout", "reg", "reg_time")
 
 
-def session(scenario: str | Path | Scenario, **overrides: Any) -> "Simulation":
+def session(scenario: str | Path | Scenario, *, engine: str = "auto", **overrides: Any) -> "Simulation":
     """``with nesc_cosim.session(scenario) as s: s.step_until(t); s.get(...); s.set(...)``."""
-    return Simulation(scenario, **overrides)
+    return Simulation(scenario, engine=engine, **overrides)
 
 
 class SimulationError(Exception):
@@ -42,7 +43,7 @@ class SimulationError(Exception):
 class Simulation:
     """One scenario's FMUs and controllers, paused between communication steps."""
 
-    def __init__(self, scenario: str | Path | Scenario, **overrides: Any):
+    def __init__(self, scenario: str | Path | Scenario, *, engine: str = "auto", **overrides: Any):
         from . import api
         from .master import Ensemble, Samples, Trace
         from .nash import with_nash
@@ -50,12 +51,16 @@ class Simulation:
         sc = api.load(scenario, **overrides) if not isinstance(scenario, Scenario) else scenario
         sc, _ = with_nash(sc)     # as a run does: the rows measure their distance to it
         self.scenario = sc
-        self._ens = Ensemble([sc], engine="plain")
+        self._ens = Ensemble([sc], engine=engine)
+        self.engine = self._ens.engine      # "compiled" where the C stepper builds, else "plain"
         try:
             self._trace, self._samples = Trace.of(sc), Samples.none(1, len(sc.agents))
-            from .master import plain_steps
+            if self.engine == "compiled":
+                from .fastpath import compiled_steps as steps
+            else:
+                from .master import plain_steps as steps
 
-            self._steps = plain_steps(self._ens.plan, self._ens, self._trace, self._samples, pause=0)
+            self._steps = steps(self._ens.plan, self._ens, self._trace, self._samples, pause=0)
             self._k, self._cur = next(self._steps)
         except BaseException:
             self._ens.close()

@@ -18,12 +18,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent / "reference_fmus"))
 import build as reference  # noqa: E402 - the vendored Reference-FMUs' build
 
 
-def test_a_run_stepped_in_pieces_equals_an_unbroken_run():
+@pytest.mark.parametrize("engine", ["plain", "compiled"])
+def test_a_run_stepped_in_pieces_equals_an_unbroken_run(engine):
     path = SCENARIOS / "fixed_demand_noise.toml"      # measurement noise: its stream must not restart
     sets = {"run.stop_time": 120.0, "record.every": 7}
     whole = nesc_cosim.run(path, **sets)
-    with nesc_cosim.Simulation(path, **sets) as sim:
-        assert sim.time == 0.0
+    with nesc_cosim.Simulation(path, engine=engine, **sets) as sim:
+        assert sim.time == 0.0 and sim.engine == engine
         assert sim.step_until(40.0) == pytest.approx(40.0)
         sim.step(37)
         assert sim.time == pytest.approx(40.37)
@@ -129,7 +130,8 @@ def _same_rows(a, b, rows=slice(None)):
                for x in b.agents for f in ("u", "z", "xi", "applied", "measured"))
 
 
-def test_a_controller_parameter_set_before_the_first_step_is_a_run_with_it():
+@pytest.mark.parametrize("engine", ["plain", "compiled"])
+def test_a_controller_parameter_set_before_the_first_step_is_a_run_with_it(engine):
     """session().set('agents.NAME.gamma'): the controllers' constants recomputed in place. Set
     before the first step, the run is that of the scenario with the new values, to the bit (the
     dither amplitude too: its state copy and its demodulation gain), noise included."""
@@ -137,7 +139,7 @@ def test_a_controller_parameter_set_before_the_first_step_is_a_run_with_it():
     sets = {"run.stop_time": 60.0, "record.every": 5}
     changed = nesc_cosim.run(path, **sets, **{"agents.producer1.gamma": 0.004, "agents.producer2.a": 3.0,
                                               "agents.regulator.epsilon": 0.5})
-    with nesc_cosim.session(path, **sets) as s:
+    with nesc_cosim.session(path, engine=engine, **sets) as s:
         s.set("agents.producer1.gamma", 0.004)
         s.set("agents.producer2.a", 3.0)
         s.set("agents.regulator.epsilon", 0.5)
@@ -174,14 +176,15 @@ def test_a_controller_parameter_set_mid_run_changes_the_run_from_then_on():
     assert "agents.producer1.gamma was set to" in res.verdict_reason
 
 
-def test_the_step_after_a_set_is_the_papers_law_with_the_new_gain():
+@pytest.mark.parametrize("engine", ["plain", "compiled"])
+def test_the_step_after_a_set_is_the_papers_law_with_the_new_gain(engine):
     """One communication step after gamma and epsilon were set: NESC's law (the paper's "single agent dynamics": z' =
     g e (u - z), u' = g e (z - u - xi), xi' = g (F - xi), F held over the step) with the new values,
     integrated here by scipy's expm, from the state before the step."""
     from scipy.linalg import expm
 
     path = SCENARIOS / "fixed_demand.toml"
-    with nesc_cosim.session(path, **{"run.stop_time": 100.0}) as s:
+    with nesc_cosim.session(path, engine=engine, **{"run.stop_time": 100.0}) as s:
         s.step_until(50.0)
         g, e = 2.5 * s.get("agents.producer2.gamma"), 0.5 * s.get("agents.producer2.epsilon")
         s.set("agents.producer2.gamma", g)

@@ -25,9 +25,9 @@ for name, res in (("noise-free", base), ("sigma = 500", noisy)):
     print(f"{name}: verdict {res.verdict}; price over the last 250 s: mean {lam[res.t >= 2750].mean():.4f}, "
           f"std {lam[res.t >= 2750].std():.4f} (lambda* = {res.nash['regulator']:.4f})")
 
-# stepped from Python (the plain engine, in this process): at 100 s the producers' gamma doubled
-with nesc_cosim.session(scenario, run__stop_time=200.0) as s:
-    s.step_until(100.0)
+# stepped from Python (in this process): at 1500 s the producers' gamma doubled
+with nesc_cosim.session(scenario, run__stop_time=3000.0) as s:
+    s.step_until(1500.0)
     print(f"at t = {s.time:g} s the price is {s.get('agents.regulator.u'):.4f}")
     for p in ("producer1", "producer2", "producer3"):
         s.set(f"agents.{p}.gamma", 2 * s.get(f"agents.{p}.gamma"))
