@@ -94,6 +94,9 @@ class SteadyStateEvaluator:
         self.index = {f.name: i for i, f in enumerate(sc.fmus)}
         self.by_name = {f.name: inst for f, inst in self.instances}
         self.steppers = [_stepper(inst) for _, inst in self.instances]
+        self._buf = (ctypes.c_double * 1)()        # one value in transit along a connection
+        self._ptr = ctypes.addressof(self._buf)
+        self.moves = self._transfers()
         # every Real output of every FMU is watched for settling (a cost at its optimum barely moves
         # while the state still does), each relative to the largest magnitude it has shown; an
         # output that is not measured, at least to its declared nominal (FMI's scale for error
@@ -115,8 +118,8 @@ class SteadyStateEvaluator:
         self.wfloor = np.array(floors, float)
         n = len(floors)
         self.W, self.prev, self.D = np.empty(n), np.empty(n), np.empty(n)
-        self.reads = [(i, self.instances[i][1], (ctypes.c_uint * len(vrs))(*vrs), len(vrs),
-                       self.W[off:off + len(vrs)].ctypes.data) for i, (off, vrs) in enumerate(vrs_of) if vrs]
+        self.reads = [(i, self.instances[i][1], *self.instances[i][1].plain()[2:4], (ctypes.c_uint * len(vrs))(*vrs),
+                       len(vrs), self.W[off:off + len(vrs)].ctypes.data) for i, (off, vrs) in enumerate(vrs_of) if vrs]
         self.wscale = None
         self.order = list(sc.order) if sc.order else list(range(len(self.instances)))
         # along connections, outputs need up to one pass per FMU to reach every input
@@ -136,18 +139,46 @@ class SteadyStateEvaluator:
         self._crumb(3 * self.index[ref.instance] + 2)
         return self.by_name[ref.instance].get([ref.vr], self.t)[0]
 
-    def _step_all(self, u: np.ndarray) -> None:
-        sc = self.sc
+    def _transfers(self) -> list[tuple]:
+        """Each connection resolved once into the raw calls that carry it (the same FMI calls, in
+        the same order, as an instance's get and set: 3-5x cheaper per step than through them):
+        (agent index or -1, source instance index, its get_real, handle, value reference array,
+        destination instance index, its set_real, handle, value reference array)."""
+        sc, out = self.sc, []
         for c in sc.connections:
+            di, (set_real, _, _, hd, _) = self.index[c.dst.instance], self.by_name[c.dst.instance].plain()
+            dst = (di, set_real, hd, (ctypes.c_uint * 1)(c.dst.vr))
             if c.src.causality == "agent":
-                j = sc.agent_names.index(c.src.instance[len("agents."):])
-                self._set(c.dst, float(u[j]))
+                out.append((sc.agent_names.index(c.src.instance[len("agents."):]), -1, None, None, None) + dst)
             else:
-                self._set(c.dst, self._get(c.src))
+                si, (_, _, get_real, hs, _) = self.index[c.src.instance], self.by_name[c.src.instance].plain()
+                out.append((-1, si, get_real, hs, (ctypes.c_uint * 1)(c.src.vr)) + dst)
+        return out
+
+    def _step_all(self, u: np.ndarray) -> None:
+        sc, t, buf, ptr = self.sc, self.t, self._buf, self._ptr
+        header = self.header
+        for j, si, get_real, hs, svr, di, set_real, hd, dvr in self.moves:
+            if j >= 0:
+                buf[0] = float(u[j])
+            else:
+                if header is not None:
+                    self._crumb(3 * si + 2)
+                st = get_real(hs, svr, 1, ptr)
+                if st > 1:
+                    inst = self.instances[si][1]
+                    plant._check(st, inst.name, inst.fn_names[2], t)
+            if header is not None:
+                self._crumb(3 * di)
+            st = set_real(hd, dvr, 1, ptr)
+            if st > 1:
+                inst = self.instances[di][1]
+                plant._check(st, inst.name, inst.fn_names[0], t)
         for i in self.order:
-            self._crumb(3 * i + 1)
-            self.steppers[i](self.t, sc.step)
-        self.t += sc.step
+            if header is not None:
+                self._crumb(3 * i + 1)
+            self.steppers[i](t, sc.step)
+        self.t = t + sc.step
 
     def measure(self, u: np.ndarray) -> np.ndarray:
         """Every agent's steady-state measurement at actions u (no dither, no noise)."""
@@ -213,10 +244,10 @@ class SteadyStateEvaluator:
 
     def _read(self) -> None:
         """The measurements and every FMU output now, into W; their scales grow with what they have shown."""
-        t = self.t
-        for i, inst, arr, n, ptr in self.reads:
-            self._crumb(3 * i + 2)
-            _, _, get_real, h, _ = inst.plain()
+        t, header = self.t, self.header
+        for i, inst, get_real, h, arr, n, ptr in self.reads:
+            if header is not None:
+                self._crumb(3 * i + 2)
             st = get_real(h, arr, n, ptr)
             if st > 1:
                 plant._check(st, inst.name, inst.fn_names[2], t)
@@ -301,7 +332,16 @@ def _stepper(inst):
 
     clib = fastpath.library() if inst.kind == "me" else None
     if clib is None:
-        return inst.step
+        _, do_step, _, hd, term = inst.plain()
+
+        def plain_step(t: float, h: float) -> None:       # inst.step, its calls resolved once
+            st = do_step(hd, t, h, 1)
+            if st > 1:
+                if st == 2 and term is not None and term(hd):
+                    st = plant.TERMINATED
+                plant._check(st, inst.name, inst.function_name(1), t)
+
+        return plain_step
     handle, _, address, _, _ = inst.compiled(clib)
     fn = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int)(address)
 
