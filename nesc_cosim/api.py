@@ -301,7 +301,8 @@ def write_dsres(to: Path, cols: dict[str, np.ndarray], units: dict[str, str]) ->
     """The columns in the Modelica result layout that Dymola and OpenModelica write (MAT v4,
     'binTrans': Aclass, name, description, dataInfo, data_1, data_2 with time first), which
     OMEdit, OMPlot and DyMat read, plus each column as a MATLAB variable of its own under a
-    valid identifier (time, u_producer1, ...) for load() in MATLAB."""
+    valid identifier (time, u_producer1, ...) for load() in MATLAB, with ``matlab_name`` beside
+    ``name`` saying which is which."""
     from scipy.io import savemat
 
     names = list(cols)
@@ -328,10 +329,12 @@ def write_dsres(to: Path, cols: dict[str, np.ndarray], units: dict[str, str]) ->
     t = np.asarray(cols["time"], dtype=float)
     data_2 = np.vstack([np.asarray(cols[k], dtype=float) for k in names])   # (variables, times)
     data_1 = np.array([[t[0] if t.size else 0.0, t[-1] if t.size else 0.0]])  # no parameters: time only
+    idents = matlab_names(names)
+    # the mapping table: matlab_name(:, k) is the MATLAB variable of the column name(:, k) names
     mat = {"Aclass": chars(["Atrajectory", "1.1", "", "binTrans"], per_column=False),
            "name": chars(names), "description": chars([describe(k) for k in names]),
-           "dataInfo": info, "data_1": data_1, "data_2": data_2}
-    plain = dict(zip(matlab_names(names), (np.asarray(cols[k], dtype=float).reshape(-1, 1) for k in names)))
+           "dataInfo": info, "data_1": data_1, "data_2": data_2, "matlab_name": chars(idents)}
+    plain = dict(zip(idents, (np.asarray(cols[k], dtype=float).reshape(-1, 1) for k in names)))
     mat.update({k: v for k, v in plain.items() if k not in mat})
     from .files import write_whole
 
@@ -404,6 +407,7 @@ def export(recording_path: str | Path, to: str | Path) -> Path:
     else:
         raise ValueError(f"{to}: export writes .parquet, .csv or .mat files")
     meta = {"recording": str(recording_path), "agents": res.agents, "status": res.status, "verdict": res.verdict,
+            **({"matlab_names": dict(zip(matlab_names(list(cols)), cols))} if suffix == ".mat" else {}),
             "verdict_reason": res.verdict_reason, "nash": res.nash,
             "units": {k: v for k, v in res.units.items() if k in cols}, "summary_data": res.summary_data,
             "summary": res.summary_text}

@@ -64,6 +64,14 @@ def test_exports_read_back_equal(api_run, tmp_path, cli, suffix):
         m = loadmat(to)
         for k, ident in zip(cols, nesc_cosim.api.matlab_names(list(cols))):
             np.testing.assert_array_equal(m[ident].ravel(), cols[k], err_msg=ident)
+        # the mapping table, in the file (matlab_name beside name, a column each) and in the JSON
+        c = loadmat(to, chars_as_strings=False)       # character matrices, a column per name
+        table = {"".join(c["matlab_name"][:, j]).strip(): "".join(c["name"][:, j]).strip()
+                 for j in range(c["name"].shape[1])}
+        assert table == {ident: k for k, ident in zip(cols, nesc_cosim.api.matlab_names(list(cols)))}
+        import json
+
+        assert json.loads(to.with_suffix(".mat.json").read_text())["matlab_names"] == table
     for k, v in cols.items():
         np.testing.assert_array_equal(got[k], v, err_msg=k)
     assert '"verdict": "not converged"' in to.with_suffix(suffix + ".json").read_text()
