@@ -88,6 +88,8 @@ def _child(sc: Scenario, trace: Trace, conn, engine: str, mode: str, parent: int
         result = None
         try:
             if mode == "nash" or sc.nash is None:
+                if mode == "run":        # the parent's bar says so, however soon the solve ends
+                    conn.send(("solving",))
                 ne, note, sol = _solve(sc, trace)
             if mode == "nash":
                 conn.send((None, ne, note, sol))
@@ -328,8 +330,14 @@ def _wait(sc: Scenario, proc, recv, trace: Trace, progress: bool, on_start=None,
     solving = False            # the bar says so while the child solves for the NE
 
     def take(msg):
-        """The child's NE message opens the parent's outputs; anything else is the result."""
-        nonlocal started
+        """The child's NE message opens the parent's outputs ("solving" before it: the bar says so);
+        anything else is the result."""
+        nonlocal started, solving
+        if isinstance(msg, tuple) and msg == ("solving",):
+            if bar is not None and expect_start and not started and not solving:
+                solving = True
+                bar.set_description_str(f"{sc.title}: {what}")
+            return None
         if isinstance(msg, tuple) and msg and msg[0] == "start":
             started = True
             if bar is not None:          # the run starts now: its clock too (the solve had its own line)
