@@ -319,12 +319,9 @@ def run_compiled(plan, st, trace, samples):
     master.NOISE_BLOCK steps (between slices Python words faults and notices an interrupt); noise
     is drawn inside, in C. Advances the state ``st`` (an Ensemble's) by the plan; returns (steps
     done, the time reached, status, message)."""
-    steps = compiled_steps(plan, st, trace, samples)
-    try:
-        while True:
-            next(steps)          # (never pauses: pause = -1)
-    except StopIteration as end:
-        return end.value
+    from .master import run_through
+
+    return run_through(compiled_steps(plan, st, trace, samples))
 
 
 def compiled_steps(plan, st, trace, samples, pause: int = -1):

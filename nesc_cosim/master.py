@@ -635,7 +635,12 @@ def run_plain(plan: Plan, st: Ensemble, trace: Trace, samples: Samples):
     """The plain engine, the reference: numpy over (member, agent), one ctypes call per FMI call.
     Advances the state ``st`` (an Ensemble's) by the plan over every step; returns (steps done,
     the time reached, status, message)."""
-    steps = plain_steps(plan, st, trace, samples)
+    return run_through(plain_steps(plan, st, trace, samples))
+
+
+def run_through(steps):
+    """An engine's generator (plain_steps, fastpath.compiled_steps) that never pauses, run to its
+    end: what it returns."""
     try:
         while True:
             next(steps)          # (never pauses: pause = -1)
