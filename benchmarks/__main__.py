@@ -1,4 +1,4 @@
-"""``python -m benchmarks [--quick] [--only single,startup,study,growth,kinds,memory,matrix,tuned]``
+"""``python -m benchmarks [--quick] [--only single,startup,study,growth,kinds,memory,matrix,tuned,stepping]``
 
 Speed as ratios against baselines and a limit measured in the same run (never a timed test).
 Every figure is the median, min and max of >= 3 repeats, with process CPU beside wall.
@@ -23,6 +23,8 @@ Every figure is the median, min and max of >= 3 repeats, with process CPU beside
 8. tuned: the shipped tuned spec (scenarios/bench/tuned.toml: the gain search, the own
    parameters' round and the horizon round) from scratch on 2 local workers against 1, once each
    (about 10 and 20 minutes here; --quick: 1 seed per cell). Not in the default list: ask for it.
+9. stepping: a run stepped from Python in 30 pieces (nesc_cosim.session) against one unbroken run
+   of the same engine in the same process, and the plain engine stepped the same way.
 """
 
 from __future__ import annotations
@@ -562,10 +564,67 @@ def memory(quick: bool) -> str:
             ">= 0.9x; streaming live as well >= 0.8x)\n" + table(rows) + "\n\n" + table(rows2))
 
 
+def stepping(quick: bool) -> str:
+    """A co-simulation stepped from Python (nesc_cosim.session, in pieces) against one unbroken
+    run of the same engine in the same process, and the plain engine stepped the same way: what
+    pausing the C loop between slices costs, and what the plain engine would."""
+    import numpy as np
+
+    import nesc_cosim
+    from nesc_cosim import master, scenario
+
+    stop, pieces = (600.0, 30) if quick else (3000.0, 30)
+    path = SCENARIOS / "fixed_demand_noise.toml"
+    sc = scenario.load(path, [("run.stop_time", stop)])
+
+    def unbroken():
+        ens = master.Ensemble([sc], engine="compiled")
+        trace = master.Trace.of(sc)
+        try:
+            w, c, res = timed(lambda: ens.run(trace))
+        finally:
+            ens.close()
+        return w, c, trace
+
+    def stepped(engine: str, until: float, n: int):
+        run = sc if until == stop else scenario.load(path, [("run.stop_time", until)])
+
+        def go():
+            s = nesc_cosim.session(run, engine=engine)
+            try:
+                def walk():
+                    for k in range(1, n + 1):
+                        s.step_until(until * k / n)
+                    return s.finish()
+                return timed(walk)
+            finally:
+                s.close()
+        return go
+
+    plain_stop = stop / 30          # the plain engine, over a thirtieth of the run
+    rows_, same = {}, True
+    for _ in range(REPEATS + 2 if quick else PAIRED):
+        w, c, trace = unbroken()
+        rows_.setdefault("one unbroken run (compiled engine)", Sample()).add(w, c)
+        w, c, res = stepped("compiled", stop, pieces)()
+        rows_.setdefault(f"session, stepped in {pieces} pieces (compiled)", Sample()).add(w, c)
+        same &= bool(np.array_equal(res.u["regulator"], trace.data[: trace.rows, 0, -1, 0]))
+        w, c, _ = stepped("plain", plain_stop, 10)()
+        rows_.setdefault(f"session, plain engine, {plain_stop:g} s in 10 pieces", Sample()).add(w, c)
+    steps = {k: round((plain_stop if "plain" in k else stop) / sc.step) for k in rows_}
+    base = rows_["one unbroken run (compiled engine)"]
+    out = [("how", "steps", "us per step (median)", "min", "max", "CPU", "x the unbroken run per step")]
+    for name, smp in rows_.items():
+        ratio = (smp.med / steps[name]) / (base.med / steps["one unbroken run (compiled engine)"])
+        out.append((name, str(steps[name]), *smp.cells(per=steps[name], scale=1e6, fmt="{:.3f}"), f"{ratio:.2f}"))
+    return (f"9. stepping from Python: fixed_demand_noise, {stop:g} s (target: stepped in pieces ~1x the unbroken run; "
+            f"the same trajectory: {'yes' if same else 'NO'})\n" + table(out))
+
+
 def main() -> None:
     p = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="smaller sizes (about a minute)")
-    p.add_argument("--only", default="single,startup,study,growth,kinds,memory,matrix")
+    p.add_argument("--only", default="single,startup,study,growth,kinds,memory,matrix,stepping")
     args = p.parse_args()
     import numpy
 
@@ -573,7 +632,7 @@ def main() -> None:
           f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', '(unset)')} in this process "
           "(the CLI's processes start with 1 unless it is set)\n", flush=True)
     sections = {"single": single, "startup": startup, "study": study, "growth": growth, "kinds": kinds,
-                "memory": memory, "matrix": matrix, "tuned": tuned}
+                "memory": memory, "matrix": matrix, "tuned": tuned, "stepping": stepping}
     for name in args.only.split(","):
         print(sections[name](args.quick), flush=True)
         print(flush=True)
