@@ -4,6 +4,7 @@
  * statuses), so that _stepper.c steps every FMU through the same three
  * pointers. Each function does what its Python twin in plant.py does, the same
  * floating-point operations in the same order (built with -ffp-contract=off). */
+#include <math.h>
 #include <stdbool.h>
 #include <stddef.h>
 #include <stdint.h>
@@ -461,4 +462,129 @@ int typed_step(Typed *T, double t, double h, int flag) { return ((sstep_t)T->ste
 
 int typed_terminated(Typed *T, int kind, int *value) {
     return ((bstat_t)T->terminated)(T->inner, kind, value);
+}
+
+/* ---- the NE solver's settle loop (nash.SteadyStateEvaluator.measure): its steps in C ----
+ * Each step as the Python loop takes it: every connection carried (a held action or one
+ * output, get then set), every instance stepped in order, every watched output read into W,
+ * the scales grown, then the change per step D = |W - prev| / wscale, its largest (NaN
+ * propagating, as numpy's max), the run of zero changes, the window's largest change and each
+ * output's: the same operations in the same order as the numpy twin (-ffp-contract=off). It
+ * returns at the next window's end (the Python side judges the window), after three zero
+ * changes in a row (settled), at the last step allowed, or at an FMU's failure. */
+typedef int (*s_set_t)(void *, const unsigned *, size_t, const double *);
+typedef int (*s_get_t)(void *, const unsigned *, size_t, double *);
+typedef int (*s_step_t)(void *, double, double, int);
+typedef int (*s_bool_t)(void *, int, int *);
+
+typedef struct {
+    void *c;
+    s_set_t set;
+    s_step_t step;
+    s_get_t get;
+    s_bool_t terminated;          /* fmi2GetBooleanStatus (FMI 2.0 CS: asked after a Discard), or NULL */
+    const unsigned *vr;           /* the outputs it reads into W */
+    int64_t n;
+    double *w;
+} SettleInst;
+
+typedef struct {
+    int64_t ninst, norder, nmoves, nw, passes, window, wscaled, zeros;
+    SettleInst *inst;
+    const int64_t *order;
+    const int64_t *mv_agent, *mv_src, *mv_dst;   /* per connection: the agent it carries (or -1), source, destination */
+    const unsigned *mv_svr, *mv_dvr;
+    const double *u;
+    double *W, *prev, *D, *wscale, *winv, *w0;
+    const double *wfloor;
+    int64_t *header;              /* the trace header (crumbs for the parent's watchdog), or NULL */
+    double t, h, win;
+    int64_t err_inst, err_fn, err_status;
+    double err_t;
+} Settle;
+
+enum { SETTLE_WINDOW = 0, SETTLE_ZEROS = 1, SETTLE_END = 2, SETTLE_FAILED = 3 };
+
+static inline void settle_crumb(Settle *s, int64_t code) {
+    if (s->header) { s->header[3] = 1; s->header[2] = code; s->header[6] += 1; }
+}
+
+static int64_t settle_fail(Settle *s, int64_t i, int64_t fn, int st, double t) {
+    s->err_inst = i; s->err_fn = fn; s->err_status = st; s->err_t = t;
+    return SETTLE_FAILED;
+}
+
+/* From step *k (done) on, until a return condition; *k is the last step done. */
+int64_t nesc_settle(Settle *s, int64_t *k, int64_t kmax) {
+    double buf[1];
+    int64_t j, m, i;
+    int st;
+    while (*k < kmax) {
+        const int64_t kk = *k + 1;
+        const double t = s->t;
+        for (m = 0; m < s->nmoves; m++) {
+            const int64_t a = s->mv_agent[m], di = s->mv_dst[m];
+            if (a >= 0) {
+                buf[0] = s->u[a];
+            } else {
+                const int64_t si = s->mv_src[m];
+                settle_crumb(s, 3 * si + 2);
+                st = s->inst[si].get(s->inst[si].c, s->mv_svr + m, 1, buf);
+                if (st > 1) return settle_fail(s, si, 2, st, t);
+            }
+            settle_crumb(s, 3 * di);
+            st = s->inst[di].set(s->inst[di].c, s->mv_dvr + m, 1, buf);
+            if (st > 1) return settle_fail(s, di, 0, st, t);
+        }
+        for (j = 0; j < s->norder; j++) {
+            SettleInst *p = s->inst + s->order[j];
+            settle_crumb(s, 3 * s->order[j] + 1);
+            st = p->step(p->c, t, s->h, 1);
+            if (st > 1) {
+                if (st == 2 && p->terminated) {
+                    int v = 0;
+                    if (p->terminated(p->c, 3 /* fmi2Terminated */, &v) == 0 && v) st = TERMINATED;
+                }
+                return settle_fail(s, s->order[j], 1, st, t);
+            }
+        }
+        s->t = t + s->h;
+        for (i = 0; i < s->ninst; i++) {
+            SettleInst *p = s->inst + i;
+            if (!p->n) continue;
+            settle_crumb(s, 3 * i + 2);
+            st = p->get(p->c, p->vr, (size_t)p->n, p->w);
+            if (st > 1) return settle_fail(s, i, 2, st, s->t);
+        }
+        double *W = s->W, *D = s->D, *ws = s->wscale;
+        for (j = 0; j < s->nw; j++) {      /* np.maximum: NaN wins */
+            const double a = fabs(W[j]), b = s->wscaled ? ws[j] : s->wfloor[j];
+            ws[j] = (a != a || b != b) ? NAN : (b > a ? b : a);
+        }
+        s->wscaled = 1;
+        *k = kk;
+        if (kk == 1) {
+            for (j = 0; j < s->nw; j++) s->w0[j] = W[j];
+        } else if (kk >= s->passes) {
+            double delta = -INFINITY;      /* numpy's max: NaN where any is */
+            int nan = 0;
+            for (j = 0; j < s->nw; j++) {
+                const double d = fabs(W[j] - s->prev[j]) / ws[j];
+                D[j] = d;
+                if (d != d) nan = 1;
+                else if (d > delta) delta = d;
+            }
+            if (nan) delta = NAN;
+            s->zeros = delta == 0.0 ? s->zeros + 1 : 0;
+            if (s->zeros >= 3) return SETTLE_ZEROS;
+            s->win = delta == delta ? (delta > s->win ? delta : s->win) : INFINITY;
+            for (j = 0; j < s->nw; j++) {
+                const double a = s->winv[j], b = D[j];
+                s->winv[j] = (a != a || b != b) ? NAN : (b > a ? b : a);
+            }
+            if (kk % s->window == 0) return SETTLE_WINDOW;   /* prev is updated by the caller after its judgement */
+        }
+        for (j = 0; j < s->nw; j++) s->prev[j] = W[j];
+    }
+    return SETTLE_END;
 }

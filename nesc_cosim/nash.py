@@ -97,6 +97,7 @@ class SteadyStateEvaluator:
         self._buf = (ctypes.c_double * 1)()        # one value in transit along a connection
         self._ptr = ctypes.addressof(self._buf)
         self.moves = self._transfers()
+        self._settle = None            # the settle loop's steps in C (_slaves.c nesc_settle), where it is built
         # every Real output of every FMU is watched for settling (a cost at its optimum barely moves
         # while the state still does), each relative to the largest magnitude it has shown; an
         # output that is not measured, at least to its declared nominal (FMI's scale for error
@@ -124,6 +125,7 @@ class SteadyStateEvaluator:
         self.order = list(sc.order) if sc.order else list(range(len(self.instances)))
         # along connections, outputs need up to one pass per FMU to reach every input
         self.passes = len(sc.fmus) + 1 if sc.connections else 1
+        self._settle = _settle_ctx(self)
 
     def _crumb(self, code: int) -> None:
         if self.header is not None:
@@ -188,6 +190,8 @@ class SteadyStateEvaluator:
         for a, value in zip(sc.agents, u):
             for r in a.drives:
                 self._set(r, float(value))
+        if self._settle is not None:
+            return self._measure_compiled(u)
         # settled: three steps without any change (a static plant), or, for a plant with dynamics,
         # a geometric estimate of the change still to come below the tolerance in two windows of
         # WINDOW steps running. The estimate follows the largest change per step in a window (an
@@ -239,6 +243,58 @@ class SteadyStateEvaluator:
                         return self._settled(k)
             prev[:] = W
         raise NashError(f"the measured outputs did not settle within {self.max_steps * sc.step:g} s of simulated "
+                        f"time at u = {np.array2string(u, precision=4)} (no steady state there; raise "
+                        "solver.max_settle_time if the plant is slow)")
+
+    def _measure_compiled(self, u: np.ndarray) -> np.ndarray:
+        """measure's loop with its steps in C (nesc_settle: each step as _step_all, _read and the
+        per-step part of the test take it, the same operations in the same order); the windows are
+        judged here, as in the loop above."""
+        ctx, lib = self._settle
+        c, arrays = ctx
+        arrays["u"][:] = u
+        W, prev, winv, w0, ws = (arrays[k] for k in ("W", "prev", "winv", "w0", "wscale"))
+        winv[:] = 0.0
+        w0[:] = 0.0
+        c.zeros, c.win, c.t = 0, 0.0, self.t
+        k = ctypes.c_int64(0)
+        settled, last_win, last_net = 0, None, None
+        while True:
+            code = lib.nesc_settle(ctypes.byref(c), ctypes.byref(k), self.max_steps)
+            self.t = c.t
+            if c.wscaled:
+                self.wscale = ws
+            if code == SETTLE_FAILED:
+                inst = self.instances[c.err_inst][1]
+                plant._check(int(c.err_status), inst.name, inst.function_name(1) if c.err_fn == 1
+                             else inst.fn_names[int(c.err_fn)], c.err_t)
+            if code == SETTLE_ZEROS:
+                return self._settled(k.value)
+            if code == SETTLE_END:
+                break
+            win = c.win
+            net = np.abs(W - w0) / ws
+            drift = net > 4.0 * winv
+            if win == 0.0:
+                remaining = 0.0
+            else:
+                remaining = _geometric(win, last_win)
+                if drift.any():
+                    if last_net is not None:
+                        remaining = max(remaining, _geometric(net[drift], last_net[drift]))
+                    else:
+                        remaining = np.inf
+                elif win <= ROUNDING:
+                    remaining = 0.0
+            settled = settled + 1 if remaining <= self.settle_tol else 0
+            last_win, last_net = win, net
+            c.win = 0.0
+            winv[:] = 0.0
+            w0[:] = W
+            if settled >= 2:
+                return self._settled(k.value)
+            prev[:] = W
+        raise NashError(f"the measured outputs did not settle within {self.max_steps * self.sc.step:g} s of simulated "
                         f"time at u = {np.array2string(u, precision=4)} (no steady state there; raise "
                         "solver.max_settle_time if the plant is slow)")
 
@@ -294,6 +350,69 @@ class SteadyStateEvaluator:
         for _, inst in self.instances:
             inst.free()
         self.instances = []
+
+
+SETTLE_WINDOW, SETTLE_ZEROS, SETTLE_END, SETTLE_FAILED = 0, 1, 2, 3     # _slaves.c nesc_settle's returns
+
+
+class _SettleInst(ctypes.Structure):
+    _fields_ = [("c", ctypes.c_void_p), ("set", ctypes.c_void_p), ("step", ctypes.c_void_p),
+                ("get", ctypes.c_void_p), ("terminated", ctypes.c_void_p), ("vr", ctypes.c_void_p),
+                ("n", ctypes.c_int64), ("w", ctypes.c_void_p)]
+
+
+class _Settle(ctypes.Structure):
+    _fields_ = ([(n, ctypes.c_int64) for n in ("ninst", "norder", "nmoves", "nw", "passes", "window", "wscaled",
+                                               "zeros")]
+                + [(n, ctypes.c_void_p) for n in ("inst", "order", "mv_agent", "mv_src", "mv_dst", "mv_svr",
+                                                  "mv_dvr", "u", "W", "prev", "D", "wscale", "winv", "w0",
+                                                  "wfloor", "header")]
+                + [("t", ctypes.c_double), ("h", ctypes.c_double), ("win", ctypes.c_double),
+                   ("err_inst", ctypes.c_int64), ("err_fn", ctypes.c_int64), ("err_status", ctypes.c_int64),
+                   ("err_t", ctypes.c_double)])
+
+
+def _settle_ctx(ev: "SteadyStateEvaluator"):
+    """The C settle loop's context for the evaluator ((struct, its arrays), library), or None
+    where the compiled library is not built (the Python loop then steps)."""
+    from . import fastpath
+
+    clib = fastpath.library()
+    if clib is None:
+        return None
+    if not hasattr(clib, "_settle_typed"):
+        clib.nesc_settle.argtypes = [ctypes.POINTER(_Settle), ctypes.POINTER(ctypes.c_int64), ctypes.c_int64]
+        clib.nesc_settle.restype = ctypes.c_int64
+        clib._settle_typed = True
+    n = len(ev.W)
+    arrays = {"W": ev.W, "prev": ev.prev, "D": ev.D, "wscale": np.empty(n), "winv": np.zeros(n), "w0": np.zeros(n),
+              "wfloor": np.ascontiguousarray(ev.wfloor), "u": np.zeros(len(ev.sc.agents))}
+    insts = (_SettleInst * len(ev.instances))()
+    reads = {r[0]: r for r in ev.reads}
+    for i, (_, inst) in enumerate(ev.instances):
+        c, set_, step, get, term = inst.compiled(clib)
+        p = insts[i]
+        p.c, p.set, p.step, p.get, p.terminated = c, set_, step, get, term or None
+        if i in reads:
+            _, _, _, _, vrs, nv, ptr = reads[i]
+            p.vr, p.n, p.w = ctypes.addressof(vrs), nv, ptr
+    order = np.array(ev.order, np.int64)
+    mv = ev.moves
+    agent = np.array([m[0] for m in mv], np.int64)
+    src = np.array([m[1] for m in mv], np.int64)
+    dst = np.array([m[5] for m in mv], np.int64)
+    svr = (ctypes.c_uint * max(1, len(mv)))(*[m[4][0] if m[4] is not None else 0 for m in mv])
+    dvr = (ctypes.c_uint * max(1, len(mv)))(*[m[8][0] for m in mv])
+    keep = [insts, order, agent, src, dst, svr, dvr]
+    c = _Settle(ninst=len(ev.instances), norder=len(order), nmoves=len(mv), nw=n, passes=ev.passes, window=WINDOW,
+                wscaled=0, zeros=0, inst=ctypes.addressof(insts), order=order.ctypes.data,
+                mv_agent=agent.ctypes.data, mv_src=src.ctypes.data, mv_dst=dst.ctypes.data,
+                mv_svr=ctypes.addressof(svr), mv_dvr=ctypes.addressof(dvr),
+                header=ev.header.ctypes.data if ev.header is not None else None, h=ev.sc.step)
+    for name, arr in arrays.items():
+        setattr(c, name, arr.ctypes.data)
+    arrays["keep"] = keep
+    return (c, arrays), clib
 
 
 WINDOW = 20       # steps per window of the settling test

@@ -202,3 +202,23 @@ def test_a_slow_plant_is_settled_to_the_tolerance_not_to_its_quantised_steps(tmp
         assert abs(y - 2000.0) <= 1e-11 * 2000.0
     finally:
         ev.close()
+
+
+@pytest.mark.parametrize("kind", ["cs", "me"])
+def test_the_settle_loop_in_c_gives_the_python_loops_solution_to_the_bit(tmp_path, kind, monkeypatch):
+    """nash.SteadyStateEvaluator steps in C (_slaves.c nesc_settle) where the compiled library is
+    built: the same calls and operations in the same order as its Python loop, so the solution, its
+    residual, the evaluations, the settling time and the costs there are the same bits (the stiff
+    mass-damper: a ringing decay judged window by window; as co-simulation and model exchange)."""
+    (tmp_path / "md.toml").write_text(STIFF.format(kind=kind))
+    sc = scenario.load(tmp_path / "md.toml")
+
+    def solved():
+        sol = nash.solve(sc)
+        return (sol.u.tobytes(), sol.residual, sol.evaluations, sol.settle_time,
+                nash.costs_at(sc, sol.u).tobytes())
+
+    fast = solved()
+    monkeypatch.setattr(nash, "_settle_ctx", lambda ev: None)     # the Python loop
+    assert solved() == fast
+    assert fast[2] > 10 and fast[3] > 1.0        # a dynamic plant: many evaluations, a real settling time
