@@ -509,6 +509,9 @@ static inline void settle_crumb(Settle *s, int64_t code) {
     if (s->header) { s->header[3] = 1; s->header[2] = code; s->header[6] += 1; }
 }
 
+/* numpy's maximum(x, y): NaN where either is */
+static inline double np_maximum(double x, double y) { return (x != x || y != y) ? NAN : (y > x ? y : x); }
+
 static int64_t settle_fail(Settle *s, int64_t i, int64_t fn, int st, double t) {
     s->err_inst = i; s->err_fn = fn; s->err_status = st; s->err_t = t;
     return SETTLE_FAILED;
@@ -557,10 +560,7 @@ int64_t nesc_settle(Settle *s, int64_t *k, int64_t kmax) {
             if (st > 1) return settle_fail(s, i, 2, st, s->t);
         }
         double *W = s->W, *D = s->D, *ws = s->wscale;
-        for (j = 0; j < s->nw; j++) {      /* np.maximum: NaN wins */
-            const double a = fabs(W[j]), b = s->wscaled ? ws[j] : s->wfloor[j];
-            ws[j] = (a != a || b != b) ? NAN : (b > a ? b : a);
-        }
+        for (j = 0; j < s->nw; j++) ws[j] = np_maximum(fabs(W[j]), s->wscaled ? ws[j] : s->wfloor[j]);
         s->wscaled = 1;
         *k = kk;
         if (kk == 1) {
@@ -578,10 +578,7 @@ int64_t nesc_settle(Settle *s, int64_t *k, int64_t kmax) {
             s->zeros = delta == 0.0 ? s->zeros + 1 : 0;
             if (s->zeros >= 3) return SETTLE_ZEROS;
             s->win = delta == delta ? (delta > s->win ? delta : s->win) : INFINITY;
-            for (j = 0; j < s->nw; j++) {
-                const double a = s->winv[j], b = D[j];
-                s->winv[j] = (a != a || b != b) ? NAN : (b > a ? b : a);
-            }
+            for (j = 0; j < s->nw; j++) s->winv[j] = np_maximum(s->winv[j], D[j]);
             if (kk % s->window == 0) return SETTLE_WINDOW;   /* prev is updated by the caller after its judgement */
         }
         for (j = 0; j < s->nw; j++) s->prev[j] = W[j];

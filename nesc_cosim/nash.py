@@ -223,18 +223,7 @@ class SteadyStateEvaluator:
                 np.maximum(winv, D, out=winv)
                 if k % WINDOW == 0:
                     net = np.abs(W - w0) / self.wscale
-                    drift = net > 4.0 * winv
-                    if win == 0.0:
-                        remaining = 0.0
-                    else:
-                        remaining = _geometric(win, last_win)
-                        if drift.any():
-                            if last_net is not None:
-                                remaining = max(remaining, _geometric(net[drift], last_net[drift]))
-                            else:
-                                remaining = np.inf
-                        elif win <= ROUNDING:
-                            remaining = 0.0          # at the rounding floor, nothing drifting
+                    remaining = _window_rest(win, last_win, net, winv, last_net)
                     settled = settled + 1 if remaining <= self.settle_tol else 0
                     last_win, win, last_net = win, 0.0, net
                     winv[:] = 0.0
@@ -242,9 +231,7 @@ class SteadyStateEvaluator:
                     if settled >= 2:
                         return self._settled(k)
             prev[:] = W
-        raise NashError(f"the measured outputs did not settle within {self.max_steps * sc.step:g} s of simulated "
-                        f"time at u = {np.array2string(u, precision=4)} (no steady state there; raise "
-                        "solver.max_settle_time if the plant is slow)")
+        raise self._unsettled(u)
 
     def _measure_compiled(self, u: np.ndarray) -> np.ndarray:
         """measure's loop with its steps in C (nesc_settle: each step as _step_all, _read and the
@@ -274,18 +261,7 @@ class SteadyStateEvaluator:
                 break
             win = c.win
             net = np.abs(W - w0) / ws
-            drift = net > 4.0 * winv
-            if win == 0.0:
-                remaining = 0.0
-            else:
-                remaining = _geometric(win, last_win)
-                if drift.any():
-                    if last_net is not None:
-                        remaining = max(remaining, _geometric(net[drift], last_net[drift]))
-                    else:
-                        remaining = np.inf
-                elif win <= ROUNDING:
-                    remaining = 0.0
+            remaining = _window_rest(win, last_win, net, winv, last_net)
             settled = settled + 1 if remaining <= self.settle_tol else 0
             last_win, last_net = win, net
             c.win = 0.0
@@ -294,9 +270,12 @@ class SteadyStateEvaluator:
             if settled >= 2:
                 return self._settled(k.value)
             prev[:] = W
-        raise NashError(f"the measured outputs did not settle within {self.max_steps * self.sc.step:g} s of simulated "
-                        f"time at u = {np.array2string(u, precision=4)} (no steady state there; raise "
-                        "solver.max_settle_time if the plant is slow)")
+        raise self._unsettled(u)
+
+    def _unsettled(self, u: np.ndarray) -> "NashError":
+        return NashError(f"the measured outputs did not settle within {self.max_steps * self.sc.step:g} s of "
+                         f"simulated time at u = {np.array2string(u, precision=4)} (no steady state there; raise "
+                         "solver.max_settle_time if the plant is slow)")
 
     def _read(self) -> None:
         """The measurements and every FMU output now, into W; their scales grow with what they have shown."""
@@ -420,6 +399,20 @@ WINDOW = 20       # steps per window of the settling test
 ROUNDING = 64 * np.finfo(float).eps
 
 
+def _window_rest(win: float, last_win, net: np.ndarray, winv: np.ndarray, last_net) -> float:
+    """The settling test's judgement of one window: the change still to come, from the window's
+    largest change per step ``win`` (the window before: ``last_win``) and, for each output that
+    drifted (its net change ``net`` over the window beyond 4 of its largest steps ``winv``), its
+    net change against the window before's ``last_net``; 0 at the rounding floor with nothing drifting."""
+    if win == 0.0:
+        return 0.0
+    remaining = _geometric(win, last_win)
+    drift = net > 4.0 * winv
+    if drift.any():
+        return max(remaining, _geometric(net[drift], last_net[drift])) if last_net is not None else np.inf
+    return 0.0 if win <= ROUNDING else remaining
+
+
 def _geometric(change, last) -> float:
     """The change still to come after a window whose change is ``change`` (the one before: ``last``),
     were the decay geometric; inf where it did not shrink (the largest, for arrays)."""
@@ -451,16 +444,7 @@ def _stepper(inst):
 
     clib = fastpath.library() if inst.kind == "me" else None
     if clib is None:
-        _, do_step, _, hd, term = inst.plain()
-
-        def plain_step(t: float, h: float) -> None:       # inst.step, its calls resolved once
-            st = do_step(hd, t, h, 1)
-            if st > 1:
-                if st == 2 and term is not None and term(hd):
-                    st = plant.TERMINATED
-                plant._check(st, inst.name, inst.function_name(1), t)
-
-        return plain_step
+        return inst.step
     handle, _, address, _, _ = inst.compiled(clib)
     fn = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int)(address)
 
