@@ -36,6 +36,14 @@ def session(scenario: str | Path | Scenario, *, engine: str = "auto", **override
     return Simulation(scenario, engine=engine, **overrides)
 
 
+def _closest(name: str, names) -> str | None:
+    """The name nearest a misspelt one (difflib's), or None."""
+    import difflib
+
+    close = difflib.get_close_matches(name, list(names), n=1)
+    return close[0] if close else None
+
+
 class SimulationError(Exception):
     """A variable that cannot be read or set, or a step asked of a run that has ended."""
 
@@ -114,12 +122,9 @@ class Simulation:
         slave = self._ens.instances[self._index[inst]]
         v = next((v for v in slave.lib.md.modelVariables if v.name == var), None)
         if v is None:
-            import difflib
-
-            names = [v.name for v in slave.lib.md.modelVariables]
-            close = difflib.get_close_matches(var, names, n=1)
+            close = _closest(var, [v.name for v in slave.lib.md.modelVariables])
             raise SimulationError(f"FMU instance '{inst}' has no variable '{var}'"
-                                  + (f" (did you mean '{close[0]}'?)" if close else ""))
+                                  + (f" (did you mean '{close}'?)" if close else ""))
         if v.type not in ("Real", "Float64"):
             raise SimulationError(f"'{name}' is of type {v.type}: get and set take Real variables")
         return f, slave, v
@@ -144,19 +149,15 @@ class Simulation:
         owner, _, field = rest.rpartition(".")
         agents = [a for a in self.scenario.agents if owner in (a.name, a.owner)]
         if not agents or not field:
-            import difflib
-
             owners = list(dict.fromkeys(a.owner for a in self.scenario.agents))
-            close = difflib.get_close_matches(owner, owners, n=1)
+            close = _closest(owner, owners)
             raise SimulationError(f"'{name}': no agent '{owner}' (agents: {', '.join(owners)})"
-                                  + (f"; did you mean '{close[0]}'?" if close else ""))
+                                  + (f"; did you mean '{close}'?" if close else ""))
         fields = STATE + tuple(f.name for f in dataclasses.fields(agents[0]))
         if field not in fields:
-            import difflib
-
-            close = difflib.get_close_matches(field, fields, n=1)
+            close = _closest(field, fields)
             raise SimulationError(f"'{name}': an agent has no field '{field}'"
-                                  + (f" (did you mean '{close[0]}'?)" if close else ""))
+                                  + (f" (did you mean '{close}'?)" if close else ""))
         return agents[0], field
 
     def _set_agent(self, name: str, value: float) -> None:
@@ -243,17 +244,13 @@ class Simulation:
             finally:
                 self.close()
             summ = summary.summarize(self.scenario, self._trace, result)
-            if self._sets:      # the NE was the scenario's (or solved at the start), not the changed plant's
-                t, name, value = self._sets[0]
-                more = f" and {len(self._sets) - 1} more" if len(self._sets) > 1 else ""
-                summ = dataclasses.replace(summ, verdict_reason=(
-                    f"{summ.verdict_reason}; judged against the NE at the start: {name} was set to {value:g} at "
-                    f"t = {t:g} s{more} while it ran"))
-            if self._tuned:
-                t, name, value = self._tuned[0]
-                more = f" and {len(self._tuned) - 1} more" if len(self._tuned) > 1 else ""
-                summ = dataclasses.replace(summ, verdict_reason=(
-                    f"{summ.verdict_reason}; {name} was set to {value:g} at t = {t:g} s{more} while it ran"))
+            # the NE was the scenario's (or solved at the start), not the changed plant's
+            for sets, judged in ((self._sets, "judged against the NE at the start: "), (self._tuned, "")):
+                if sets:
+                    t, name, value = sets[0]
+                    more = f" and {len(sets) - 1} more" if len(sets) > 1 else ""
+                    summ = dataclasses.replace(summ, verdict_reason=(
+                        f"{summ.verdict_reason}; {judged}{name} was set to {value:g} at t = {t:g} s{more} while it ran"))
             self._result = api._from_trace(self.scenario, self._trace, summ)
         return self._result
 
