@@ -41,6 +41,7 @@ from . import scenario as scn
 from . import sweep
 from .files import write_text, write_whole
 from .metrics import exponential_rate
+from .sweep_outputs import csv_text
 from .views import PALETTE
 
 TUNABLE = ("stop_time", "gamma", "epsilon", "a", "kappa", "sigma")   # what every problem's template takes
@@ -364,13 +365,13 @@ def _run_tuned(spec: BenchSpec, executor, *, progress: bool, fresh: bool) -> "Be
             res = aggregate(spec, cs, jobs, renderer=None, write=True, draw=False)
             res.tuned = tuned_rows(res, gains, owns, budget)
             best = BenchResult(spec, [r.best for r in res.tuned if r.best is not None], tuned=res.tuned)
-            write_text(spec.out / "tuned.csv", _csv(best.tuned_table_rows()))
+            write_text(spec.out / "tuned.csv", csv_text(best.tuned_table_rows()))
             write_text(spec.out / "tuned.md", best.tuned_markdown())
             if horizon:
                 rows, got = _rehorizon(spec, res.tuned, horizon, executor, progress, fresh)
                 resumed += got
                 res.horizon_rows = rows
-                write_text(spec.out / "horizon.csv", _csv(rows))
+                write_text(spec.out / "horizon.csv", csv_text(rows))
                 write_text(spec.out / "horizon.md", _markdown(rows))
             renderer.finish(best, spec.out / "bench.png", spec.out / "summary.rrd")
     finally:
@@ -383,12 +384,6 @@ def _markdown(rows: list[list[str]]) -> str:
     """A table (header row first) in markdown, "—" where a cell is empty."""
     head = "| " + " | ".join(rows[0]) + " |\n|" + "---|" * len(rows[0]) + "\n"
     return head + "".join("| " + " | ".join(c or "—" for c in r) + " |\n" for r in rows[1:])
-
-
-def _csv(rows: list[list[str]]) -> str:
-    buf = io.StringIO()
-    csv.writer(buf, lineterminator="\n").writerows(rows)
-    return buf.getvalue()
 
 
 def best_cell(res: "BenchResult", key: tuple, budget: tuple = (0.0, 0.0), gain: float | None = None) \
@@ -895,18 +890,18 @@ def aggregate(spec: BenchSpec, cs: list[Cell], jobs: list, renderer=None, write:
     if not write:
         return res
     spec.out.mkdir(parents=True, exist_ok=True)
-    write_text(spec.out / "bench.csv", _csv(res.rows()))
+    write_text(spec.out / "bench.csv", csv_text(res.rows()))
     write_text(spec.out / "members.csv", members_buf.getvalue())
-    write_text(spec.out / "curves.csv", _csv(curves))
+    write_text(spec.out / "curves.csv", csv_text(curves))
     write_text(spec.out / "bench.md", res.markdown())
     if spec.steps:
         rows = res.step_rows()
-        write_text(spec.out / "steps.csv", _csv(rows))
+        write_text(spec.out / "steps.csv", csv_text(rows))
         write_text(spec.out / "steps.md", _markdown(rows))
     for study, levels, rows_of in (("noise", spec.noise, res.noise_rows), ("delay", spec.delays, res.delay_rows)):
         if levels:
             rows = rows_of()
-            write_text(spec.out / f"{study}.csv", _csv(rows))
+            write_text(spec.out / f"{study}.csv", csv_text(rows))
             write_text(spec.out / f"{study}.md", _markdown(rows))
     from . import provenance
 
