@@ -221,11 +221,17 @@ def sweep(scenario: str | Path, *, out: str | Path | None = None, runs: int | No
 
 def read(path: str | Path) -> RunResult:
     """A recording read back: the same result type as ``run`` (times of the u series)."""
+    from . import recording
+
+    return _result_of(recording.read(path))
+
+
+def _result_of(rec: dict) -> RunResult:
+    """read's RunResult from a recording's entities (recording.read)."""
     import json
 
     from . import recording
 
-    rec = recording.read(path)
     try:
         data = json.loads(rec["/summary_data"]) if isinstance(rec.get("/summary_data"), str) else {}
     except ValueError:
@@ -341,16 +347,17 @@ def write_dsres(to: Path, cols: dict[str, np.ndarray], units: dict[str, str]) ->
     write_whole(to, lambda tmp: savemat(tmp, mat, format="4"))
 
 
-def export_tables(recording_path: str | Path, to: str | Path) -> list[Path]:
+def export_tables(recording_path: str | Path, to: str | Path, rec: dict | None = None) -> list[Path]:
     """A summary recording's tables (a sweep's per grid point table and its histograms, a bench's
     cells and its tuned table), each as CSV or Parquet: the first at ``to``, each other beside it
-    as ``<to's stem>.<table>.<suffix>``. Returns the paths written."""
+    as ``<to's stem>.<table>.<suffix>``. Returns the paths written. ``rec``: the recording as
+    recording.read gave it, where it was read already."""
     from . import recording
     from .sweep_outputs import TABLES
 
     to = Path(to)
     suffix = to.suffix.lower()
-    rec = recording.read(recording_path)
+    rec = recording.read(recording_path) if rec is None else rec
     tables = {k[len(TABLES):]: v for k, v in rec.items() if k.startswith(TABLES) and isinstance(v, str)}
     first = ("tuned", "points", "bench")          # the table a reader wants at ``to``: the summary's own
     tables = dict(sorted(tables.items(), key=lambda kv: (first.index(kv[0]) if kv[0] in first else len(first), kv[0])))
@@ -379,14 +386,24 @@ def export_tables(recording_path: str | Path, to: str | Path) -> list[Path]:
 
 def export(recording_path: str | Path, to: str | Path) -> Path:
     """A recording's trajectories as Parquet, CSV or MATLAB .mat (by the file's ending), and the
-    summary as JSON beside it; a sweep's or bench's summary recording: its tables (export_tables)."""
+    summary as JSON beside it; a sweep's or bench's summary recording: its tables (export_tables).
+    Returns the file at ``to``."""
+    return export_files(recording_path, to)[0]
+
+
+def export_files(recording_path: str | Path, to: str | Path) -> list[Path]:
+    """export's work, the recording read once: every path written (a run's: ``to`` and its JSON;
+    a summary's: its tables)."""
     import json
 
-    res = read(recording_path)
+    from . import recording
+
+    rec = recording.read(recording_path)
+    res = _result_of(rec)
     to = Path(to)
     suffix = to.suffix.lower()
     if not res.agents:          # a sweep's or a bench's summary.rrd: its tables
-        return export_tables(recording_path, to)[0]
+        return export_tables(recording_path, to, rec)
     cols = res.columns()
     to.parent.mkdir(parents=True, exist_ok=True)
     if suffix == ".parquet":
@@ -411,5 +428,6 @@ def export(recording_path: str | Path, to: str | Path) -> Path:
             "verdict_reason": res.verdict_reason, "nash": res.nash,
             "units": {k: v for k, v in res.units.items() if k in cols}, "summary_data": res.summary_data,
             "summary": res.summary_text}
-    to.with_suffix(to.suffix + ".json").write_text(json.dumps(meta, indent=1))
-    return to
+    meta_path = to.with_suffix(to.suffix + ".json")
+    meta_path.write_text(json.dumps(meta, indent=1))
+    return [to, meta_path]

@@ -468,16 +468,15 @@ def cmd_export(args) -> int:
     with open(src, "rb") as fh:
         if fh.read(4) != b"RRF2":
             return _fail(f"{src}: not a rerun recording (a .rrd file that nesc-cosim run wrote)", EXIT_BAD_INPUT)
-    if not api.read(src).agents:          # a sweep's or bench's summary: its tables
-        try:
-            paths = api.export_tables(src, args.to)
-        except ValueError as exc:
-            return _fail(str(exc), EXIT_BAD_INPUT)
+    try:
+        paths = api.export_files(src, args.to)
+    except ValueError as exc:         # a summary without tables, or one asked for a .mat
+        return _fail(str(exc), EXIT_BAD_INPUT)
+    if paths[1:] == [paths[0].with_name(paths[0].name + ".json")]:      # a run's trajectories
+        print(f"{paths[0]} (and {paths[1].name}, the summary)")
+    else:                             # a sweep's or bench's summary: its tables
         print(f"{paths[0]} (the {'tables' if len(paths) > 1 else 'table'} of {src}"
               + (f"; beside it {', '.join(p.name for p in paths[1:])}" if len(paths) > 1 else "") + ")")
-        return 0
-    out = api.export(src, args.to)
-    print(f"{out} (and {out.name}.json, the summary)")
     return 0
 
 
