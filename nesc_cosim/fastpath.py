@@ -350,7 +350,7 @@ def compiled_steps(plan, st, trace, samples, pause: int = -1):
             stopped = k + done < k1      # a strict fault stopped the slice
             k = k + done
             st.faults.word_compiled(ctx.nfaults, st._fault_buf, st._comp_list)   # raises for a strict fault
-            if stopped:
+            if stopped or (k < N and k % NOISE_BLOCK == 0 and st.faults.all_failed()):
                 break
     except FMUError as exc:
         status, message = "failed", str(exc)

@@ -472,6 +472,13 @@ class Faults:
         self.dropped: set = set()
         self.seen = 0                 # faults of the compiled loop already worded
 
+    def all_failed(self) -> bool:
+        """Every member of an ensemble has failed: nothing is left to step. Both engines stop there,
+        at the same block boundary (a failed member's results are its message; its metrics and
+        samples are not read), instead of stepping quiet members to the stop time (a bench's
+        diverging tuning points were 9 % of its compute)."""
+        return not self.strict and all(msg is not None for msg in self.failed)
+
     def fault(self, member: int, name: str, function: str, t: float, detail: str, err=None,
               blamed: bool = False) -> None:
         """An FMU call failed: the FMU's fault, or the controller's when its state u had left its
@@ -714,6 +721,8 @@ def plain_steps(plan: Plan, st: Ensemble, trace: Trace, samples: Samples, pause:
                     errstate = np.errstate(all="ignore")
                     errstate.__enter__()
             t = t0 + k * h
+            if k and k % NOISE_BLOCK == 0 and faults.all_failed():
+                break                    # (the compiled engine stops at the same step: its slices end here)
             hdr[1] = k
             Za, Ua, XIa, Fa, _ = V[cur]
             if bounded:
