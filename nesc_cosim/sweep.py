@@ -510,7 +510,9 @@ def _watchdog(conn, done) -> None:
     threading.Thread(target=watch, daemon=True).start()
 
 
-def _entry(conn, fn, args, parent: int, header) -> None:
+def _serve(inbox, conn, fn, parent: int, header) -> None:
+    """A local worker: tasks from ``inbox``, one at a time, until it closes; each result (or the
+    error) to ``conn``."""
     import faulthandler
     import threading
 
@@ -518,26 +520,38 @@ def _entry(conn, fn, args, parent: int, header) -> None:
 
     faulthandler.disable()  # a crashing FMU is reported by the parent, not dumped here
     _die_with_parent(parent)  # a killed sweep leaves no chunk running
-    done = threading.Event()
-    _PROGRESS.clear()
     _HEADER[:] = [np.frombuffer(header, np.int64, HEADER)]
-    _watchdog(conn, done)
     try:
-        value = fn(*args)
-        done.set()
-        conn.send(("ok", value))
-    except BaseException as exc:  # noqa: BLE001 - the parent reports it
-        done.set()
-        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+        while True:
+            try:
+                args = inbox.recv()
+            except EOFError:
+                return
+            if args is None:              # no more tasks
+                return
+            done = threading.Event()
+            _PROGRESS.clear()
+            _watchdog(conn, done)
+            try:
+                value = fn(*args)
+                done.set()
+                conn.send(("ok", value))
+            except BaseException as exc:  # noqa: BLE001 - the parent reports it
+                done.set()
+                conn.send(("error", f"{type(exc).__name__}: {exc}"))
+                if not isinstance(exc, Exception):
+                    return                # (an interrupt ends the worker too)
     finally:
         from . import plant
 
-        plant.release_own()   # the FMUs this chunk extracted (the process ends without atexit)
+        plant.release_own()   # the FMUs this worker extracted (the process ends without atexit)
 
 
 class LocalExecutor:
-    """Each task in its own forked process, ``workers`` at a time: a task that
-    takes its process down is known exactly."""
+    """Tasks in forked worker processes, ``workers`` of them, each running one task at a time: a
+    task that takes its process down is known exactly, and a new process takes that one's place.
+    A worker serves the tasks of one ``run`` call (as a Dask worker serves many): a fork per task
+    cost ~25 ms each (the fork and the new process's cold start), 1137 times in the tuned bench."""
 
     name = "local processes"
 
@@ -550,23 +564,42 @@ class LocalExecutor:
 
         ctx = mp.get_context("fork")
         todo = list(tasks)
-        running: dict[Any, tuple] = {}
+        idle: list[tuple] = []               # workers waiting for a task
+        running: dict[Any, tuple] = {}       # a busy worker's result end -> (worker, its task)
+
+        def spawn() -> tuple:
+            take, give = ctx.Pipe(duplex=False)
+            recv, send = ctx.Pipe(duplex=False)
+            header = mmap.mmap(-1, HEADER * 8)   # shared with the fork: its breadcrumb outlives it
+            p = ctx.Process(target=_serve, args=(take, send, fn, os.getpid(), header), daemon=True)
+            p.start()
+            take.close()
+            send.close()
+            return p, give, recv, header
+
+        def retire(w: tuple) -> None:
+            w[1].close()
+            w[2].close()
+
         try:
             while todo or running:
                 while todo and len(running) < self.workers:
-                    task = todo.pop(0)
-                    recv, send = ctx.Pipe(duplex=False)
-                    header = mmap.mmap(-1, HEADER * 8)   # shared with the fork: its breadcrumb outlives it
-                    p = ctx.Process(target=_entry, args=(send, fn, task, os.getpid(), header), daemon=True)
-                    p.start()
-                    send.close()
-                    running[recv] = (p, task, header)
+                    w = idle.pop() if idle else spawn()
+                    try:
+                        w[1].send(todo[0])
+                    except OSError:              # it died idle: another takes the task
+                        w[0].join()
+                        retire(w)
+                        continue
+                    running[w[2]] = (w, todo.pop(0))
                 for conn in wait(list(running)):
-                    p, task, header = running.pop(conn)
+                    w, task = running.pop(conn)
+                    p, header = w[0], w[3]
                     try:
                         kind, value = conn.recv()
                     except EOFError:
                         p.join()
+                        retire(w)
                         code = p.exitcode
                         how = f"signal {-code}" if code is not None and code < 0 else f"exit code {code}"
                         try:
@@ -581,13 +614,27 @@ class LocalExecutor:
                         yield task, WorkerDied(f"the worker process died ({how})",
                                                np.frombuffer(header, np.int64, HEADER).copy())
                         continue
-                    finally:
-                        conn.close()
-                    p.join()
+                    if kind == "hung":             # its watchdog ended the process
+                        p.join()
+                        retire(w)
+                    else:
+                        idle.append(w)
                     yield task, (value if kind == "ok" else MemberHung(value) if kind == "hung" else RuntimeError(value))
         finally:
-            for p, _, _ in running.values():
-                p.kill()
+            for w, _ in running.values():
+                w[0].kill()
+            for w in idle:                   # no more tasks: each ends, removing its FMU folders
+                try:
+                    w[1].send(None)
+                except OSError:
+                    pass
+                w[1].close()
+            for w in idle:
+                w[0].join(timeout=10.0)
+                w[2].close()
+            for w, _ in running.values():
+                w[0].join()
+                retire(w)
 
 
 class DaskExecutor:
@@ -780,7 +827,7 @@ def run_many(jobs: list[tuple[SweepSpec, Path]], executor, *, progress: bool = T
     attempts: dict[tuple, int] = {}
     not_run: dict[tuple, str] = {}
     if isinstance(executor, LocalExecutor) and tasks:
-        from . import fastpath, master, plant  # noqa: F401 - loaded once here, inherited by every forked chunk
+        from . import fastpath, master, nash, plant  # noqa: F401 - loaded once here, inherited by every forked chunk
 
         fastpath.available()
         for spec in {id(t[0]): t[0] for t in tasks}.values():   # each FMU extracted and loaded once, here
