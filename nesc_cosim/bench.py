@@ -89,6 +89,8 @@ class BenchSpec:
     steps: tuple = ()           # a step study: every cell at each communication step h (finest last)
     noise: tuple = ()           # a noise study: every cell at each multiple of its template's sigma (increasing)
     delays: tuple = ()          # a delay study: every cell at each measurement delay of its players, s (increasing)
+    step: float = 0.0           # every cell's communication step h, s (0: each template's), its noise's
+                                # intensity kept: sigma x sqrt(h_template / h) per sample
 
 
 MAX_SEEDS = 10_000   # members per cell
@@ -128,6 +130,11 @@ def load(path: str | Path, out: str | Path | None = None, seeds: int | None = No
         raise b.err("steps", "must be a list of at least 3 distinct communication steps in (0, 1] s")
     if steps and (tune or len(gains) > 1):
         raise b.err("steps", "a step study runs one gain: leave tune and several gains out")
+    step = b.number("step", 0.0, positive=True) if b.has("step") else 0.0
+    if step > 1.0:
+        raise b.err("step", f"is {step:g} s; a communication step is in (0, 1] s")
+    if step and steps:
+        raise b.err("step", "a step study gives each cell its steps: leave step out (or steps)")
     noise = b.raw("noise", [])
     if not isinstance(noise, list) or (noise and (len(noise) < 2 or len(set(noise)) != len(noise) or not all(
             isinstance(x, (int, float)) and not isinstance(x, bool) and 0 <= x <= 1e6 for x in noise))):
@@ -173,7 +180,8 @@ def load(path: str | Path, out: str | Path | None = None, seeds: int | None = No
     return BenchSpec(file=path, out=out_dir, seeds=n_seeds, seed=seed, chunk=chunk, tolerance=tol,
                      problems=tuple(probs), algorithms=tuple(algos), gains=tuple(float(g) for g in gains),
                      draw=draw, tune=tune, steps=tuple(sorted((float(h) for h in steps), reverse=True)),
-                     noise=tuple(sorted(float(x) for x in noise)), delays=tuple(sorted(float(x) for x in delays)))
+                     noise=tuple(sorted(float(x) for x in noise)), delays=tuple(sorted(float(x) for x in delays)),
+                     step=float(step))
 
 
 def _read_tune(b, gains_given: bool) -> tuple:
@@ -223,8 +231,15 @@ def cells(spec: BenchSpec, grids: dict | None = None) -> list[Cell]:
             for (gain, own), h, x, dl in ((pt, h, x, dl) for pt in points for h in (spec.steps or (0.0,))
                                           for x in (spec.noise or (None,)) for dl in (spec.delays or (None,))):
                 raw = pb.scenario_dict(kind, algo, dict(params), gain, spec.tolerance, own, dl or 0.0)
-                if h:
-                    raw["run"]["step"] = h
+                at = h or spec.step
+                if at and at != raw["run"]["step"]:
+                    # the noise is one sample per step: sigma^2 h, its intensity (what a controller
+                    # integrating it sees), is kept, so that a step changes the numerics, not the problem
+                    # (per-sample sigma at h = 0.02 doubled the lag-market's times; noise-free, h = 0.02
+                    # is within 1 % of h = 0.0025 there)
+                    if "noise" in raw:
+                        raw["noise"]["sigma"] = raw["noise"]["sigma"] * math.sqrt(raw["run"]["step"] / at)
+                    raw["run"]["step"] = at
                 if x is not None and "noise" in raw:      # the template's sigma, scaled (x 0: no noise)
                     if x == 0:
                         del raw["noise"]

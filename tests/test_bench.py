@@ -352,6 +352,39 @@ def test_a_non_quadratic_cost_shows_the_dithers_predicted_bias(tmp_path):
     np.testing.assert_allclose(means["nesc-full"], [1.0, -1.0], atol=1e-6)
 
 
+def test_a_bench_step_sets_every_cells_step_and_keeps_its_noise_intensity(tmp_path):
+    """[bench] step = h: every cell at h, its measurement noise (one sample per step) at sigma x
+    sqrt(h_template / h), so that sigma^2 h, what a controller integrating it sees, stays the
+    template's; a step study's steps scale the same way. step and steps together are refused."""
+    import math
+    import tomllib
+
+    f = tmp_path / "spec.toml"
+    f.write_text('[bench]\nseeds = 2\nstep = 0.02\nalgorithms = ["nesc", "nesc-full"]\n'
+                 '[problems.market]\nN = 3\n[problems.bilinear]\nN = 2\n')
+    spec = bench.load(f, out=tmp_path / "out")
+    assert spec.step == 0.02
+    for c in bench.cells(spec):
+        raw = tomllib.loads(c.file.read_text())
+        template = problems.scenario_dict(c.problem, c.algorithm, dict(c.params))
+        assert template["run"]["step"] == 0.01 and raw["run"]["step"] == 0.02
+        if "noise" in template:             # the ESC cells (the full-information ones measure no noise)
+            assert raw["noise"]["sigma"] == pytest.approx(template["noise"]["sigma"] * math.sqrt(0.5), rel=1e-15)
+            assert raw["noise"]["sigma"] ** 2 * 0.02 == pytest.approx(template["noise"]["sigma"] ** 2 * 0.01)
+        else:
+            assert "noise" not in raw
+        assert not c.step                   # not a step study: the cells' names and tables say nothing of h
+    study = tmp_path / "study.toml"
+    study.write_text('[bench]\nseeds = 1\nalgorithms = ["nesc"]\nsteps = [0.04, 0.01, 0.0025]\n[problems.market]\nN = 3\n')
+    by = {c.step: tomllib.loads(c.file.read_text())["noise"]["sigma"] for c in bench.cells(bench.load(study, out=tmp_path / "s"))}
+    assert by[0.01] == 250.0 and by[0.04] == pytest.approx(125.0) and by[0.0025] == pytest.approx(500.0)
+    for text, match in (("step = 0.02\nsteps = [0.02, 0.01, 0.005]", "a step study gives each cell its steps"),
+                        ("step = 2.0", "a communication step is in"), ("step = 0", "positive")):
+        f.write_text(f'[bench]\n{text}\n[problems.market]\nN = 3\n')
+        with pytest.raises(scenario.ScenarioError, match=match):
+            bench.load(f, out=tmp_path / "o")
+
+
 @pytest.mark.slow          # (a study: 4 steps x 2 algorithms x the bilinear horizon)
 def test_a_step_study_says_which_results_settle_as_h_shrinks(tmp_path):
     """[bench] steps: every cell at each communication step. NESC's bilinear result settles as
