@@ -619,7 +619,8 @@ class LocalExecutor:
                         retire(w)
                     else:
                         idle.append(w)
-                    yield task, (value if kind == "ok" else MemberHung(value) if kind == "hung" else RuntimeError(value))
+                    yield task, (value if kind == "ok" else MemberHung(value) if kind == "hung"
+                                 else RuntimeError(value))
         finally:
             for w, _ in running.values():
                 w[0].kill()

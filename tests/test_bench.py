@@ -375,8 +375,10 @@ def test_a_bench_step_sets_every_cells_step_and_keeps_its_noise_intensity(tmp_pa
             assert "noise" not in raw
         assert not c.step                   # not a step study: the cells' names and tables say nothing of h
     study = tmp_path / "study.toml"
-    study.write_text('[bench]\nseeds = 1\nalgorithms = ["nesc"]\nsteps = [0.04, 0.01, 0.0025]\n[problems.market]\nN = 3\n')
-    by = {c.step: tomllib.loads(c.file.read_text())["noise"]["sigma"] for c in bench.cells(bench.load(study, out=tmp_path / "s"))}
+    study.write_text('[bench]\nseeds = 1\nalgorithms = ["nesc"]\nsteps = [0.04, 0.01, 0.0025]\n'
+                     '[problems.market]\nN = 3\n')
+    by = {c.step: tomllib.loads(c.file.read_text())["noise"]["sigma"]
+          for c in bench.cells(bench.load(study, out=tmp_path / "s"))}
     assert by[0.01] == 250.0 and by[0.04] == pytest.approx(125.0) and by[0.0025] == pytest.approx(500.0)
     for text, match in (("step = 0.02\nsteps = [0.02, 0.01, 0.005]", "a step study gives each cell its steps"),
                         ("step = 2.0", "a communication step is in"), ("step = 0", "positive")):
