@@ -417,13 +417,14 @@ def _engine_digest() -> bytes:
     return h.digest()
 
 
-def content_key(spec: "SweepSpec", idx: tuple[int, ...]) -> str:
+def content_key(spec: "SweepSpec", idx: tuple[int, ...], first_of=None) -> str:
     """What produced a chunk's results besides the spec: the scenario file's text, the content of
     every FMU its members run (a library plant's FMU is keyed on its sources) and the engine's code
-    and noise stream. A stored chunk whose key differs is run again."""
+    and noise stream. A stored chunk whose key differs is run again. ``first_of(spec)``: member 0's
+    scenario, where the caller has it."""
     h = hashlib.sha256(Path(spec.scenario).read_bytes())
     h.update(_engine_digest())
-    first = member_scenarios(spec, idx[:1])[0]
+    first = first_of(spec) if first_of is not None and idx[0] == 0 else member_scenarios(spec, idx[:1])[0]
     h.update(repr(first.nash).encode())         # the NE the members measured their distance to
     for f in first.fmus:
         h.update(_file_digest(f.path))
@@ -765,7 +766,7 @@ def _read_meta(meta: Path) -> dict | None:
     return old if isinstance(old, dict) else None
 
 
-def _prepare(spec: SweepSpec, out: Path, fresh: bool, retry_failed: bool):
+def _prepare(spec: SweepSpec, out: Path, fresh: bool, retry_failed: bool, first_of=None):
     """The folder of one sweep, checked and marked; returns (chunk folder, tasks still to run,
     members already done, content keys, chunk lengths)."""
     chunk_dir = out / "chunks"
@@ -785,7 +786,7 @@ def _prepare(spec: SweepSpec, out: Path, fresh: bool, retry_failed: bool):
                                  "seed": spec.seed, "chunk": spec.chunk}, indent=1))
     all_chunks = chunks(spec)
     chunk_len = {cid: len(idx) for cid, idx in all_chunks}
-    keys = {cid: content_key(spec, idx) for cid, idx in all_chunks}
+    keys = {cid: content_key(spec, idx, first_of) for cid, idx in all_chunks}
 
     def valid(cid: int, content: str, d: dict) -> bool:
         if keys.get(cid) != content:
@@ -805,15 +806,24 @@ def run_many(jobs: list[tuple[SweepSpec, Path]], executor, *, progress: bool = T
     tasks: list[tuple] = []
     resumed = total = 0
     cost: dict[int, float] = {}
+    firsts: dict[int, scn.Scenario] = {}
+
+    def first_of(spec: SweepSpec) -> scn.Scenario:
+        """Member 0's scenario, built once per sweep here (its content key, the chunks' order and the
+        FMUs loaded before forking each needed it: a tuned bench's parent built each cell's 4 times)."""
+        if id(spec) not in firsts:
+            firsts[id(spec)] = member_scenarios(spec, (0,))[0]
+        return firsts[id(spec)]
+
     with scn.shared_fmus():   # every chunk's content key and member looks the same few FMUs up: once each
-        prepared = [(spec, _prepare(spec, Path(out), fresh, retry_failed)) for spec, out in jobs]
+        prepared = [(spec, _prepare(spec, Path(out), fresh, retry_failed, first_of)) for spec, out in jobs]
     for spec, (chunk_dir, t, r, keys, chunk_len) in prepared:
         per[id(spec)] = (chunk_dir, keys, chunk_len)
         tasks += t
         resumed += r
         total += spec.n_members
-        if len(jobs) > 1:
-            base = scn.load(spec.scenario, list(spec.sets))
+        if len(jobs) > 1 and t:
+            base = first_of(spec)
             cost[id(spec)] = base.n_steps * (len(base.agents) + len(base.fmus))
     if cost:   # the longest chunks first: no worker is left waiting on one long last chunk
         tasks.sort(key=lambda task: -cost[id(task[0])] * len(task[2]))
@@ -831,11 +841,13 @@ def run_many(jobs: list[tuple[SweepSpec, Path]], executor, *, progress: bool = T
         from . import fastpath, master, nash, plant  # noqa: F401 - loaded once here, inherited by every forked chunk
 
         fastpath.available()
-        for spec in {id(t[0]): t[0] for t in tasks}.values():   # each FMU extracted and loaded once, here
-            for f in member_scenarios(spec, (0,))[0].fmus:
-                plant.library(f.path, f.kind)
-            # (the step loop built for the structure is compiled by the first chunk that needs it,
-            # under a lock; the others wait for it and then load it from the cache)
+        with scn.shared_fmus():
+            fmus = {(f.path, f.kind): None for spec in {id(t[0]): t[0] for t in tasks}.values()
+                    for f in first_of(spec).fmus}
+        for path, kind in fmus:          # each FMU extracted and loaded once, here
+            plant.library(path, kind)
+        # (the step loop built for the structure is compiled by the first chunk that needs it,
+        # under a lock; the others wait for it and then load it from the cache)
     workers = getattr(executor, "workers", 2)
     finished = 0
 
