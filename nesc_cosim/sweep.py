@@ -582,17 +582,20 @@ class LocalExecutor:
             w[1].close()
             w[2].close()
 
+        def dispatch() -> None:
+            while todo and len(running) < self.workers:
+                w = idle.pop() if idle else spawn()
+                try:
+                    w[1].send(todo[0])
+                except OSError:              # it died idle: another takes the task
+                    w[0].join()
+                    retire(w)
+                    continue
+                running[w[2]] = (w, todo.pop(0))
+
         try:
             while todo or running:
-                while todo and len(running) < self.workers:
-                    w = idle.pop() if idle else spawn()
-                    try:
-                        w[1].send(todo[0])
-                    except OSError:              # it died idle: another takes the task
-                        w[0].join()
-                        retire(w)
-                        continue
-                    running[w[2]] = (w, todo.pop(0))
+                dispatch()
                 for conn in wait(list(running)):
                     w, task = running.pop(conn)
                     p, header = w[0], w[3]
@@ -620,6 +623,7 @@ class LocalExecutor:
                         retire(w)
                     else:
                         idle.append(w)
+                    dispatch()                     # its next chunk runs while this one is stored
                     yield task, (value if kind == "ok" else MemberHung(value) if kind == "hung"
                                  else RuntimeError(value))
         finally:
