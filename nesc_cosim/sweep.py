@@ -582,20 +582,17 @@ class LocalExecutor:
             w[1].close()
             w[2].close()
 
-        def dispatch() -> None:
-            while todo and len(running) < self.workers:
-                w = idle.pop() if idle else spawn()
-                try:
-                    w[1].send(todo[0])
-                except OSError:              # it died idle: another takes the task
-                    w[0].join()
-                    retire(w)
-                    continue
-                running[w[2]] = (w, todo.pop(0))
-
         try:
             while todo or running:
-                dispatch()
+                while todo and len(running) < self.workers:
+                    w = idle.pop() if idle else spawn()
+                    try:
+                        w[1].send(todo[0])
+                    except OSError:              # it died idle: another takes the task
+                        w[0].join()
+                        retire(w)
+                        continue
+                    running[w[2]] = (w, todo.pop(0))
                 for conn in wait(list(running)):
                     w, task = running.pop(conn)
                     p, header = w[0], w[3]
@@ -623,7 +620,6 @@ class LocalExecutor:
                         retire(w)
                     else:
                         idle.append(w)
-                    dispatch()                     # its next chunk runs while this one is stored
                     yield task, (value if kind == "ok" else MemberHung(value) if kind == "hung"
                                  else RuntimeError(value))
         finally:
