@@ -236,7 +236,7 @@ def cells(spec: BenchSpec, grids: dict | None = None) -> list[Cell]:
                     # the noise is one sample per step: sigma^2 h, its intensity (what a controller
                     # integrating it sees), is kept, so that a step changes the numerics, not the problem
                     # (per-sample sigma at h = 0.02 doubled the lag-market's times; noise-free, h = 0.02
-                    # is within 1 % of h = 0.0025 there)
+                    # is within 2 % of h = 0.0025 there)
                     if "noise" in raw:
                         raw["noise"]["sigma"] = raw["noise"]["sigma"] * math.sqrt(raw["run"]["step"] / at)
                     raw["run"]["step"] = at

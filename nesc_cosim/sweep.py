@@ -28,7 +28,7 @@ import time as _time
 import tomllib
 import types
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Iterator, NamedTuple
 
 import numpy as np
 
@@ -548,6 +548,14 @@ def _serve(inbox, conn, fn, parent: int, header) -> None:
         plant.release_own()   # the FMUs this worker extracted (the process ends without atexit)
 
 
+class _Worker(NamedTuple):
+    """A local worker process and its ends: ``inbox`` (tasks to it), ``results`` (from it)."""
+    process: Any
+    inbox: Any
+    results: Any
+    header: mmap.mmap            # its breadcrumb, shared: it outlives the process
+
+
 class LocalExecutor:
     """Tasks in forked worker processes, ``workers`` of them, each running one task at a time: a
     task that takes its process down is known exactly, and a new process takes that one's place.
@@ -565,10 +573,10 @@ class LocalExecutor:
 
         ctx = mp.get_context("fork")
         todo = list(tasks)
-        idle: list[tuple] = []               # workers waiting for a task
+        idle: list[_Worker] = []             # workers waiting for a task
         running: dict[Any, tuple] = {}       # a busy worker's result end -> (worker, its task)
 
-        def spawn() -> tuple:
+        def spawn() -> _Worker:
             take, give = ctx.Pipe(duplex=False)
             recv, send = ctx.Pipe(duplex=False)
             header = mmap.mmap(-1, HEADER * 8)   # shared with the fork: its breadcrumb outlives it
@@ -576,26 +584,26 @@ class LocalExecutor:
             p.start()
             take.close()
             send.close()
-            return p, give, recv, header
+            return _Worker(p, give, recv, header)
 
-        def retire(w: tuple) -> None:
-            w[1].close()
-            w[2].close()
+        def retire(w: _Worker) -> None:
+            w.inbox.close()
+            w.results.close()
 
         try:
             while todo or running:
                 while todo and len(running) < self.workers:
                     w = idle.pop() if idle else spawn()
                     try:
-                        w[1].send(todo[0])
+                        w.inbox.send(todo[0])
                     except OSError:              # it died idle: another takes the task
-                        w[0].join()
+                        w.process.join()
                         retire(w)
                         continue
-                    running[w[2]] = (w, todo.pop(0))
+                    running[w.results] = (w, todo.pop(0))
                 for conn in wait(list(running)):
                     w, task = running.pop(conn)
-                    p, header = w[0], w[3]
+                    p, header = w.process, w.header
                     try:
                         kind, value = conn.recv()
                     except EOFError:
@@ -624,18 +632,17 @@ class LocalExecutor:
                                  else RuntimeError(value))
         finally:
             for w, _ in running.values():
-                w[0].kill()
+                w.process.kill()
             for w in idle:                   # no more tasks: each ends, removing its FMU folders
                 try:
-                    w[1].send(None)
+                    w.inbox.send(None)
                 except OSError:
                     pass
-                w[1].close()
             for w in idle:
-                w[0].join(timeout=10.0)
-                w[2].close()
+                w.process.join(timeout=10.0)
+                retire(w)
             for w, _ in running.values():
-                w[0].join()
+                w.process.join()
                 retire(w)
 
 
