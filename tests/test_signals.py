@@ -6,6 +6,7 @@ is left behind."""
 
 from __future__ import annotations
 
+import ctypes
 import os
 import signal
 import subprocess
@@ -46,9 +47,42 @@ echo "$rc $(( ($(date +%s%N) - t0) / 1000000 ))"
     return str(path)
 
 
-def _zombies() -> int:
-    return sum(1 for line in subprocess.run(["ps", "-eo", "stat"], capture_output=True, text=True).stdout.split()
-               if line.startswith("Z"))
+class _Adopting:
+    """This process made the subreaper of its descendants (Linux PR_SET_CHILD_SUBREAPER) for the
+    block: a process the run leaves behind (a child the CLI did not reap, a helper it started) is
+    reparented here instead of to PID 1, and ``left()`` lists those, zombie or alive. Counting the
+    machine's zombies instead failed in CI now and then: another test's orphan, exited and not yet
+    reaped by this host's PID 1 (which reaps every few seconds), counted as ours."""
+
+    PR_SET_CHILD_SUBREAPER = 36
+
+    def __enter__(self):
+        self.prctl = ctypes.CDLL(None, use_errno=True).prctl
+        assert self.prctl(self.PR_SET_CHILD_SUBREAPER, 1) == 0, os.strerror(ctypes.get_errno())
+        self.before = self._children()
+        return self
+
+    def __exit__(self, *exc):
+        self.prctl(self.PR_SET_CHILD_SUBREAPER, 0)
+        for pid, stat, _ in self._children():        # reap what was adopted: no zombie outlives the test
+            if stat.startswith("Z"):
+                try:
+                    os.waitpid(pid, os.WNOHANG)
+                except ChildProcessError:
+                    pass
+        return False
+
+    @staticmethod
+    def _children() -> set[tuple[int, str, str]]:
+        out = subprocess.run(["ps", "-o", "pid=,stat=,args=", "--ppid", str(os.getpid())], capture_output=True,
+                             text=True).stdout
+        rows = {(int(pid), stat, args) for pid, stat, args in (line.split(None, 2) for line in out.splitlines())}
+        return {r for r in rows if r[2] != "ps -o pid=,stat=,args= --ppid " + str(os.getpid())}
+
+    def left(self) -> list[str]:
+        """The processes reparented here since the block began, as "pid stat args"."""
+        old = {pid for pid, _, _ in self.before}
+        return [f"{pid} {stat} {args}" for pid, stat, args in sorted(self._children()) if pid not in old]
 
 
 @pytest.mark.parametrize("sig,code", [("TERM", 143), pytest.param("HUP", 129, marks=pytest.mark.slow)])   # (3 s each)
@@ -56,9 +90,11 @@ def test_a_script_that_ignores_sigint_can_still_stop_a_run(tmp_path, sig, code):
     """bash gives background jobs SIGINT ignored, and the child inherited it: the parent's
     forwarded signal was lost and the run went on to its end with exit 0. The child sets its own
     handlers now: the run stops within seconds, the recording is whole up to that time."""
-    zombies = _zombies()
-    r = subprocess.run(["bash", _script(tmp_path, ["run", str(SCENARIOS / "fixed_demand.toml"), *LONG], sig)],
-                       capture_output=True, text=True, timeout=120)
+    with _Adopting() as adopted:
+        r = subprocess.run(["bash", _script(tmp_path, ["run", str(SCENARIOS / "fixed_demand.toml"), *LONG], sig)],
+                           capture_output=True, text=True, timeout=120)
+        time.sleep(0.3)
+        left = adopted.left()
     rc, waited = r.stdout.split()
     err = (tmp_path / "stderr").read_text()
     assert int(rc) == code, err
@@ -68,8 +104,7 @@ def test_a_script_that_ignores_sigint_can_still_stop_a_run(tmp_path, sig, code):
     rec = recording.read(tmp_path / "run.rrd")
     t, _ = rec["/u/producer1"]
     assert 100 < t.max() < 3e6
-    time.sleep(0.3)
-    assert _zombies() <= zombies                 # the child reaped (and no resource tracker left over)
+    assert left == []       # the child reaped, no resource tracker or other helper left behind
 
 
 def test_a_group_sigterm_names_the_signal_and_the_true_time(tmp_path):
