@@ -439,28 +439,54 @@ def kinds(quick: bool) -> str:
             "against the C limit\n" + table(rows) + "\n\n" + table(rows2))
 
 
+def _timing_executor(workers: int):
+    """A LocalExecutor that also adds up the wall during which its workers had chunks (from each
+    run() call to its last result): the rest of a bench's wall is the parent's alone (preparing
+    the cells before the first chunk, the tables and the figure after the last)."""
+    from nesc_cosim import sweep
+
+    class Timing(sweep.LocalExecutor):
+        busy = 0.0
+
+        def run(self, fn, tasks):
+            t0 = time.perf_counter()
+            try:
+                yield from super().run(fn, tasks)
+            finally:
+                self.busy += time.perf_counter() - t0
+
+    return Timing(workers)
+
+
 def matrix(quick: bool) -> str:
     """The shipped benchmark matrix (scenarios/bench/matrix.toml) on 2 local workers and on 1,
     each from scratch (no stored results), interleaved."""
-    from nesc_cosim import bench, sweep
+    from nesc_cosim import bench
 
     seeds = 1 if quick else None
     walls = {1: Sample(), 2: Sample()}
+    busy: dict[int, list[float]] = {1: [], 2: []}
     cells = members = 0
     for _ in range(REPEATS):
         for workers in (2, 1):
             with tempfile.TemporaryDirectory() as tmp:
                 spec = bench.load(SCENARIOS / "bench" / "matrix.toml", out=tmp, seeds=seeds)
-                w, c, res = timed(lambda: bench.run(spec, sweep.LocalExecutor(workers), progress=False))
+                ex = _timing_executor(workers)
+                w, c, res = timed(lambda: bench.run(spec, ex, progress=False))
                 walls[workers].add(w, c)
+                busy[workers].append(ex.busy)
                 cells, members = len(res.cells), sum(r.members for r in res.cells)
     rows = [("local workers", "cells", "members", "wall s (median)", "min", "max", "CPU s (this process)",
-             "speed-up over 1 worker")]
+             "parent alone s", "speed-up over 1 worker", "of the workers' part")]
+    alone = {k: statistics.median(w - b for w, b in zip(walls[k].wall, busy[k])) for k in (1, 2)}
     for workers in (1, 2):
-        rows.append((workers, cells, members, *walls[workers].cells(fmt="{:.2f}"),
-                     f"{walls[1].med / walls[workers].med:.2f}"))
+        rows.append((workers, cells, members, *walls[workers].cells(fmt="{:.2f}"), f"{alone[workers]:.2f}",
+                     f"{walls[1].med / walls[workers].med:.2f}",
+                     f"{statistics.median(busy[1]) / statistics.median(busy[workers]):.2f}"))
     return (f"7. the benchmark matrix (scenarios/bench/matrix.toml{', 1 seed' if quick else ''}), from scratch "
-            "(target: 2 workers >= 1.8x faster than 1)\n" + table(rows))
+            "(target: 2 workers >= 1.8x faster than 1; 'parent alone' is the wall before the first chunk and after "
+            "the last, the figure drawn: no worker runs then, so it bounds a small matrix's speed-up)\n"
+            + table(rows))
 
 
 def tuned(quick: bool) -> str:

@@ -305,7 +305,8 @@ def run(spec: BenchSpec, executor, *, progress: bool = True, fresh: bool = False
             cs = cells(spec)
             jobs = [(_sweep_of(spec, c), spec.out / "cells" / c.file.stem) for c in cs]
             resumed = sweep.run_many(jobs, executor, progress=progress, fresh=fresh,
-                                     desc=f"bench {spec.file.stem}", on_tail=renderer.start)
+                                     desc=f"bench {spec.file.stem}", on_tail=renderer.start,
+                                     on_stored=_judging(spec, cs, jobs))
             result = aggregate(spec, cs, jobs, renderer)
     finally:
         renderer.close()
@@ -354,9 +355,10 @@ def _run_tuned(spec: BenchSpec, executor, *, progress: bool, fresh: bool) -> "Be
                 new = [j for c, j in zip(cs, jobs) if c.file not in ran]
                 # (fresh: every round's new cells start over too, the widened and the own ones; cells
                 # already run by this call are not in new)
+                new_cells = [c for c in cs if c.file not in ran]
                 got = sweep.run_many(new, executor, progress=progress, fresh=fresh,
                                      desc=f"bench {spec.file.stem} (" + ("own parameters" if owns else "tuning") + ")",
-                                     on_tail=renderer.start)
+                                     on_tail=renderer.start, on_stored=_judging(spec, new_cells, new))
                 resumed += got
                 ran |= {c.file for c in cs}
                 res = aggregate(spec, cs, jobs, write=False)
@@ -393,6 +395,20 @@ def _run_tuned(spec: BenchSpec, executor, *, progress: bool, fresh: bool) -> "Be
         renderer.close()
     res.resumed = resumed
     return res
+
+
+def _judging(spec: BenchSpec, cs: list[Cell], jobs: list):
+    """run_many's on_stored: the cell whose last member was just stored is judged now, while the
+    workers run the others (the aggregate after the last chunk then finds it in _cell_members'
+    memo). The matrix's parent judged 100 cells after the run, 1.2 s of a 2-worker run's 19 s
+    during which both cores had nothing else to do. A failure here is left to the aggregate, which
+    judges the cell again and reports it."""
+    def judge(i: int) -> None:
+        try:
+            _cell_members(spec, cs[i], jobs[i][0], Path(jobs[i][1]))
+        except Exception:  # noqa: BLE001 - only a head start: aggregate() computes it again and says why
+            pass
+    return judge
 
 
 def _markdown(rows: list[list[str]]) -> str:
@@ -462,7 +478,8 @@ def _rehorizon(spec: BenchSpec, tuned: list, factor: float, executor, progress: 
     hs = dataclasses.replace(spec, problems=tuple(problems), algorithms=tuple(dict.fromkeys(a for _, a in grids)))
     cs = cells(hs, {(p, a): grids.get((p, a), []) for p, _, _ in hs.problems for a in hs.algorithms})
     jobs = [(_sweep_of(hs, c), spec.out / "cells" / c.file.stem) for c in cs]
-    got = sweep.run_many(jobs, executor, progress=progress, fresh=fresh, desc=f"bench {spec.file.stem} (horizons)")
+    got = sweep.run_many(jobs, executor, progress=progress, fresh=fresh, desc=f"bench {spec.file.stem} (horizons)",
+                         on_stored=_judging(hs, cs, jobs))
     res = aggregate(hs, cs, jobs, write=False)
     rows = [head]
     for r in res.cells:

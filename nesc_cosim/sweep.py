@@ -590,17 +590,20 @@ class LocalExecutor:
             w.inbox.close()
             w.results.close()
 
+        def dispatch() -> None:
+            while todo and len(running) < self.workers:
+                w = idle.pop() if idle else spawn()
+                try:
+                    w.inbox.send(todo[0])
+                except OSError:              # it died idle: another takes the task
+                    w.process.join()
+                    retire(w)
+                    continue
+                running[w.results] = (w, todo.pop(0))
+
         try:
             while todo or running:
-                while todo and len(running) < self.workers:
-                    w = idle.pop() if idle else spawn()
-                    try:
-                        w.inbox.send(todo[0])
-                    except OSError:              # it died idle: another takes the task
-                        w.process.join()
-                        retire(w)
-                        continue
-                    running[w.results] = (w, todo.pop(0))
+                dispatch()
                 for conn in wait(list(running)):
                     w, task = running.pop(conn)
                     p, header = w.process, w.header
@@ -628,6 +631,7 @@ class LocalExecutor:
                         retire(w)
                     else:
                         idle.append(w)
+                    dispatch()          # its next task runs while the caller stores this one's result
                     yield task, (value if kind == "ok" else MemberHung(value) if kind == "hung"
                                  else RuntimeError(value))
         finally:
@@ -806,9 +810,11 @@ def _prepare(spec: SweepSpec, out: Path, fresh: bool, retry_failed: bool, first_
 
 
 def run_many(jobs: list[tuple[SweepSpec, Path]], executor, *, progress: bool = True, fresh: bool = False,
-             retry_failed: bool = False, desc: str = "", on_tail=None) -> int:
+             retry_failed: bool = False, desc: str = "", on_tail=None, on_stored=None) -> int:
     """The chunks of several sweeps through one executor (so that all workers stay busy across
-    them), each stored in its own folder as it finishes. Returns the members resumed."""
+    them), each stored in its own folder as it finishes. ``on_stored(i)`` is called once the i-th
+    job's last member is stored, while the workers run the others (a bench judges its cell there
+    rather than after the last chunk). Returns the members resumed."""
     per: dict[int, tuple] = {}
     tasks: list[tuple] = []
     resumed = total = 0
@@ -824,8 +830,11 @@ def run_many(jobs: list[tuple[SweepSpec, Path]], executor, *, progress: bool = T
 
     with scn.shared_fmus():   # every chunk's content key and member looks the same few FMUs up: once each
         prepared = [(spec, _prepare(spec, Path(out), fresh, retry_failed, first_of)) for spec, out in jobs]
-    for spec, (chunk_dir, t, r, keys, chunk_len) in prepared:
+    waiting: dict[int, list] = {}       # a job with members to run -> [members not stored yet, its index]
+    for j, (spec, (chunk_dir, t, r, keys, chunk_len)) in enumerate(prepared):
         per[id(spec)] = (chunk_dir, keys, chunk_len)
+        if t:
+            waiting[id(spec)] = [sum(len(task[2]) for task in t), j]
         tasks += t
         resumed += r
         total += spec.n_members
@@ -898,6 +907,10 @@ def run_many(jobs: list[tuple[SweepSpec, Path]], executor, *, progress: bool = T
                     _save(chunk_dir / f"{name}.npz", {**value, "content": np.array(keys[cid])})
                     if bar is not None:
                         bar.update(len(idx))
+                    left = waiting[id(spec)]
+                    left[0] -= len(idx)
+                    if left[0] == 0 and on_stored is not None:
+                        on_stored(left[1])
             tasks, finished = retry, 0
     finally:
         if bar is not None:

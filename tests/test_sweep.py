@@ -477,3 +477,24 @@ def test_export_of_a_sweep_summary_writes_its_tables(local_result, cli, tmp_path
         int(line.rsplit(",", 1)[1]) for line in (res.out / "histograms.csv").read_text().splitlines()[1:]]
     r = cli("export", str(res.out / "summary.rrd"), "--to", str(tmp_path / "s.mat"))
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and ".csv or .parquet" in r.stderr
+
+
+def test_run_many_says_when_each_sweeps_last_member_is_stored(tmp_path):
+    """on_stored(i) comes once per sweep with members to run, after the last of its members is
+    stored (a bench judges the cell there while the workers run the others); a sweep resumed whole
+    gets none."""
+    jobs = [(small_spec(tmp_path / f"s{i}", runs=r, window=10.0, sets=NEAR_NE[:1] + [("run.stop_time", 30.0)]),
+             tmp_path / f"s{i}")
+            for i, r in enumerate((2, 5))]
+    seen = []
+
+    def stored(i):
+        spec, out = jobs[i]
+        done = sweep._load_done(Path(out) / "chunks")
+        seen.append((i, sorted(done) == list(range(spec.n_members))))
+
+    sweep.run_many(jobs, sweep.LocalExecutor(2), progress=False, on_stored=stored)
+    assert sorted(seen) == [(0, True), (1, True)]
+    seen.clear()
+    assert sweep.run_many(jobs, sweep.LocalExecutor(2), progress=False, on_stored=stored) == 4 + 10
+    assert seen == []
