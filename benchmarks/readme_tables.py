@@ -4,8 +4,9 @@ OUT is the folder of ``nesc-cosim bench SPEC`` (bench/matrix/ or bench/tuned/). 
 prints the matrix table (per problem and algorithm "converged/members, median time to the NE",
 with the diverged and failed seeds), from tuned.csv the tuned one ("median @ best gain", "+" / "-" where
 the best is still at the grid's upper / lower edge, and ", ε×2" where the best multiplier of the
-algorithm's own parameter is not 1) and the worst agent's median regret at those cells, each as
-README shows it; nothing is rerun, so the tables
+algorithm's own parameter is not 1), the worst agent's median regret at those cells, and per
+problem the payoff-based schemes that the seeds cannot rank apart from the fastest (the median's
+>= 95 % order-statistic intervals overlapping), each as README shows it; nothing is rerun, so the tables
 of README's "A benchmark matrix" section come back from a bench's files in one command.
 """
 
@@ -57,6 +58,42 @@ def regret_cell(r: dict) -> str:
     return "—" if not x or not r["best gain"] else ("∞" if x == "inf" else f"{float(x):.3g}")
 
 
+LOW, HIGH = "time to NE median >=95 % low s", "time to NE median >=95 % high s"
+
+
+def _t(x: str) -> str:
+    return "∞" if x == "inf" else f"{float(x):.0f}"
+
+
+def _ranked(r: dict) -> str:
+    text = f"{r['algorithm']} {float(r['time to NE median s']):.0f} s"
+    return text + (f" [{_t(r[LOW])}, {_t(r[HIGH])}]" if r[LOW] else "")
+
+
+def ranking(rows: list[dict]) -> str:
+    """Per problem, the fastest payoff-based scheme at its best point (median, and the median's
+    >= 95 % order-statistic interval over the seeds), the payoff-based schemes whose interval
+    overlaps it (these seeds do not tell them apart from it) and how many are slower beyond it.
+    Overlapping intervals are the conservative reading: two that overlap may still differ."""
+    from nesc_cosim.problems import FULL
+
+    out = ["| problem | fastest payoff-based: median [interval] | not told apart from it | slower, intervals apart |",
+           "|---|---|---|---|"]
+    for p in dict.fromkeys(r["problem"] for r in rows):
+        ok = [r for r in rows if r["problem"] == p and r["algorithm"] not in FULL and r["best gain"]
+              and r["time to NE median s"]]
+        if not ok:
+            out.append(f"| {p} | — | — | — |")
+            continue
+        ok.sort(key=lambda r: float(r["time to NE median s"]))
+        best = ok[0]
+        top = float(best[HIGH]) if best[HIGH] else float("inf")
+        tied = [r for r in ok[1:] if not r[LOW] or float(r[LOW]) <= top]     # (no interval: not told apart)
+        apart = len(ok) - 1 - len(tied)
+        out.append(f"| {p} | {_ranked(best)} | " + (", ".join(_ranked(r) for r in tied) or "none") + f" | {apart} |")
+    return "\n".join(out)
+
+
 def tables(out: Path) -> str:
     parts = []
     if (out / "tuned.csv").is_file():
@@ -64,6 +101,8 @@ def tables(out: Path) -> str:
         parts.append(_grid(rows, tuned_cell))
         if rows and REGRET in rows[0]:
             parts.append(_grid(rows, regret_cell))
+        if rows and LOW in rows[0]:
+            parts.append(ranking(rows))
     elif (out / "bench.csv").is_file():
         parts.append(_grid(list(csv.DictReader((out / "bench.csv").open())), matrix_cell))
     else:

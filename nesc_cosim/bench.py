@@ -471,8 +471,8 @@ def _rehorizon(spec: BenchSpec, tuned: list, factor: float, executor, progress: 
                 grids[(new, t.algorithm)] = [t.best.cell.point]
     owned = _owned(spec)
     head = ["problem", "horizon s", "algorithm", "gain"] + (["own x"] if owned else []) + [
-        "converged", "members", "time to NE q1 s", "time to NE median s", "time to NE q3 s", "censored",
-        "final distance median"]
+        "converged", "members", "time to NE q1 s", "time to NE median s", "time to NE q3 s", *MEDIAN_HEAD,
+        "censored", "final distance median"]
     if not problems:
         return [head], 0
     hs = dataclasses.replace(spec, problems=tuple(problems), algorithms=tuple(dict.fromkeys(a for _, a in grids)))
@@ -484,10 +484,12 @@ def _rehorizon(spec: BenchSpec, tuned: list, factor: float, executor, progress: 
     rows = [head]
     for r in res.cells:
         q1, med, q3 = r.quartiles(r.t_ne)
+        lo, hi, _ = r.median_interval(r.t_ne)
         p = names[r.cell.problem]
         rows.append([p, f"{horizons[p]:g}", r.cell.algorithm, f"{r.cell.gain:g}"]
                     + ([f"{r.cell.own:g}"] if owned else []) + [str(r.verdicts.get("converged", 0)),
-                     str(r.members), _fmt_t(q1), _fmt_t(med), _fmt_t(q3), str(sum(1 for t in r.t_ne if t == math.inf)),
+                     str(r.members), _fmt_t(q1), _fmt_t(med), _fmt_t(q3), _fmt_end(lo), _fmt_end(hi),
+                     str(sum(1 for t in r.t_ne if t == math.inf)),
                      _fmt(r.median(r.final_error))])
     return rows, got
 
@@ -585,6 +587,31 @@ def member_metrics(sc, mm: dict | None, status: str, problem: str = "", params: 
 
 
 COLUMNS = ("final_error", "ripple", "bias", "integrated_error", "gap", "rate", "regret")
+MEDIAN_LEVEL = 0.95      # the least coverage of the median's interval in the tables
+MEDIAN_HEAD = ("time to NE median >=95 % low s", "time to NE median >=95 % high s")
+
+
+def median_interval(xs: list, level: float = MEDIAN_LEVEL) -> tuple[float, float, float]:
+    """A distribution-free interval for the median of what the seeds sample: the k-th smallest and
+    the k-th largest of n values, k the largest with P(x_(k) <= m <= x_(n+1-k)) = 1 - 2 P(B <= k - 1)
+    >= level, B ~ Binomial(n, 1/2) (the order-statistic interval; e.g. Hollander, Wolfe & Chicken,
+    Nonparametric Statistical Methods, 3rd ed., sec. 3.6). It needs no model of the times and
+    takes censored seeds (inf) as they are: an upper end at inf says the seeds do not bound the
+    median from above. At 10 seeds it is (2nd, 9th), coverage 97.9 %; below 6 seeds no k reaches
+    95 % and it is (nan, nan). Returns (low, high, its coverage). A bootstrap would be the other
+    choice; for the median of 10 values its percentile interval undercovers, and it cannot say
+    more than the order statistics do."""
+    n = len(xs)
+    k, cover = 0, math.nan
+    for j in range(1, n // 2 + 1):
+        c = 1.0 - 2.0 * sum(math.comb(n, i) for i in range(j)) / 2.0 ** n
+        if c < level:
+            break
+        k, cover = j, c
+    if k == 0:
+        return math.nan, math.nan, math.nan
+    v = sorted(float(x) for x in xs)
+    return v[k - 1], v[n - k], cover
 
 
 @dataclasses.dataclass
@@ -617,6 +644,10 @@ class CellResult:
         # (the lower upper quartile of 2 seeds is the smaller one, below their mean: kept at the median)
         return min(float(q[0]), med), med, max(float(q[1]), med)
 
+    def median_interval(self, xs: list) -> tuple[float, float, float]:
+        """The median's distribution-free interval over the seeds (median_interval)."""
+        return median_interval(xs)
+
 
 @dataclasses.dataclass
 class BenchResult:
@@ -627,7 +658,7 @@ class BenchResult:
     horizon_rows: list = dataclasses.field(default_factory=list)   # tune.horizon: the re-run at new horizons
 
     TUNED_HEAD = ("problem", "algorithm", "best gain", "at the grid's edge", "gains searched", "converged",
-                  "members", "time to NE q1 s", "time to NE median s", "time to NE q3 s", "ripple median",
+                  "members", "time to NE q1 s", "time to NE median s", "time to NE q3 s", *MEDIAN_HEAD, "ripple median",
                   "bias median", "time at the lower gain / best", "time at the higher gain / best",
                   "regret median (worst agent) cost s")
     OWN_HEAD = ("own parameter", "best own x", "at the own grid's edge", "own x searched",
@@ -643,11 +674,13 @@ class BenchResult:
                     _fmt_ratio(t.own_higher, t.own_higher_why)] if owned else [])
             if b is None:
                 out.append([t.problem, t.algorithm, "", "", " ".join(f"{g:g}" for g in t.gains), "0", "", "", "", "",
-                            "", "", "", "", ""] + own)
+                            "", "", "", "", "", "", ""] + own)
                 continue
             q1, med, q3 = b.quartiles(b.t_ne)
+            lo, hi, _ = b.median_interval(b.t_ne)
             out.append([t.problem, t.algorithm, f"{b.cell.gain:g}", t.edge, " ".join(f"{g:g}" for g in t.gains),
                         str(b.verdicts.get("converged", 0)), str(b.members), _fmt_t(q1), _fmt_t(med), _fmt_t(q3),
+                        _fmt_end(lo), _fmt_end(hi),
                         _fmt(b.median(b.ripple)), _fmt(b.median(b.bias)), _fmt_ratio(t.lower, t.lower_why),
                         _fmt_ratio(t.higher, t.higher_why), _fmt(b.median(b.regret))] + own)
         return out
@@ -665,7 +698,7 @@ class BenchResult:
         return _markdown(self.tuned_table_rows())
 
     HEAD = ("problem", "algorithm", "gain", "members", "converged", "not converged", "no NE known", "cannot judge",
-            "failed", DIVERGED, "time to NE q1 s", "time to NE median s", "time to NE q3 s", "censored",
+            "failed", DIVERGED, "time to NE q1 s", "time to NE median s", "time to NE q3 s", *MEDIAN_HEAD, "censored",
             "final distance median", "ripple median", "bias median", "integrated distance median",
             "NE gap median", "rate median 1/s", "regret median (worst agent) cost s")
 
@@ -678,10 +711,12 @@ class BenchResult:
         for r in self.cells:
             v = r.verdicts
             q1, med, q3 = r.quartiles(r.t_ne)
+            lo, hi, _ = r.median_interval(r.t_ne)
             out.append(key_values(self.spec, r.cell)
                        + [str(r.members),
                         str(v.get(CONVERGED, 0)), str(v.get(NOT_CONVERGED, 0)), str(v.get(NO_NE, 0)),
-                        str(v.get(CANNOT_JUDGE, 0)), str(v.get("failed", 0)), str(v.get(DIVERGED, 0)), _fmt_t(q1), _fmt_t(med), _fmt_t(q3),
+                        str(v.get(CANNOT_JUDGE, 0)), str(v.get("failed", 0)), str(v.get(DIVERGED, 0)),
+                        _fmt_t(q1), _fmt_t(med), _fmt_t(q3), _fmt_end(lo), _fmt_end(hi),
                         str(sum(1 for t in r.t_ne if t == math.inf)),
                         *[_fmt(r.median(getattr(r, c))) for c in COLUMNS]])
         return out
@@ -747,10 +782,12 @@ class BenchResult:
 
         if self.tuned is not None:     # the best-tuned cells (every cell is in bench.csv)
             rows = self.tuned_table_rows()
-            keep = [0, 1, 2, 3, 5, 8, 10, 12, 13]
+            names = ["problem", "algorithm", "best gain", "at the grid's edge", "converged", "time to NE median s",
+                     *MEDIAN_HEAD, "ripple median", "time at the lower gain / best", "time at the higher gain / best"]
             if _owned(self.spec):      # the own parameter, its best multiplier and its neighbours
-                keep[3:3] = [rows[0].index(c) for c in ("own parameter", "best own x")]
-                keep += [rows[0].index(c) for c in ("time at the lower own / best", "time at the higher own / best")]
+                names[3:3] = ["own parameter", "best own x"]
+                names += ["time at the lower own / best", "time at the higher own / best"]
+            keep = [rows[0].index(c) for c in names]
             text = format_table([tuple((r[i] or "—") for i in keep) for r in rows])
             if len(self.horizon_rows) > 1:   # and each at its best gain over the re-chosen horizon
                 text += ("\n\nat each problem's horizon re-chosen from the tuned times (horizon.md):\n"
@@ -762,8 +799,11 @@ class BenchResult:
             return format_table([tuple(c or "—" for c in r) for r in self.noise_rows()])
         if self.spec.delays:           # a delay study: its curves over the delay
             return format_table([tuple(c or "—" for c in r) for r in self.delay_rows()])
-        keep = [0, 1, 2, 3, 4, 5, 8, 9, 11, 13, 14, 15]
-        return format_table([tuple((r[i] or "—") for i in keep) for r in self.rows()])
+        rows = self.rows()
+        keep = [rows[0].index(c) for c in ("problem", "algorithm", "gain", "members", "converged", "not converged",
+                                           "failed", DIVERGED, "time to NE median s", "censored",
+                                           "final distance median", "ripple median")]
+        return format_table([tuple((r[i] or "—") for i in keep) for r in rows])
 
 
 def _h_verdict(t: list[float], d: list[float]) -> str:
@@ -790,6 +830,11 @@ def _h_verdict(t: list[float], d: list[float]) -> str:
 
 def _fmt_t(x: float) -> str:
     return "" if x != x or x == math.inf else f"{x:.1f}"
+
+
+def _fmt_end(x: float) -> str:
+    """An end of the median's interval: "inf" where the seeds do not bound it, "" where too few."""
+    return "" if x != x else "inf" if x == math.inf else f"{x:.1f}"
 
 
 def _fmt(x: float) -> str:

@@ -556,3 +556,34 @@ def test_nan_quartiles_are_numpys():
             ref = np.nanquantile(D, [0.25, 0.5, 0.75], axis=0)
         got = bench.nan_quartiles(D)
         assert np.array_equal(ref, got, equal_nan=True)
+
+
+def test_the_medians_interval_covers_as_its_order_statistics_say():
+    """bench.median_interval: at 10 seeds the 2nd and the 9th smallest, coverage 1 - 2 * 11 / 1024
+    = 97.85 %; censored seeds (inf) stay inf; below 6 seeds none reaches 95 %. Measured coverage
+    over 4000 draws of 10 exponential times (median ln 2) within 1 % of the stated one."""
+    lo, hi, cover = bench.median_interval([5.0, 1.0, 4.0, 2.0, 3.0, 9.0, 8.0, 7.0, 6.0, 10.0])
+    assert (lo, hi) == (2.0, 9.0) and cover == pytest.approx(1 - 22 / 1024, abs=1e-15)
+    assert bench.median_interval([1.0, 2, 3, 4, 5, 6, 7, 8, math.inf, math.inf])[:2] == (2.0, math.inf)
+    assert all(math.isnan(x) for x in bench.median_interval([1.0, 2.0, 3.0, 4.0, 5.0]))
+    assert bench.median_interval(list(range(20)))[:2] == (5, 14)          # k = 6 at n = 20: 95.86 %
+    rng = np.random.default_rng(11)
+    hits = [lo <= math.log(2) <= hi for lo, hi, _ in (bench.median_interval(list(rng.exponential(1.0, 10)))
+                                                       for _ in range(4000))]
+    assert np.mean(hits) == pytest.approx(cover, abs=0.01)
+
+
+def test_the_ranking_table_tells_apart_only_what_the_intervals_do():
+    """benchmarks.readme_tables.ranking: per problem the fastest payoff-based scheme by median; a
+    scheme whose interval starts at or below the fastest's upper end (or has none) is not told
+    apart from it; one whose interval starts above it is counted slower; full-information schemes
+    are left out."""
+    from benchmarks.readme_tables import HIGH, LOW, ranking
+
+    def row(algo, med, lo, hi):
+        return {"problem": "p", "algorithm": algo, "best gain": "1", "time to NE median s": med, LOW: lo, HIGH: hi}
+
+    rows = [row("nesc", "30", "25", "40"), row("krstic-wang", "12", "10", "20"), row("newton", "19", "20", "inf"),
+            row("fixed-time", "50", "", ""), row("pseudogradient", "1", "1", "2"), row("frihauf", "40", "21", "60")]
+    lines = ranking(rows).splitlines()
+    assert lines[2] == ("| p | krstic-wang 12 s [10, 20] | newton 19 s [20, ∞], fixed-time 50 s | 2 |"), lines
