@@ -96,8 +96,12 @@ class BenchSpec:
 MAX_SEEDS = 10_000   # members per cell
 
 
-def load(path: str | Path, out: str | Path | None = None, seeds: int | None = None) -> BenchSpec:
-    """Read and check a bench spec (errors name the file and the field)."""
+def load(path: str | Path, out: str | Path | None = None, seeds: int | None = None,
+         seed: int | None = None) -> BenchSpec:
+    """Read and check a bench spec (errors name the file and the field). ``seeds`` and ``seed``
+    (the command line's) override [bench] seeds and seed; another seed is another draw of every
+    cell's seeds, a replicate of the whole table, and its results go to bench/<spec name>-seed<N>
+    unless ``out`` or [bench] out says where."""
     path = Path(path)
     if not path.is_file():
         raise scn.ScenarioError(path, None, "no such bench spec")
@@ -109,7 +113,10 @@ def load(path: str | Path, out: str | Path | None = None, seeds: int | None = No
         n_seeds = seeds
     if not 1 <= n_seeds <= MAX_SEEDS:
         raise b.err("seeds", f"is {n_seeds}; a cell runs 1 to {MAX_SEEDS} seeds")
-    seed = b.integer("seed", 0, minimum=0)
+    spec_seed = b.integer("seed", 0, minimum=0)
+    if seed is not None and seed < 0:
+        raise b.err("seed", f"is {seed} (--seed); a seed is a whole number >= 0")
+    seed = spec_seed if seed is None else seed
     chunk = b.integer("chunk", 10, minimum=1)
     tol = b.number("tolerance", 0.01, positive=True)
     algos = b.raw("algorithms", list(pb.ALGORITHMS))
@@ -176,7 +183,8 @@ def load(path: str | Path, out: str | Path | None = None, seeds: int | None = No
     top.done()
     if not probs:
         raise scn.ScenarioError(path, "problems", "names no problem")
-    out_dir = Path(out) if out else (path.parent / rel_out if rel_out else Path("bench") / path.stem)
+    out_dir = Path(out) if out else (path.parent / rel_out if rel_out else Path("bench") / (
+        path.stem + (f"-seed{seed}" if seed != spec_seed else "")))
     return BenchSpec(file=path, out=out_dir, seeds=n_seeds, seed=seed, chunk=chunk, tolerance=tol,
                      problems=tuple(probs), algorithms=tuple(algos), gains=tuple(float(g) for g in gains),
                      draw=draw, tune=tune, steps=tuple(sorted((float(h) for h in steps), reverse=True)),

@@ -425,7 +425,7 @@ def cmd_bench(args) -> int:
 
     from . import bench, sweep
 
-    spec = bench.load(args.spec, out=args.out, seeds=args.seeds)
+    spec = bench.load(args.spec, out=args.out, seeds=args.seeds, seed=args.seed)
     executor = _executor(args)
     if isinstance(executor, str):
         return _fail(executor, EXIT_BAD_INPUT)
@@ -520,6 +520,8 @@ def parser() -> argparse.ArgumentParser:
     bn.add_argument("spec", help="the bench spec (TOML), e.g. scenarios/bench/matrix.toml")
     bn.add_argument("--out", help="result folder (default: [bench] out, or bench/<spec name>)")
     bn.add_argument("--seeds", type=int, help="members per cell (default: [bench] seeds)")
+    bn.add_argument("--seed", type=int, help="the seed every cell's seeds are drawn from (default: [bench] seed); "
+                                             "another is a replicate of the whole table, in bench/<spec name>-seed<N>")
     bn.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
     bn.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run the chunks on this Dask scheduler")
     bn.add_argument("--fresh", action="store_true", help="ignore stored results")

@@ -587,3 +587,25 @@ def test_the_ranking_table_tells_apart_only_what_the_intervals_do():
             row("fixed-time", "50", "", ""), row("pseudogradient", "1", "1", "2"), row("frihauf", "40", "21", "60")]
     lines = ranking(rows).splitlines()
     assert lines[2] == ("| p | krstic-wang 12 s [10, 20] | newton 19 s [20, ∞], fixed-time 50 s | 2 |"), lines
+
+
+def test_another_seed_is_a_replicate_of_the_whole_table_in_its_own_folder(tmp_path, monkeypatch):
+    """nesc-cosim bench --seed N: every cell's seeds drawn from N instead of [bench] seed (other
+    members' seeds, so other results), the results in bench/<spec>-seed<N> unless --out
+    says where; the spec's own seed given again changes nothing; a negative one is one line."""
+    import csv
+
+    f = small_spec(tmp_path, "[problems.quadratic]\nq = 1.0\nstop_time = 300.0\n", ["nesc"], seeds=2)
+    monkeypatch.chdir(tmp_path)
+    assert bench.load(f).out == Path("bench") / "spec" and bench.load(f, seed=5).out == Path("bench") / "spec"
+    assert bench.load(f, seed=7).out == Path("bench") / "spec-seed7" and bench.load(f, seed=7).seed == 7
+    for seed in (None, 7):
+        r = run_cli("bench", str(f), "--no-progress", *(["--seed", str(seed)] if seed else []), cwd=tmp_path)
+        assert r.returncode == 0, r.stderr
+    rows = {d: list(csv.DictReader((tmp_path / "bench" / d / "members.csv").open())) for d in ("spec", "spec-seed7")}
+    seeds = {d: [r["seed"] for r in rs] for d, rs in rows.items()}
+    assert len(seeds["spec"]) == len(seeds["spec-seed7"]) == 2 and not set(seeds["spec"]) & set(seeds["spec-seed7"])
+    assert seeds["spec-seed7"] == [str(sweep.member_seed(7, i)) for i in range(2)]
+    assert [r["final_error"] for r in rows["spec"]] != [r["final_error"] for r in rows["spec-seed7"]]
+    r = run_cli("bench", str(f), "--no-progress", "--seed", "-1", cwd=tmp_path)
+    assert r.returncode == 2 and "bench.seed: is -1 (--seed)" in r.stderr and len(r.stderr.strip().splitlines()) == 1
