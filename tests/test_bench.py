@@ -609,3 +609,37 @@ def test_another_seed_is_a_replicate_of_the_whole_table_in_its_own_folder(tmp_pa
     assert [r["final_error"] for r in rows["spec"]] != [r["final_error"] for r in rows["spec-seed7"]]
     r = run_cli("bench", str(f), "--no-progress", "--seed", "-1", cwd=tmp_path)
     assert r.returncode == 2 and "bench.seed: is -1 (--seed)" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_two_draws_of_a_tuned_bench_are_compared_point_by_point(tmp_path):
+    """benchmarks.replicates: pairs with a best point in both draws, the same one or not, B's
+    median inside A's interval, and A's best point read off B's full grid (bench.csv): the ratio
+    of B's median there to A's and the seeds that diverged there; from files written by hand."""
+    import csv
+
+    from benchmarks.readme_tables import HIGH, LOW
+    from benchmarks.replicates import compare, report
+
+    def write(path, head, rows):
+        path.mkdir(parents=True, exist_ok=True)
+        with (path / head[0]).open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=head[1])
+            w.writeheader()
+            w.writerows(rows)
+
+    th = ["tuned.csv", ["problem", "algorithm", "best gain", "best own x", "time to NE median s", LOW, HIGH]]
+    bh = ["bench.csv", ["problem", "algorithm", "gain", "own x", "time to NE median s", "diverged", "failed"]]
+    write(tmp_path / "a", th, [dict(zip(th[1], r)) for r in (("p", "x", "1", "1", "100", "90", "110"),
+                                                             ("p", "y", "2", "1", "50", "40", "60"),
+                                                             ("p", "z", "", "", "", "", ""))])
+    write(tmp_path / "b", th, [dict(zip(th[1], r)) for r in (("p", "x", "1", "1", "105", "95", "130"),
+                                                             ("p", "y", "4", "1", "30", "25", "35"),
+                                                             ("p", "z", "", "", "", "", ""))])
+    write(tmp_path / "b", bh, [dict(zip(bh[1], r)) for r in (("p", "x", "1", "1", "105", "0", "0"),
+                                                             ("p", "y", "2", "1", "", "2", "0"),
+                                                             ("p", "y", "4", "1", "30", "0", "0"))])
+    c = compare(tmp_path / "a", tmp_path / "b")
+    assert (c["both"], c["same point"], c["neither"], c["inside"], c["overlap"]) == (2, 1, 1, 1, 1)
+    assert sorted(c["ratios"]) == [(1.05, ("p", "x")), (math.inf, ("p", "y"))]
+    assert c["diverged in B"] == [(("p", "y"), "2")]
+    assert "never reached 1" in report(tmp_path / "a", tmp_path / "b")
