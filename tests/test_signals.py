@@ -111,8 +111,12 @@ def test_a_group_sigterm_names_the_signal_and_the_true_time(tmp_path):
     """The whole group gets SIGTERM (the parent and the child at once, and the parent forwards one
     more): the first interrupts the child, the others change nothing; the message names the
     signal and the time the run reached, not 'while loading the FMUs'."""
-    r = subprocess.run(["bash", _script(tmp_path, ["run", str(SCENARIOS / "fixed_demand.toml"), *LONG], "TERM",
-                                        group=True)], capture_output=True, text=True, timeout=120)
+    with _Adopting() as adopted:
+        r = subprocess.run(["bash", _script(tmp_path, ["run", str(SCENARIOS / "fixed_demand.toml"), *LONG], "TERM",
+                                            group=True)], capture_output=True, text=True, timeout=120)
+        time.sleep(0.3)
+        left = adopted.left()
+    assert left == []                # nothing of the group outlives it
     rc, _ = r.stdout.split()
     out = (tmp_path / "stdout").read_text()
     assert int(rc) == 143
@@ -127,8 +131,12 @@ def test_a_hung_fmu_call_is_killed_after_the_grace(tmp_path):
     C call, so the child is killed GRACE seconds after it (NESC_COSIM_GRACE = 2 here), the
     parent keeps the rows up to the hang and exits 143."""
     args = ["run", str(FAULTS), "--set", "fmus.plant.parameters.mode=9"]
-    r = subprocess.run(["bash", _script(tmp_path, args, "TERM", env="NESC_COSIM_GRACE=2")], capture_output=True,
-                       text=True, timeout=120)
+    with _Adopting() as adopted:
+        r = subprocess.run(["bash", _script(tmp_path, args, "TERM", env="NESC_COSIM_GRACE=2")], capture_output=True,
+                           text=True, timeout=120)
+        time.sleep(0.3)
+        left = adopted.left()
+    assert left == []                # the killed child reaped, no FMU process left running
     rc, waited = r.stdout.split()
     out, err = (tmp_path / "stdout").read_text(), (tmp_path / "stderr").read_text()
     assert int(rc) == 143, err
