@@ -643,3 +643,26 @@ def test_two_draws_of_a_tuned_bench_are_compared_point_by_point(tmp_path):
     assert sorted(c["ratios"]) == [(1.05, ("p", "x")), (math.inf, ("p", "y"))]
     assert c["diverged in B"] == [(("p", "y"), "2")]
     assert "never reached 1" in report(tmp_path / "a", tmp_path / "b")
+
+
+def test_the_paired_sign_test_compares_schemes_seed_by_seed():
+    """readme_tables.sign_test: seeds where the second is slower, seeds that differ, the two-sided
+    p of Binomial(n, 1/2) (10 of 10: 2/1024; 9 of 10: 22/1024); ties (both never reached) left
+    out. ranking() with members.csv rows names the scheme that is slower on the same seeds."""
+    from benchmarks.readme_tables import HIGH, LOW, ranking, sign_test
+
+    a = [float(t) for t in range(1, 11)]
+    assert sign_test(a, [t + 1 for t in a]) == (10, 10, pytest.approx(2 / 1024))
+    assert sign_test(a, [t + 1 for t in a[:9]] + [0.0]) == (9, 10, pytest.approx(22 / 1024))
+    assert sign_test(a + [math.inf], [t + 1 for t in a] + [math.inf]) == (10, 10, pytest.approx(2 / 1024))
+    assert sign_test(a, a) == (0, 0, 1.0)
+
+    def row(algo, med, lo, hi):
+        return {"problem": "p", "algorithm": algo, "best gain": "1", "time to NE median s": med, LOW: lo, HIGH: hi}
+
+    members = [{"problem": "p", "algorithm": algo, "gain": "1", "index": str(i), "time_to_ne": repr(t + d)}
+               for algo, d in (("krstic-wang", 0.0), ("nesc", 1.0), ("newton", 0.0)) for i, t in enumerate(a)]
+    members[-1]["time_to_ne"] = ""                    # newton's last seed never reached: slower there only
+    lines = ranking([row("krstic-wang", "5.5", "2", "9"), row("nesc", "6.5", "3", "10"),
+                     row("newton", "5.5", "2", "9")], members).splitlines()
+    assert lines[2] == "| p | krstic-wang 6 s [2, 9] | newton 6 s [2, 9], nesc 6 s [3, 10] | nesc (10 of 10, p = 0.002) | 0 |"
