@@ -13,7 +13,6 @@ of README's "A benchmark matrix" section come back from a bench's files in one c
 from __future__ import annotations
 
 import csv
-import math
 import sys
 from pathlib import Path
 
@@ -60,6 +59,7 @@ def regret_cell(r: dict) -> str:
 
 
 LOW, HIGH = "time to NE median >=95 % low s", "time to NE median >=95 % high s"
+MEDIAN = "time to NE median s"
 
 
 def _t(x: str) -> str:
@@ -67,65 +67,32 @@ def _t(x: str) -> str:
 
 
 def _ranked(r: dict) -> str:
-    text = f"{r['algorithm']} {float(r['time to NE median s']):.0f} s"
+    text = f"{r['algorithm']} {float(r[MEDIAN]):.0f} s"
     return text + (f" [{_t(r[LOW])}, {_t(r[HIGH])}]" if r[LOW] else "")
 
 
-def sign_test(a: list[float], b: list[float]) -> tuple[int, int, float]:
-    """The paired sign test of two schemes' times on the same seeds: (seeds where b is slower, seeds
-    that differ, the two-sided p). Ties (both never reached, say) are left out."""
-    pairs = [(x, y) for x, y in zip(a, b) if x != y]
-    n, k = len(pairs), sum(1 for x, y in pairs if y > x)
-    p = min(1.0, 2.0 * sum(math.comb(n, i) for i in range(min(k, n - k) + 1)) / 2.0 ** n) if n else 1.0
-    return k, n, p
+def ranking(problems: list[str], ranked: list[dict]) -> str:
+    """README's form of ranking.csv (bench.ranking_rows): per problem the fastest payoff-based
+    scheme (median [interval]), those its interval does not tell apart from it, which of these are
+    slower on the same seeds by the paired sign test (p < 0.05), and how many are slower with
+    their intervals apart; "—" for a problem where no payoff-based scheme has a best point."""
+    from nesc_cosim.bench import APART, FASTEST, NOT_APART
 
-
-def _times(members: list[dict], r: dict) -> list[float]:
-    """A best cell's times to the NE by seed index (inf: never reached, or diverged)."""
-    own = r.get("best own x") or "1"
-    got = sorted((int(m["index"]), float(m["time_to_ne"]) if m["time_to_ne"] else math.inf) for m in members
-                 if (m["problem"], m["algorithm"], m["gain"], m.get("own x") or "1")
-                 == (r["problem"], r["algorithm"], r["best gain"], own))
-    return [t for _, t in got]
-
-
-def ranking(rows: list[dict], members: list[dict] | None = None) -> str:
-    """Per problem, the fastest payoff-based scheme at its best point (median, and the median's
-    >= 95 % order-statistic interval over the seeds), the payoff-based schemes whose interval
-    overlaps it (these seeds do not tell them apart from it) and how many are slower beyond it.
-    Overlapping intervals are the conservative reading: two that overlap may still differ. With
-    ``members`` (members.csv), those of the overlapping ones that are slower on the same seeds by a
-    paired sign test (p < 0.05): member i of every cell of a problem has the same seed (the same
-    u(0), dither frequencies and phases, noise), so the schemes can be compared seed by seed."""
-    from nesc_cosim.problems import FULL
-
-    out = ["| problem | fastest payoff-based: median [interval] | not told apart from it | slower, intervals apart |",
-           "|---|---|---|---|"]
-    if members is not None:
-        out = [out[0].replace(" | slower, intervals apart |", " | of these, slower on the same seeds (sign test, "
-                              "p < 0.05) | slower, intervals apart |"), "|---|---|---|---|---|"]
-    for p in dict.fromkeys(r["problem"] for r in rows):
-        ok = [r for r in rows if r["problem"] == p and r["algorithm"] not in FULL and r["best gain"]
-              and r["time to NE median s"]]
-        if not ok:
-            out.append(f"| {p} | — | — | — |" + (" — |" if members is not None else ""))
+    out = ["| problem | fastest payoff-based: median [interval] | not told apart from it | of these, slower on the "
+           "same seeds (sign test, p < 0.05) | slower, intervals apart |", "|---|---|---|---|---|"]
+    for p in problems:
+        rows = [r for r in ranked if r["problem"] == p]
+        fast = [r for r in rows if r["against the fastest"] == FASTEST]
+        if not fast:
+            out.append(f"| {p} | — | — | — | — |")
             continue
-        ok.sort(key=lambda r: float(r["time to NE median s"]))
-        best = ok[0]
-        top = float(best[HIGH]) if best[HIGH] else float("inf")
-        tied = [r for r in ok[1:] if not r[LOW] or float(r[LOW]) <= top]     # (no interval: not told apart)
-        apart = len(ok) - 1 - len(tied)
-        paired = ""
-        if members is not None:
-            fast = _times(members, best)
-            slower = []
-            for r in tied:
-                k, n, pv = sign_test(fast, _times(members, r))
-                if pv < 0.05 and k > n - k:
-                    slower.append(f"{r['algorithm']} ({k} of {n}, p = {pv:.3f})")
-            paired = " " + (", ".join(slower) or "none") + " |"
-        out.append(f"| {p} | {_ranked(best)} | " + (", ".join(_ranked(r) for r in tied) or "none") + " |" + paired
-                   + f" {apart} |")
+        tied = [r for r in rows if r["against the fastest"] == NOT_APART]
+        paired = [f"{r['algorithm']} ({r['slower seeds']} of {r['differing seeds']}, p = {float(r['sign test p']):.3f})"
+                  for r in tied if float(r["sign test p"]) < 0.05
+                  and int(r["slower seeds"]) > int(r["differing seeds"]) - int(r["slower seeds"])]
+        apart = sum(1 for r in rows if r["against the fastest"] == APART)
+        out.append(f"| {p} | {_ranked(fast[0])} | " + (", ".join(_ranked(r) for r in tied) or "none") + " | "
+                   + (", ".join(paired) or "none") + f" | {apart} |")
     return "\n".join(out)
 
 
@@ -136,9 +103,9 @@ def tables(out: Path) -> str:
         parts.append(_grid(rows, tuned_cell))
         if rows and REGRET in rows[0]:
             parts.append(_grid(rows, regret_cell))
-        if rows and LOW in rows[0]:
-            members = list(csv.DictReader((out / "members.csv").open())) if (out / "members.csv").is_file() else None
-            parts.append(ranking(rows, members))
+        if (out / "ranking.csv").is_file():
+            parts.append(ranking(list(dict.fromkeys(r["problem"] for r in rows)),
+                                 list(csv.DictReader((out / "ranking.csv").open()))))
     elif (out / "bench.csv").is_file():
         parts.append(_grid(list(csv.DictReader((out / "bench.csv").open())), matrix_cell))
     else:

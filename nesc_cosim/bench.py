@@ -392,6 +392,9 @@ def _run_tuned(spec: BenchSpec, executor, *, progress: bool, fresh: bool) -> "Be
             best = BenchResult(spec, [r.best for r in res.tuned if r.best is not None], tuned=res.tuned)
             write_text(spec.out / "tuned.csv", csv_text(best.tuned_table_rows()))
             write_text(spec.out / "tuned.md", best.tuned_markdown())
+            ranked = ranking_rows(res.tuned)
+            write_text(spec.out / "ranking.csv", csv_text(ranked))
+            write_text(spec.out / "ranking.md", _markdown(ranked))
             if horizon:
                 rows, got = _rehorizon(spec, res.tuned, horizon, executor, progress, fresh)
                 resumed += got
@@ -620,6 +623,51 @@ def median_interval(xs: list, level: float = MEDIAN_LEVEL) -> tuple[float, float
         return math.nan, math.nan, math.nan
     v = sorted(float(x) for x in xs)
     return v[k - 1], v[n - k], cover
+
+
+def sign_test(a: list[float], b: list[float]) -> tuple[int, int, float]:
+    """The paired sign test of two schemes' times to the NE on the same seeds: (the seeds on which
+    b is slower, the seeds on which they differ, the two-sided p of Binomial(n, 1/2)). Ties (both
+    never reached, say) are left out."""
+    pairs = [(x, y) for x, y in zip(a, b) if x != y]
+    n, k = len(pairs), sum(1 for x, y in pairs if y > x)
+    p = min(1.0, 2.0 * sum(math.comb(n, i) for i in range(min(k, n - k) + 1)) / 2.0 ** n) if n else 1.0
+    return k, n, p
+
+
+RANKING_HEAD = ("problem", "algorithm", "by median", "time to NE median s", *MEDIAN_HEAD, "against the fastest",
+                "slower seeds", "differing seeds", "sign test p")
+FASTEST, NOT_APART, APART = "fastest", "not told apart", "slower, intervals apart"
+
+
+def ranking_rows(tuned: list) -> list[list[str]]:
+    """ranking.csv: per problem, each payoff-based scheme with a best point, by its median time to
+    the NE; against the fastest: "not told apart" where its >= 95 % interval overlaps the
+    fastest's (or either has none), "slower, intervals apart" where it lies wholly above; and the
+    paired sign test against the fastest over the seeds (member i of every cell of a problem has
+    the same seed: the same u(0), dither frequencies and phases, and noise). Overlap is the
+    conservative reading, the sign test is per comparison (no correction for the many), and the
+    fastest was picked on these same seeds."""
+    out = [list(RANKING_HEAD)]
+    for problem in dict.fromkeys(t.problem for t in tuned):
+        ok = [t.best for t in tuned if t.problem == problem and t.algorithm not in pb.FULL and t.best is not None
+              and math.isfinite(t.best.median(t.best.t_ne))]
+        ok.sort(key=lambda b: b.median(b.t_ne))       # (stable: ties keep the spec's order of algorithms)
+        if not ok:
+            continue
+        fast = ok[0]
+        top = fast.median_interval(fast.t_ne)[1]
+        for rank, b in enumerate(ok, 1):
+            lo, hi, _ = b.median_interval(b.t_ne)
+            if b is fast:
+                against, k, n, p = FASTEST, "", "", ""
+            else:
+                against = NOT_APART if lo != lo or top != top or lo <= top else APART
+                k, n, pv = sign_test(fast.t_ne, b.t_ne)
+                p = f"{pv:.3g}"
+            out.append([problem, b.cell.algorithm, str(rank), _fmt_t(b.median(b.t_ne)), _fmt_end(lo), _fmt_end(hi),
+                        against, str(k), str(n), p])
+    return out
 
 
 @dataclasses.dataclass

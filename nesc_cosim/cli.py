@@ -441,7 +441,7 @@ def cmd_bench(args) -> int:
     print(result.table())
     cells, n = result.totals()
     print(f"{cells} cells, {n} members ({result.resumed} resumed) on {executor.name} in "
-          f"{time.monotonic() - t0:.1f} s; results in {spec.out}/ (" + ("tuned.csv, tuned.md, " + ("horizon.csv, horizon.md, " if spec.tune[3] else "") if spec.tune else "steps.csv, steps.md, " if spec.steps
+          f"{time.monotonic() - t0:.1f} s; results in {spec.out}/ (" + ("tuned.csv, tuned.md, ranking.csv, ranking.md, " + ("horizon.csv, horizon.md, " if spec.tune[3] else "") if spec.tune else "steps.csv, steps.md, " if spec.steps
                                                      else "noise.csv, noise.md, " if spec.noise
                                                      else "delay.csv, delay.md, " if spec.delays else "")
           + "bench.csv, bench.md, members.csv, curves.csv, bench.png, summary.rrd, provenance.json, scenarios/)")

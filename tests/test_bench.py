@@ -264,6 +264,8 @@ def test_each_algorithm_is_tuned_on_the_same_grid_until_its_best_is_interior(tmp
     assert "(over the budget)" in (tmp_path / "out" / "tuned.md").read_text()
     table = list(csv.reader(open(tmp_path / "out" / "tuned.csv")))
     assert table[0][:3] == ["problem", "algorithm", "best gain"] and len(table) == 3
+    ranked = list(csv.reader(open(tmp_path / "out" / "ranking.csv")))      # (both payoff-based, both counted)
+    assert ranked[0] == list(bench.RANKING_HEAD) and sorted(r[1] for r in ranked[1:]) == ["frihauf", "nesc"]
     files = [p.name for p in (tmp_path / "out" / "cells").iterdir()]
     assert len(files) == len(set(files)) == len(nesc.gains) + len(fri.gains)
     with pytest.raises(scenario.ScenarioError, match="put it in tune.gains"):
@@ -573,22 +575,6 @@ def test_the_medians_interval_covers_as_its_order_statistics_say():
     assert np.mean(hits) == pytest.approx(cover, abs=0.01)
 
 
-def test_the_ranking_table_tells_apart_only_what_the_intervals_do():
-    """benchmarks.readme_tables.ranking: per problem the fastest payoff-based scheme by median; a
-    scheme whose interval starts at or below the fastest's upper end (or has none) is not told
-    apart from it; one whose interval starts above it is counted slower; full-information schemes
-    are left out."""
-    from benchmarks.readme_tables import HIGH, LOW, ranking
-
-    def row(algo, med, lo, hi):
-        return {"problem": "p", "algorithm": algo, "best gain": "1", "time to NE median s": med, LOW: lo, HIGH: hi}
-
-    rows = [row("nesc", "30", "25", "40"), row("krstic-wang", "12", "10", "20"), row("newton", "19", "20", "inf"),
-            row("fixed-time", "50", "", ""), row("pseudogradient", "1", "1", "2"), row("frihauf", "40", "21", "60")]
-    lines = ranking(rows).splitlines()
-    assert lines[2] == ("| p | krstic-wang 12 s [10, 20] | newton 19 s [20, ∞], fixed-time 50 s | 2 |"), lines
-
-
 def test_another_seed_is_a_replicate_of_the_whole_table_in_its_own_folder(tmp_path, monkeypatch):
     """nesc-cosim bench --seed N: every cell's seeds drawn from N instead of [bench] seed (other
     members' seeds, so other results), the results in bench/<spec>-seed<N> unless --out
@@ -645,24 +631,42 @@ def test_two_draws_of_a_tuned_bench_are_compared_point_by_point(tmp_path):
     assert "never reached 1" in report(tmp_path / "a", tmp_path / "b")
 
 
-def test_the_paired_sign_test_compares_schemes_seed_by_seed():
-    """readme_tables.sign_test: seeds where the second is slower, seeds that differ, the two-sided
-    p of Binomial(n, 1/2) (10 of 10: 2/1024; 9 of 10: 22/1024); ties (both never reached) left
-    out. ranking() with members.csv rows names the scheme that is slower on the same seeds."""
-    from benchmarks.readme_tables import HIGH, LOW, ranking, sign_test
+def test_the_ranking_tells_apart_only_what_the_intervals_and_the_paired_seeds_do(tmp_path):
+    """bench.sign_test: the seeds on which the second is slower, the seeds that differ, the
+    two-sided p of Binomial(n, 1/2) (10 of 10: 2/1024; 9 of 10: 22/1024), ties left out.
+    bench.ranking_rows (ranking.csv): per problem the payoff-based schemes by median; one whose
+    interval starts at or below the fastest's upper end (or has none) is not told apart from it,
+    one whose interval starts above it is slower; full-information schemes are left out. README's
+    form (benchmarks.readme_tables.ranking) reads it back."""
+    from benchmarks.readme_tables import ranking
 
     a = [float(t) for t in range(1, 11)]
-    assert sign_test(a, [t + 1 for t in a]) == (10, 10, pytest.approx(2 / 1024))
-    assert sign_test(a, [t + 1 for t in a[:9]] + [0.0]) == (9, 10, pytest.approx(22 / 1024))
-    assert sign_test(a + [math.inf], [t + 1 for t in a] + [math.inf]) == (10, 10, pytest.approx(2 / 1024))
-    assert sign_test(a, a) == (0, 0, 1.0)
+    assert bench.sign_test(a, [t + 1 for t in a]) == (10, 10, pytest.approx(2 / 1024))
+    assert bench.sign_test(a, [t + 1 for t in a[:9]] + [0.0]) == (9, 10, pytest.approx(22 / 1024))
+    assert bench.sign_test(a + [math.inf], [t + 1 for t in a] + [math.inf]) == (10, 10, pytest.approx(2 / 1024))
+    assert bench.sign_test(a, a) == (0, 0, 1.0)
 
-    def row(algo, med, lo, hi):
-        return {"problem": "p", "algorithm": algo, "best gain": "1", "time to NE median s": med, LOW: lo, HIGH: hi}
+    def tuned(algo, times, problem="p"):
+        cell = bench.Cell(problem, (), algo, 1.0, Path(f"{algo}.toml"), 0.0, None, 1.0, None)
+        best = bench.CellResult(cell, len(times), {"converged": len(times)}, list(times), [], [])
+        return bench.Tuned(problem, algo, (1.0,), best, "", math.nan, math.nan)
 
-    members = [{"problem": "p", "algorithm": algo, "gain": "1", "index": str(i), "time_to_ne": repr(t + d)}
-               for algo, d in (("krstic-wang", 0.0), ("nesc", 1.0), ("newton", 0.0)) for i, t in enumerate(a)]
-    members[-1]["time_to_ne"] = ""                    # newton's last seed never reached: slower there only
-    lines = ranking([row("krstic-wang", "5.5", "2", "9"), row("nesc", "6.5", "3", "10"),
-                     row("newton", "5.5", "2", "9")], members).splitlines()
-    assert lines[2] == "| p | krstic-wang 6 s [2, 9] | newton 6 s [2, 9], nesc 6 s [3, 10] | nesc (10 of 10, p = 0.002) | 0 |"
+    rows = bench.ranking_rows([tuned("krstic-wang", a), tuned("nesc", [t + 1 for t in a]),   # (2, 9) / (3, 10)
+                               tuned("newton", [t + 8 for t in a]),                          # (10, 17): apart
+                               tuned("fixed-time", [t + 3 for t in a[:5]]),                  # 5 seeds: no interval
+                               tuned("pseudogradient", [0.1] * 10),                          # full information
+                               tuned("nesc", [math.inf] * 10, problem="q")])                 # no median: none
+    head, *body = rows
+    got = {r[1]: dict(zip(head, r)) for r in body}
+    assert [r[1] for r in body] == ["krstic-wang", "fixed-time", "nesc", "newton"]       # by median
+    assert got["krstic-wang"]["against the fastest"] == "fastest"
+    assert got["fixed-time"]["against the fastest"] == "not told apart"
+    assert got["fixed-time"][bench.MEDIAN_HEAD[0]] == ""
+    assert got["nesc"]["against the fastest"] == "not told apart"
+    assert got["newton"]["against the fastest"] == "slower, intervals apart"
+    assert (got["nesc"]["slower seeds"], got["nesc"]["differing seeds"]) == ("10", "10")
+    assert (got["fixed-time"]["slower seeds"], got["fixed-time"]["sign test p"]) == ("5", "0.0625")
+    text = ranking(["p", "q"], [dict(zip(head, r)) for r in body]).splitlines()
+    assert text[2:] == ["| p | krstic-wang 6 s [2, 9] | fixed-time 6 s, nesc 6 s [3, 10] | nesc (10 of 10, p = 0.002) "
+                        "| 1 |",
+                        "| q | — | — | — | — |"]
