@@ -16,6 +16,8 @@ import csv
 import sys
 from pathlib import Path
 
+from nesc_cosim.bench import APART, FASTEST, MEDIAN_HEAD, NOT_APART
+
 
 def _grid(rows: list[dict], cell) -> str:
     algs = list(dict.fromkeys(r["algorithm"] for r in rows))
@@ -58,7 +60,7 @@ def regret_cell(r: dict) -> str:
     return "—" if not x or not r["best gain"] else ("∞" if x == "inf" else f"{float(x):.3g}")
 
 
-LOW, HIGH = "time to NE median >=95 % low s", "time to NE median >=95 % high s"
+LOW, HIGH = MEDIAN_HEAD
 MEDIAN = "time to NE median s"
 
 
@@ -76,8 +78,6 @@ def ranking(problems: list[str], ranked: list[dict]) -> str:
     scheme (median [interval]), those its interval does not tell apart from it, which of these are
     slower on the same seeds by the paired sign test (p < 0.05), and how many are slower with
     their intervals apart; "—" for a problem where no payoff-based scheme has a best point."""
-    from nesc_cosim.bench import APART, FASTEST, NOT_APART
-
     out = ["| problem | fastest payoff-based: median [interval] | not told apart from it | of these, slower on the "
            "same seeds (sign test, p < 0.05) | slower, intervals apart |", "|---|---|---|---|---|"]
     for p in problems:

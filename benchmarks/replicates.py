@@ -18,9 +18,7 @@ import statistics
 import sys
 from pathlib import Path
 
-from benchmarks.readme_tables import HIGH, LOW
-
-MEDIAN = "time to NE median s"
+from benchmarks.readme_tables import HIGH, LOW, MEDIAN
 
 
 def _rows(path: Path) -> list[dict]:

@@ -360,10 +360,10 @@ def _run_tuned(spec: BenchSpec, executor, *, progress: bool, fresh: bool) -> "Be
                 grids = {k: points(k) for k in gains}
                 cs = cells(spec, grids)
                 jobs = [(_sweep_of(spec, c), spec.out / "cells" / c.file.stem) for c in cs]
-                new = [j for c, j in zip(cs, jobs) if c.file not in ran]
+                pending = [(c, j) for c, j in zip(cs, jobs) if c.file not in ran]
+                new_cells, new = [c for c, _ in pending], [j for _, j in pending]
                 # (fresh: every round's new cells start over too, the widened and the own ones; cells
                 # already run by this call are not in new)
-                new_cells = [c for c in cs if c.file not in ran]
                 got = sweep.run_many(new, executor, progress=progress, fresh=fresh,
                                      desc=f"bench {spec.file.stem} (" + ("own parameters" if owns else "tuning") + ")",
                                      on_tail=renderer.start, on_stored=_judging(spec, new_cells, new))
@@ -495,7 +495,7 @@ def _rehorizon(spec: BenchSpec, tuned: list, factor: float, executor, progress: 
     rows = [head]
     for r in res.cells:
         q1, med, q3 = r.quartiles(r.t_ne)
-        lo, hi, _ = r.median_interval(r.t_ne)
+        lo, hi, _ = median_interval(r.t_ne)
         p = names[r.cell.problem]
         rows.append([p, f"{horizons[p]:g}", r.cell.algorithm, f"{r.cell.gain:g}"]
                     + ([f"{r.cell.own:g}"] if owned else []) + [str(r.verdicts.get("converged", 0)),
@@ -602,6 +602,12 @@ MEDIAN_LEVEL = 0.95      # the least coverage of the median's interval in the ta
 MEDIAN_HEAD = ("time to NE median >=95 % low s", "time to NE median >=95 % high s")
 
 
+def _half_binomial_cdf(n: int, k: int) -> float:
+    """P(B <= k), B ~ Binomial(n, 1/2), exactly: the order-statistic interval's and the sign
+    test's tail."""
+    return sum(math.comb(n, i) for i in range(k + 1)) / 2.0 ** n
+
+
 def median_interval(xs: list, level: float = MEDIAN_LEVEL) -> tuple[float, float, float]:
     """A distribution-free interval for the median of what the seeds sample: the k-th smallest and
     the k-th largest of n values, k the largest with P(x_(k) <= m <= x_(n+1-k)) = 1 - 2 P(B <= k - 1)
@@ -615,7 +621,7 @@ def median_interval(xs: list, level: float = MEDIAN_LEVEL) -> tuple[float, float
     n = len(xs)
     k, cover = 0, math.nan
     for j in range(1, n // 2 + 1):
-        c = 1.0 - 2.0 * sum(math.comb(n, i) for i in range(j)) / 2.0 ** n
+        c = 1.0 - 2.0 * _half_binomial_cdf(n, j - 1)
         if c < level:
             break
         k, cover = j, c
@@ -631,7 +637,7 @@ def sign_test(a: list[float], b: list[float]) -> tuple[int, int, float]:
     never reached, say) are left out."""
     pairs = [(x, y) for x, y in zip(a, b) if x != y]
     n, k = len(pairs), sum(1 for x, y in pairs if y > x)
-    p = min(1.0, 2.0 * sum(math.comb(n, i) for i in range(min(k, n - k) + 1)) / 2.0 ** n) if n else 1.0
+    p = min(1.0, 2.0 * _half_binomial_cdf(n, min(k, n - k))) if n else 1.0
     return k, n, p
 
 
@@ -656,9 +662,9 @@ def ranking_rows(tuned: list) -> list[list[str]]:
         if not ok:
             continue
         fast = ok[0]
-        top = fast.median_interval(fast.t_ne)[1]
+        top = median_interval(fast.t_ne)[1]
         for rank, b in enumerate(ok, 1):
-            lo, hi, _ = b.median_interval(b.t_ne)
+            lo, hi, _ = median_interval(b.t_ne)
             if b is fast:
                 against, k, n, p = FASTEST, "", "", ""
             else:
@@ -700,10 +706,6 @@ class CellResult:
         # (the lower upper quartile of 2 seeds is the smaller one, below their mean: kept at the median)
         return min(float(q[0]), med), med, max(float(q[1]), med)
 
-    def median_interval(self, xs: list) -> tuple[float, float, float]:
-        """The median's distribution-free interval over the seeds (median_interval)."""
-        return median_interval(xs)
-
 
 @dataclasses.dataclass
 class BenchResult:
@@ -733,7 +735,7 @@ class BenchResult:
                             "", "", "", "", "", "", ""] + own)
                 continue
             q1, med, q3 = b.quartiles(b.t_ne)
-            lo, hi, _ = b.median_interval(b.t_ne)
+            lo, hi, _ = median_interval(b.t_ne)
             out.append([t.problem, t.algorithm, f"{b.cell.gain:g}", t.edge, " ".join(f"{g:g}" for g in t.gains),
                         str(b.verdicts.get("converged", 0)), str(b.members), _fmt_t(q1), _fmt_t(med), _fmt_t(q3),
                         _fmt_end(lo), _fmt_end(hi),
@@ -767,7 +769,7 @@ class BenchResult:
         for r in self.cells:
             v = r.verdicts
             q1, med, q3 = r.quartiles(r.t_ne)
-            lo, hi, _ = r.median_interval(r.t_ne)
+            lo, hi, _ = median_interval(r.t_ne)
             out.append(key_values(self.spec, r.cell)
                        + [str(r.members),
                         str(v.get(CONVERGED, 0)), str(v.get(NOT_CONVERGED, 0)), str(v.get(NO_NE, 0)),
