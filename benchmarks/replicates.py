@@ -91,7 +91,7 @@ def report(a: Path, b: Path) -> str:
                      f"A's, geometric mean {geo:.3f}, median {statistics.median(r for r, _ in rs):.3f}; slower "
                      f"{sum(r > 1 for r, _ in rs)}, faster {sum(r < 1 for r, _ in rs)}, never reached "
                      f"{sum(not math.isfinite(r) for r, _ in rs)}; largest "
-                     + ", ".join(f"{'/'.join(k)} {r:.2f}" for r, k in rs[-3:]))
+                     + ", ".join(f"{'/'.join(k)} {r:.2f}" for r, k in reversed(rs[-3:])))
         lines.append("a seed diverged or failed in B at A's best point: "
                      + (", ".join(f"{'/'.join(k)} ({n})" for k, n in c["diverged in B"]) or "none"))
     return "\n".join(lines)
